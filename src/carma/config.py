@@ -1,0 +1,139 @@
+"""The paper's four configurations as named values, and the one config object of a run."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from carma.errors import ConfigError
+
+
+class Configuration(str, Enum):
+    """When the reasoner is asked and what its prompt gets (paper, end of section III)."""
+
+    SAMPLING_PREV = "sampling-prev"
+    TRIGGER_PREV = "trigger-prev"
+    TRIGGER = "trigger"
+    TRIGGER_LABEL_PREV = "trigger-label-prev"
+
+    @property
+    def number(self) -> int:
+        """The paper's numbering, 1-4."""
+        return list(Configuration).index(self) + 1
+
+    @property
+    def use_trigger(self) -> bool:
+        return self is not Configuration.SAMPLING_PREV
+
+    @property
+    def use_label(self) -> bool:
+        return self is Configuration.TRIGGER_LABEL_PREV
+
+    @property
+    def use_previous(self) -> bool:
+        return self is not Configuration.TRIGGER
+
+    @property
+    def folder(self) -> str:
+        """The dataset's folder name: ``use_label-use_trigger-use_previous_triplet``."""
+        return f"{self.use_label}-{self.use_trigger}-{self.use_previous}"
+
+    @property
+    def title(self) -> str:
+        return {
+            Configuration.SAMPLING_PREV: "discrete sampling + previous triplet",
+            Configuration.TRIGGER_PREV: "action trigger + previous triplet",
+            Configuration.TRIGGER: "action trigger",
+            Configuration.TRIGGER_LABEL_PREV: "action trigger + action label + previous triplet",
+        }[self]
+
+    @classmethod
+    def parse(cls, value: str | int | Configuration) -> Configuration:
+        """Accept a name (``trigger-prev``), a paper number (``2``) or a folder name."""
+        if isinstance(value, Configuration):
+            return value
+        text = str(value).strip()
+        for member in cls:
+            if text in (member.value, str(member.number), member.folder):
+                return member
+        names = ", ".join(f"{m.value} ({m.number})" for m in cls)
+        raise ConfigError(f"unknown configuration {value!r}; expected one of {names}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines one pipeline run; saved into ``run.json``.
+
+    Attributes:
+        scene: the scene folder (a dataset scene or a raw-input source).
+        configuration: one of the paper's four configurations.
+        reasoner: backend spec, e.g. ``local``, ``openai:gpt-4o``, ``replay:DIR``.
+        out: output folder for the triplet files and ``run.json``.
+        memory: Memory URL; defaults to ``sqlite:///<out>/memory.db``.
+        detector: action detector name (``recorded`` or ``pose``).
+        sampling_interval: every how many frames configuration 1 asks the reasoner.
+        window: person crops per prompt (paper: 4).
+        image_width: width the prompt's images are downscaled to.
+        base_url: OpenAI-compatible server for ``openai:`` backends.
+        resume: continue a run whose ``out`` folder already exists.
+        concurrency: reasoner calls in flight for different persons at one frame.
+    """
+
+    scene: Path
+    configuration: Configuration
+    reasoner: str = "local"
+    out: Path = Path("out")
+    memory: str | None = None
+    detector: str = "recorded"
+    sampling_interval: int = 4
+    window: int = 4
+    image_width: int = 256
+    base_url: str | None = None
+    resume: bool = False
+    overwrite: bool = False
+    concurrency: int = 4
+    timeout_s: float = 60.0
+    max_retries: int = 4
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.sampling_interval < 1:
+            raise ConfigError(f"sampling_interval must be >= 1, got {self.sampling_interval}")
+        if self.window < 1:
+            raise ConfigError(f"window must be >= 1, got {self.window}")
+        if not 32 <= self.image_width <= 4096:
+            raise ConfigError(f"image_width must be in 32..4096, got {self.image_width}")
+        if self.concurrency < 1:
+            raise ConfigError(f"concurrency must be >= 1, got {self.concurrency}")
+        if self.resume and self.overwrite:
+            raise ConfigError("resume and overwrite exclude each other")
+
+    @property
+    def memory_url(self) -> str:
+        return self.memory or f"sqlite:///{(Path(self.out) / 'memory.db').as_posix()}"
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["scene"] = str(self.scene)
+        data["out"] = str(self.out)
+        data["configuration"] = self.configuration.value
+        data["configuration_number"] = self.configuration.number
+        data["configuration_folder"] = self.configuration.folder
+        data["memory"] = redact_url(self.memory_url)
+        return data
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+def redact_url(url: str) -> str:
+    """Hide a password in a database URL before it is logged or written."""
+    if "://" not in url or "@" not in url:
+        return url
+    scheme, rest = url.split("://", 1)
+    creds, host = rest.rsplit("@", 1)
+    user = creds.split(":", 1)[0]
+    return f"{scheme}://{user}:***@{host}" if ":" in creds else url

@@ -1,0 +1,39 @@
+"""Readers for the CARMA dataset: scenes, frames, objects, ground truth and runs."""
+
+from carma.datasets.carma import (
+    CarmaScene,
+    FrameRef,
+    ObjectInstance,
+    RunFolder,
+    parse_result_name,
+    read_image,
+    read_json,
+    read_result_folder,
+    read_timeline,
+    read_triplet_file,
+    result_name,
+)
+from carma.datasets.paths import ENV_VAR, cache_dir, data_root, find_scenes, resolve_scene
+from carma.datasets.safe_pickle import RestrictedUnpickler, load_pickle, loads_restricted
+
+__all__ = [
+    "ENV_VAR",
+    "CarmaScene",
+    "FrameRef",
+    "ObjectInstance",
+    "RestrictedUnpickler",
+    "RunFolder",
+    "cache_dir",
+    "data_root",
+    "find_scenes",
+    "load_pickle",
+    "loads_restricted",
+    "parse_result_name",
+    "read_image",
+    "read_json",
+    "read_result_folder",
+    "read_timeline",
+    "read_triplet_file",
+    "resolve_scene",
+    "result_name",
+]

@@ -1,0 +1,411 @@
+"""Reader for a CARMA dataset scene folder (layout: the dataset's README).
+
+Everything is typed and lazy: listing a scene reads file names only; a frame's pickle is
+unpickled (through the restricted loader) when that frame is asked for, and reference
+crops are decoded on first use.
+
+Example::
+
+    scene = CarmaScene.open("../shared/datasets/carma/scene_009_PsortO")
+    for frame in scene.iter_frames():
+        for person in frame.persons:
+            print(frame.timestamp, person.person_id, person.label, person.trigger)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carma.config import Configuration
+from carma.datasets.safe_pickle import load_pickle
+from carma.errors import DatasetError
+from carma.types import DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
+
+logger = logging.getLogger(__name__)
+
+_RESULT_NAME = re.compile(r"^(?P<ts>\d+(?:\.\d+)?)_id_(?P<person>[^/\\]+)\.(?P<ext>json|pkl|jpg)$")
+
+
+def parse_result_name(name: str) -> tuple[float, str]:
+    """``1742756710.40_id_67bc….json`` → ``(1742756710.40, "67bc…")``."""
+    match = _RESULT_NAME.match(name)
+    if not match:
+        raise DatasetError(f"{name}: not a '<timestamp>_id_<person>' file name")
+    return float(match["ts"]), match["person"]
+
+
+def result_name(t: float, person: str, ext: str = "json") -> str:
+    """The dataset's file name for a result of ``person`` at ``t`` (``repr`` keeps all digits)."""
+    return f"{t!r}_id_{person}.{ext}"
+
+
+def read_json(path: Path) -> Any:
+    """Read a JSON file; a missing or malformed file is a one-line :class:`DatasetError`."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: malformed JSON (line {e.lineno}, column {e.colno}: {e.msg})") from e
+
+
+def read_triplet_entries(path: Path) -> list[tuple[str | None, Triplet]]:
+    """A triplet JSON file as ``(actor, triplet)`` pairs.
+
+    The usual entry is a triplet (actor from the file name: ``None`` here). The authors'
+    whole-frame baseline runs (``<ts>_id_image_<k>.json``) nest entries by person instead:
+    ``[{"<person>": {triplet}}]``; those come back with the person as actor.
+    """
+    data = read_json(path)
+    if isinstance(data, dict):
+        data = [data]
+    if not isinstance(data, list):
+        raise DatasetError(f"{path}: expected a list of triplets, got {type(data).__name__}")
+    out: list[tuple[str | None, Triplet]] = []
+    try:
+        for entry in data:
+            if isinstance(entry, dict) and "action" not in entry and entry and all(
+                isinstance(v, dict) for v in entry.values()
+            ):
+                out.extend((str(person), Triplet.from_dict(v)) for person, v in entry.items())
+            else:
+                out.append((None, Triplet.from_dict(entry)))
+    except ValueError as e:
+        raise DatasetError(f"{path}: {e}") from e
+    return out
+
+
+def read_triplet_file(path: Path) -> list[Triplet]:
+    """A triplet JSON file: a list of entries (a single object is accepted too)."""
+    return [t for _, t in read_triplet_entries(path)]
+
+
+def read_result_folder(folder: Path) -> list[TimedTriplet]:
+    """All ``<ts>_id_<person>.json`` files of a folder as time-ordered triplets.
+
+    Several entries in one file become several triplets at the same time. Other files
+    (``processing_time.json``, ``run.json``, mosaics) are ignored.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"{folder}: no such folder")
+    out: list[TimedTriplet] = []
+    for path in sorted(folder.iterdir()):
+        if path.suffix != ".json" or not _RESULT_NAME.match(path.name):
+            continue
+        t, person = parse_result_name(path.name)
+        for actor, triplet in read_triplet_entries(path):
+            out.append(TimedTriplet(t=t, actor=actor or person, triplet=triplet, meta={"file": path.name}))
+    out.sort(key=lambda r: (r.t, r.actor))
+    return out
+
+
+def _person_id(key: object, source: Path) -> str:
+    if not isinstance(key, str) or not key:
+        raise DatasetError(f"{source}: person key must be a non-empty string, got {key!r}")
+    return key[3:] if key.startswith("id_") else key
+
+
+def _message(raw: object, source: Path) -> DetectorMessage:
+    if not isinstance(raw, Mapping):
+        raise DatasetError(f"{source}: a message must be a dict, got {type(raw).__name__}")
+    missing = {"action", "image", "timestamp", "trigger"} - set(raw)
+    if missing:
+        raise DatasetError(f"{source}: message lacks {', '.join(sorted(missing))}")
+    image = raw["image"]
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        shape = getattr(image, "shape", type(image).__name__)
+        raise DatasetError(f"{source}: message image must be uint8 HxWx3, got {shape}")
+    try:
+        ts = float(raw["timestamp"])
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"{source}: bad message timestamp {raw['timestamp']!r}") from e
+    return DetectorMessage(timestamp=ts, action=str(raw["action"]), trigger=bool(raw["trigger"]), image=image)
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """A frame of a scene that has not been read yet."""
+
+    timestamp: float
+    path: Path
+
+    def load(self, index: int = 0) -> Frame:
+        """Unpickle (restricted) and validate this frame's per-person messages."""
+        data = load_pickle(self.path)
+        if not isinstance(data, Mapping):
+            raise DatasetError(f"{self.path}: expected a dict of person id to messages, got {type(data).__name__}")
+        persons: list[PersonView] = []
+        for key, raw_messages in data.items():
+            person = _person_id(key, self.path)
+            if not isinstance(raw_messages, list) or not raw_messages:
+                raise DatasetError(f"{self.path}: person {person} has no message list")
+            messages = tuple(_message(m, self.path) for m in raw_messages)
+            current = messages[-1]
+            persons.append(
+                PersonView(
+                    person_id=person,
+                    timestamp=self.timestamp,
+                    crop=current.image,
+                    label=current.action,
+                    trigger=any(m.trigger for m in messages),
+                    messages=messages,
+                )
+            )
+        return Frame(timestamp=self.timestamp, persons=tuple(persons), index=index, source=str(self.path))
+
+
+@dataclass(frozen=True)
+class ObjectInstance:
+    """A known object instance of a scene: its id and reference crop file."""
+
+    id: str
+    path: Path
+
+    @cached_property
+    def image(self) -> np.ndarray:
+        """The reference crop, BGR uint8."""
+        return read_image(self.path)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Decode an image file to BGR uint8; an unreadable file is a :class:`DatasetError`."""
+    import cv2
+
+    try:
+        buf = np.frombuffer(Path(path).read_bytes(), dtype=np.uint8)
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
+    image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if image is None:
+        raise DatasetError(f"{path}: not a readable image")
+    return image
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """A published (or carma-written) run: ``runs/<name>/`` of triplet files."""
+
+    name: str
+    path: Path
+
+    @cached_property
+    def results(self) -> list[TimedTriplet]:
+        return read_result_folder(self.path)
+
+    @cached_property
+    def processing_time(self) -> dict[str, float] | None:
+        """``{"processing_time": s, "images": n}`` where the run has one."""
+        path = self.path / "processing_time.json"
+        if not path.exists():
+            return None
+        data = read_json(path)
+        if not isinstance(data, dict):
+            raise DatasetError(f"{path}: expected an object, got {type(data).__name__}")
+        return {k: float(v) for k, v in data.items() if isinstance(v, (int, float))}
+
+    @property
+    def configuration(self) -> Configuration | None:
+        """The paper configuration for the four ``use_label-use_trigger-use_prev`` folders."""
+        try:
+            return Configuration.parse(self.name)
+        except Exception:
+            return None
+
+
+def read_timeline(path: Path) -> dict[str, list[TimedTriplet]]:
+    """``ground_truth.json``: ``{person: {ts: [triplet]}}`` → per person, time-ordered."""
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected {{person: {{timestamp: [triplet]}}}}, got {type(data).__name__}")
+    out: dict[str, list[TimedTriplet]] = {}
+    for person, events in data.items():
+        if not isinstance(events, dict):
+            raise DatasetError(f"{path}: events of {person} must be an object of timestamp to triplets")
+        rows: list[TimedTriplet] = []
+        for ts, entries in events.items():
+            try:
+                t = float(ts)
+            except ValueError as e:
+                raise DatasetError(f"{path}: bad timestamp {ts!r} for {person}") from e
+            if isinstance(entries, dict):
+                entries = [entries]
+            if not isinstance(entries, list):
+                raise DatasetError(f"{path}: {person} at {ts}: expected a list of triplets")
+            for entry in entries:
+                try:
+                    rows.append(TimedTriplet(t=t, actor=_person_id(person, path), triplet=Triplet.from_dict(entry)))
+                except ValueError as e:
+                    raise DatasetError(f"{path}: {person} at {ts}: {e}") from e
+        rows.sort(key=lambda r: r.t)
+        out[_person_id(person, path)] = rows
+    return out
+
+
+class FrameCounter:
+    """Counts frame slots across missing files, so "every 4th frame" means what it meant.
+
+    A scene file's messages are those accumulated since the detector's last trigger, each
+    with its own timestamp: when the previous file's time is among them, nothing is missing
+    in between, whatever the time step (the recorder pauses now and then). Otherwise the
+    gap is measured in frame periods (median of the steps known to be single frames).
+    """
+
+    def __init__(self) -> None:
+        self.index = -1
+        self._last: float | None = None
+        self._steps: list[float] = []
+        self.gaps: list[tuple[float, float, int]] = []
+
+    def advance(self, frame_time: float, message_times: list[float]) -> int:
+        last = self._last
+        self._last = frame_time
+        if last is None:
+            self.index = 0
+            return 0
+        dt = frame_time - last
+        if any(abs(t - last) < 1e-6 for t in message_times) or not self._steps:
+            self._steps.append(dt)
+            self.index += 1
+            return self.index
+        period = float(np.median(self._steps))
+        step = max(1, int(round(dt / period))) if period > 0 else 1
+        if step > 1:
+            self.gaps.append((last, frame_time, step - 1))
+        else:
+            self._steps.append(dt)
+        self.index += step
+        return self.index
+
+
+@dataclass
+class CarmaScene:
+    """One CARMA scene folder: frames, objects, ground truth and runs, read on demand."""
+
+    root: Path
+    frames: list[FrameRef]
+    objects: list[ObjectInstance]
+    gaps: list[tuple[float, float, int]] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @classmethod
+    def open(cls, root: str | Path) -> CarmaScene:
+        """List a scene folder; raises :class:`DatasetError` if it is not one."""
+        root = Path(root)
+        if not root.exists():
+            raise DatasetError(f"{root}: no such scene folder")
+        if not root.is_dir():
+            raise DatasetError(f"{root}: not a folder")
+        actions = root / "person_actions"
+        objects_dir = root / "object_images"
+        if not actions.is_dir() or not objects_dir.is_dir():
+            raise DatasetError(
+                f"{root}: unknown layout (a CARMA scene has person_actions/ and object_images/)"
+            )
+        refs: list[tuple[float, Path]] = []
+        for path in actions.iterdir():
+            if path.suffix != ".pkl":
+                continue
+            t, _person = parse_result_name(path.name)
+            refs.append((t, path))
+        refs.sort()
+        if not refs:
+            raise DatasetError(f"{actions}: empty scene (no <ts>_id_<person>.pkl files)")
+        frames = [FrameRef(t, p) for t, p in refs]
+        objects = sorted(
+            (ObjectInstance(p.stem, p) for p in objects_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")),
+            key=lambda o: _natural_key(o.id),
+        )
+        return cls(root=root, frames=frames, objects=objects)
+
+    # -- frames -----------------------------------------------------------------
+    def iter_frames(self) -> Iterator[Frame]:
+        """Load frames in time order; ``Frame.index`` counts missing frames too.
+
+        Gaps are reported once, in one log line, when the iteration ends.
+        """
+        counter = FrameCounter()
+        for ref in self.frames:
+            frame = ref.load()
+            times = [m.timestamp for p in frame.persons for m in p.messages]
+            yield replace(frame, index=counter.advance(ref.timestamp, times))
+        self.gaps = counter.gaps
+        if counter.gaps:
+            spans = ", ".join(f"{a:.2f}..{b:.2f}" for a, b, _ in counter.gaps)
+            logger.warning(
+                "%s: %d frame(s) missing (between %s); continuing", self.name, self.missing_frames, spans
+            )
+
+    @property
+    def duration(self) -> float:
+        return self.frames[-1].timestamp - self.frames[0].timestamp if len(self.frames) > 1 else 0.0
+
+    @property
+    def missing_frames(self) -> int:
+        return sum(n for _, _, n in self.gaps)
+
+    @cached_property
+    def robot_hand(self) -> Path | None:
+        """``robot_hand.jpg`` where the scene has one (shown to the reasoner as ``robot_hand``)."""
+        for candidate in (self.root / "robot_hand.jpg", self.root / "object_images" / "robot_hand.jpg"):
+            if candidate.exists():
+                return candidate
+        return None
+
+    def object_ids(self) -> list[str]:
+        return [o.id for o in self.objects if o.id != "robot_hand"]
+
+    # -- ground truth -------------------------------------------------------------
+    @cached_property
+    def timeline(self) -> dict[str, list[TimedTriplet]]:
+        """``ground_truth.json``: the event timeline per person."""
+        path = self.root / "ground_truth.json"
+        if not path.exists():
+            raise DatasetError(f"{path}: scene has no ground-truth timeline")
+        return read_timeline(path)
+
+    @cached_property
+    def dense_annotations(self) -> list[TimedTriplet]:
+        """``ground_truth/<ts>_id_<person>.json``: one annotation per camera frame."""
+        return read_result_folder(self.root / "ground_truth")
+
+    def prompt_ground_truth(self, configuration: Configuration | str) -> Path:
+        """Folder of the per-prompt annotation of a configuration's published run."""
+        cfg = Configuration.parse(configuration)
+        path = self.root / "ground_truth" / cfg.folder
+        if not path.is_dir():
+            raise DatasetError(f"{path}: no per-prompt ground truth for configuration {cfg.value}")
+        return path
+
+    # -- runs ---------------------------------------------------------------------
+    def runs(self, prefix: str = "") -> list[RunFolder]:
+        """Run folders under ``runs/`` whose name starts with ``prefix`` (``NAME*``)."""
+        base = self.root / "runs"
+        if not base.is_dir():
+            return []
+        return [RunFolder(p.name, p) for p in sorted(base.iterdir()) if p.is_dir() and p.name.startswith(prefix)]
+
+    def run(self, name: str) -> RunFolder:
+        path = self.root / "runs" / name
+        if not path.is_dir():
+            raise DatasetError(f"{path}: no such run")
+        return RunFolder(name, path)
+
+
+def _natural_key(text: str) -> tuple[Any, ...]:
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", text))
+

@@ -1,0 +1,61 @@
+"""Where the CARMA data lives: ``--data``, then ``$CARMA_DATA``, then a user cache folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from carma.errors import DatasetError
+
+ENV_VAR = "CARMA_DATA"
+
+
+def cache_dir() -> Path:
+    """The user cache folder carma looks in when neither ``--data`` nor ``CARMA_DATA`` is set."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "carma"
+
+
+def data_root(explicit: str | Path | None = None) -> Path:
+    """The data root folder; raises a one-line :class:`DatasetError` saying how to get data."""
+    if explicit:
+        root = Path(explicit)
+        if not root.is_dir():
+            raise DatasetError(f"{root}: --data folder does not exist")
+        return root
+    env = os.environ.get(ENV_VAR)
+    if env:
+        root = Path(env)
+        if not root.is_dir():
+            raise DatasetError(f"{root}: {ENV_VAR} points to a folder that does not exist")
+        return root
+    root = cache_dir()
+    if root.is_dir() and any(root.iterdir()):
+        return root
+    raise DatasetError(
+        f"no CARMA data found: pass --data DIR or set {ENV_VAR}, or copy the scenes of the public "
+        f"HRI-EU/carma dataset into {root}"
+    )
+
+
+def resolve_scene(scene: str | Path, data: str | Path | None = None) -> Path:
+    """A scene given as a path, or as a name under the data root (``scene_009_PsortO``)."""
+    path = Path(scene)
+    if path.is_dir():
+        return path
+    if not path.is_absolute() and len(path.parts) >= 1:
+        try:
+            candidate = data_root(data) / path
+        except DatasetError:
+            candidate = None
+        if candidate is not None and candidate.is_dir():
+            return candidate
+    raise DatasetError(f"{scene}: no such scene folder (looked here and under the data root; see --data/{ENV_VAR})")
+
+
+def find_scenes(root: Path) -> list[Path]:
+    """Every scene folder (one holding ``person_actions/``) at or below ``root``."""
+    root = Path(root)
+    if (root / "person_actions").is_dir():
+        return [root]
+    return sorted(p.parent for p in root.glob("*/person_actions") if p.is_dir())
