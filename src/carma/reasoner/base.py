@@ -1,0 +1,175 @@
+"""The reasoner interface: one prompt in, one grounded answer out.
+
+Every backend (``openai:``, ``gemini:``, ``replay:``, ``local``) implements
+:meth:`Reasoner.answer`. Backends that talk to a model subclass :class:`TextReasoner`, which
+turns raw answer text into a validated triplet and retries invalid answers, so that the
+grounding rules live in one place.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from carma.errors import ConfigError, VLMResponseError
+from carma.reasoner.parse import parse_answer
+from carma.reasoner.prompt import Prompt
+from carma.types import Triplet
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Completion:
+    """What a model returned for one request, with its accounting."""
+
+    text: str
+    tokens_in: int = 0
+    tokens_out: int = 0
+    cached: bool = False
+    attempts: int = 1
+    model: str = ""
+
+
+@dataclass(frozen=True)
+class ReasonerAnswer:
+    """The outcome of one reasoner call.
+
+    ``triplet`` is ``None`` when the backend has nothing new to say ("no change": a replay
+    of a prompt that was not recorded). ``evidence`` explains a computed answer (the local
+    reasoner's hands, distances, motion); ``raw`` is the model's text.
+    """
+
+    triplet: Triplet | None
+    raw: str = ""
+    latency_s: float = 0.0
+    tokens_in: int = 0
+    tokens_out: int = 0
+    images: int = 0
+    cached: bool = False
+    attempts: int = 1
+    confidence: float | None = None
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+
+class Reasoner(ABC):
+    """A backend that answers :class:`Prompt` s. Thread-safe: calls for different persons
+    of one frame may run concurrently."""
+
+    #: The spec string that selected this backend (``openai:gpt-4o``); shown in run.json.
+    spec: str = ""
+
+    @abstractmethod
+    def answer(self, prompt: Prompt) -> ReasonerAnswer:
+        """Answer one prompt.
+
+        Raises:
+            VLMResponseError: the answer stayed invalid after the retries.
+            ReasonerError: the backend could not be reached (after its retries).
+        """
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release connections; the default has none."""
+
+    def __enter__(self) -> Reasoner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TextReasoner(Reasoner):
+    """A reasoner backed by a model that answers in text: parsing, grounding, retries.
+
+    Subclasses implement :meth:`complete`; transport retries (429, 5xx, timeouts) belong
+    there. Here an answer that does not validate (not JSON, unknown object id, unknown
+    action) is asked again up to ``invalid_retries`` times, then raised.
+    """
+
+    def __init__(self, invalid_retries: int = 2) -> None:
+        self.invalid_retries = invalid_retries
+
+    @abstractmethod
+    def complete(self, prompt: Prompt, attempt: int) -> Completion:
+        """Send the prompt and return the raw answer (``attempt`` counts invalid retries)."""
+
+    def answer(self, prompt: Prompt) -> ReasonerAnswer:
+        start = time.perf_counter()
+        tokens_in = tokens_out = attempts = 0
+        last_error: VLMResponseError | None = None
+        for attempt in range(self.invalid_retries + 1):
+            completion = self.complete(prompt, attempt)
+            tokens_in += completion.tokens_in
+            tokens_out += completion.tokens_out
+            attempts += completion.attempts
+            try:
+                triplet = parse_answer(completion.text, prompt.object_ids)
+            except VLMResponseError as e:
+                last_error = e
+                logger.info("%s: invalid answer for %s at %.3f (%s)", self.spec, prompt.person_id, prompt.timestamp, e)
+                continue
+            return ReasonerAnswer(
+                triplet=triplet,
+                raw=completion.text,
+                latency_s=time.perf_counter() - start,
+                tokens_in=tokens_in,
+                tokens_out=tokens_out,
+                images=len(prompt.objects) + len(prompt.person_images),
+                cached=completion.cached,
+                attempts=attempts,
+            )
+        assert last_error is not None  # the loop ran at least once
+        raise VLMResponseError(
+            f"{self.spec}: answer still invalid after {self.invalid_retries + 1} tries: {last_error}",
+            body=last_error.body,
+        )
+
+
+BackendFactory = Callable[[str, dict[str, Any]], Reasoner]
+_REGISTRY: dict[str, BackendFactory] = {}
+
+
+def register_backend(name: str) -> Callable[[BackendFactory], BackendFactory]:
+    """Register a factory for ``name`` (the part of the spec before ``:``)."""
+
+    def decorate(factory: BackendFactory) -> BackendFactory:
+        _REGISTRY[name] = factory
+        return factory
+
+    return decorate
+
+
+def _load_builtin(name: str) -> None:
+    # Imported on demand so that an unused backend's dependencies are never imported.
+    import importlib
+
+    modules = {
+        "openai": "carma.reasoner.openai_backend",
+        "gemini": "carma.reasoner.gemini",
+        "replay": "carma.reasoner.replay",
+        "local": "carma.reasoner.local",
+    }
+    if name in modules and name not in _REGISTRY:
+        importlib.import_module(modules[name])
+
+
+def get_reasoner(spec: str, **options: Any) -> Reasoner:
+    """Build the backend a spec names: ``local``, ``openai:gpt-4o``, ``gemini:…``, ``replay:DIR``.
+
+    ``options`` (base_url, timeout_s, max_retries, cache_dir, scene, …) go to the factory;
+    each factory takes what it knows and ignores the rest.
+    """
+    name, _, arg = spec.partition(":")
+    name = name.strip().lower()
+    _load_builtin(name)
+    factory = _REGISTRY.get(name)
+    if factory is None:
+        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR"])
+        raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
+    reasoner = factory(arg, options)
+    reasoner.spec = spec
+    return reasoner

@@ -1,0 +1,120 @@
+"""Turn a reasoner's answer text into a grounded :class:`~carma.types.Triplet`.
+
+VLMs wrap JSON in prose or code fences, use synonyms, name objects that do not exist.
+:func:`parse_answer` accepts the first JSON object in the text, maps the action through
+the dataset's synonyms and checks every object id against the known instances. Whatever
+the input, it returns a triplet or raises :class:`~carma.errors.VLMResponseError`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Collection
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+
+from carma.errors import VLMResponseError
+from carma.types import Action, Triplet, parse_action
+
+_FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.DOTALL | re.IGNORECASE)
+
+
+class Answer(BaseModel):
+    """The answer's schema (paper Fig. 2); extra keys are ignored."""
+
+    model_config = ConfigDict(extra="ignore", str_strip_whitespace=True)
+
+    action: str
+    object: str = ""
+    on: str = ""
+    relation: str = "on"
+    robot_interaction: bool = False
+
+    @field_validator("object", "on", "relation", mode="before")
+    @classmethod
+    def _none_is_empty(cls, value: Any) -> Any:
+        if value is None:
+            return ""
+        if isinstance(value, str) and value.strip().lower() in ("none", "null", "n/a"):
+            return ""
+        return value
+
+    @field_validator("robot_interaction", mode="before")
+    @classmethod
+    def _boolish(cls, value: Any) -> Any:
+        if isinstance(value, str) and value.strip().lower() in ("true", "false", "yes", "no"):
+            return value.strip().lower() in ("true", "yes")
+        if value is None:
+            return False
+        return value
+
+
+def _first_json_object(text: str) -> Any:
+    fenced = _FENCE.search(text)
+    candidates = [fenced.group(1)] if fenced else []
+    candidates.append(text)
+    decoder = json.JSONDecoder()
+    for candidate in candidates:
+        for start, char in enumerate(candidate):
+            if char != "{":
+                continue
+            try:
+                value, _ = decoder.raw_decode(candidate, start)
+            except (json.JSONDecodeError, RecursionError):
+                continue
+            return value
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError, ValueError):
+        raise VLMResponseError("answer holds no JSON object", body=text[:2000]) from None
+
+
+def parse_answer(text: str | None, known_objects: Collection[str], *, robot_known: bool = True) -> Triplet:
+    """Parse and ground one answer.
+
+    Args:
+        text: the raw answer (may be ``None`` or empty).
+        known_objects: the instance ids the prompt showed; any other id is rejected.
+        robot_known: whether a robot is in the scene (else ``robot_interaction`` is forced false).
+
+    Raises:
+        VLMResponseError: empty, not JSON, wrong shape, unknown action or unknown object id.
+    """
+    if text is None or not str(text).strip():
+        raise VLMResponseError("empty answer", body=text or "")
+    data = _first_json_object(str(text))
+    if isinstance(data, list) and len(data) == 1:
+        data = data[0]
+    if not isinstance(data, dict):
+        raise VLMResponseError(f"answer is a JSON {type(data).__name__}, not an object", body=str(text)[:2000])
+    if "on" not in data and isinstance(data.get("in"), str):
+        data = {**data, "on": data["in"], "relation": "in"}
+    try:
+        answer = Answer.model_validate(data)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "answer"
+        raise VLMResponseError(f"invalid answer field {where}: {first.get('msg')}", body=str(text)[:2000]) from None
+    try:
+        action = parse_action(answer.action)
+    except ValueError as e:
+        raise VLMResponseError(str(e), body=str(text)[:2000]) from None
+    known = set(known_objects)
+    for role, value in (("object", answer.object), ("on", answer.on)):
+        if value and value not in known:
+            raise VLMResponseError(
+                f"answer names unknown {role} {value!r} (known: {', '.join(sorted(known)) or 'none'})",
+                body=str(text)[:2000],
+            )
+    relation = answer.relation.lower() if answer.relation.lower() in ("on", "in") else "on"
+    if action is Action.IDLE:
+        return Triplet.idle()
+    return Triplet(
+        action=action.value,
+        object=answer.object,
+        on=answer.on,
+        relation=relation,
+        robot_interaction=bool(answer.robot_interaction) and robot_known,
+    )
