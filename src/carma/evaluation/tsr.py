@@ -1,0 +1,100 @@
+"""Task Success Rate (paper Table I) and per-role accuracy (Table II).
+
+The dataset README's definition: predictions and the per-prompt ground truth are compared
+file by file (matched by name), entry by entry; an entry counts when action, object and
+robot_interaction all match; TSR = matches / compared positions, where each file
+contributes the length of the longer of its two lists. A file present on one side only
+contributes its entries as misses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from carma.datasets.carma import _RESULT_NAME, read_triplet_file
+from carma.errors import DatasetError
+from carma.types import ACTION_SYNONYMS
+
+
+@dataclass(frozen=True)
+class TsrResult:
+    """TSR and per-role accuracies over ``compared`` positions."""
+
+    tsr: float
+    action_accuracy: float
+    object_accuracy: float
+    on_accuracy: float
+    robot_accuracy: float
+    compared: int
+    matched: int
+    files: int
+    only_in_pred: list[str] = field(default_factory=list)
+    only_in_gt: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _result_files(folder: Path, side: str) -> dict[str, Path]:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"{folder}: no such {side} folder")
+    return {p.name: p for p in folder.iterdir() if p.suffix == ".json" and _RESULT_NAME.match(p.name)}
+
+
+def same_action(a: str, b: str) -> bool:
+    """TSR's action equality: the word itself, up to the dataset's synonyms.
+
+    Unlike event scoring, grasp and hold are different answers here: the per-prompt ground
+    truth says which of the two the prompt's frames show (that is how the published TSR
+    values come out: 0.529/0.556/0.667/0.455 on scene_009).
+    """
+
+    def canon(word: str) -> str:
+        key = word.strip().lower()
+        return ACTION_SYNONYMS[key].value if key in ACTION_SYNONYMS else key
+
+    return canon(a) == canon(b)
+
+
+def task_success_rate(pred_dir: Path, gt_dir: Path) -> TsrResult:
+    """Score a predictions folder against a per-prompt ground-truth folder."""
+    pred = _result_files(pred_dir, "prediction")
+    gt = _result_files(gt_dir, "ground-truth")
+    if not gt:
+        raise DatasetError(f"{gt_dir}: no <ts>_id_<person>.json ground-truth files")
+    compared = matched = action_ok = object_ok = on_ok = robot_ok = 0
+    for name in sorted(set(pred) | set(gt)):
+        p = read_triplet_file(pred[name]) if name in pred else []
+        g = read_triplet_file(gt[name]) if name in gt else []
+        for i in range(max(len(p), len(g))):
+            compared += 1
+            if i >= len(p) or i >= len(g):
+                continue
+            a, b = p[i], g[i]
+            act = same_action(a.action, b.action)
+            obj = a.object == b.object
+            on = a.on == b.on
+            rob = a.robot_interaction == b.robot_interaction
+            action_ok += act
+            object_ok += obj
+            on_ok += on
+            robot_ok += rob
+            matched += act and obj and rob
+    def ratio(n: int) -> float:
+        return n / compared if compared else 0.0
+
+    return TsrResult(
+        tsr=ratio(matched),
+        action_accuracy=ratio(action_ok),
+        object_accuracy=ratio(object_ok),
+        on_accuracy=ratio(on_ok),
+        robot_accuracy=ratio(robot_ok),
+        compared=compared,
+        matched=matched,
+        files=len(set(pred) | set(gt)),
+        only_in_pred=sorted(set(pred) - set(gt)),
+        only_in_gt=sorted(set(gt) - set(pred)),
+    )
