@@ -1,0 +1,160 @@
+"""``carma eval tsr|events|sequence`` and ``carma report``: scoring from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from carma.cli.common import console, progress
+from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_scene
+from carma.datasets.paths import data_root
+from carma.errors import DatasetError
+
+
+def add_parser(sub: Any) -> None:
+    ev = sub.add_parser("eval", help="score predictions (TSR, events, sequence)")
+    ev_sub = ev.add_subparsers(dest="eval_command", metavar="METRIC", required=True, parser_class=type(ev))
+
+    tsr = ev_sub.add_parser("tsr", help="Task Success Rate: predictions folder vs per-prompt ground-truth folder")
+    tsr.add_argument("pred_dir", type=Path, metavar="PRED_DIR")
+    tsr.add_argument("gt_dir", type=Path, metavar="GT_DIR")
+    tsr.add_argument("--json", action="store_true", help="print one JSON object")
+    tsr.set_defaults(func=cmd_tsr)
+
+    for name, func, helptext in (
+        ("events", cmd_events, "event precision/recall/F1 against ground_truth.json"),
+        ("sequence", cmd_sequence, "sequence accuracy against ground_truth.json"),
+    ):
+        p = ev_sub.add_parser(name, help=helptext)
+        p.add_argument("scenes", nargs="+", metavar="SCENE_DIR", help="scene folders (or names under the data root)")
+        which = p.add_mutually_exclusive_group(required=True)
+        which.add_argument("--run", metavar="NAME", help="score every SCENE_DIR/runs/NAME* folder")
+        which.add_argument("--pred", type=Path, metavar="DIR", help="score one predictions folder")
+        p.add_argument("--tolerance", type=float, default=5.0, metavar="S", help="time tolerance in seconds (5)")
+        p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.set_defaults(func=func)
+
+    rep = sub.add_parser("report", help="paper-style tables for a scene or a whole data root")
+    rep.add_argument("target", nargs="?", help="a scene folder, a data root, or a scene name (default: the data root)")
+    rep.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
+    rep.add_argument("--tolerance", type=float, default=5.0, metavar="S")
+    fmt = rep.add_mutually_exclusive_group()
+    fmt.add_argument("--markdown", action="store_true", help="Markdown instead of a console table")
+    fmt.add_argument("--latex", action="store_true", help="LaTeX tables")
+    fmt.add_argument("--json", action="store_true", help="JSON")
+    rep.set_defaults(func=cmd_report)
+
+
+def _print_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2) + "\n")
+
+
+def cmd_tsr(args: argparse.Namespace) -> int:
+    from carma.evaluation import task_success_rate
+
+    result = task_success_rate(args.pred_dir, args.gt_dir)
+    if args.json:
+        _print_json(result.to_json())
+        return 0
+    out = console()
+    out.print(
+        f"TSR {result.tsr:.3f}  ({result.matched}/{result.compared} entries, {result.files} files)\n"
+        f"  action {result.action_accuracy:.3f}  object {result.object_accuracy:.3f}  "
+        f"on {result.on_accuracy:.3f}  robot {result.robot_accuracy:.3f}"
+    )
+    if result.only_in_gt:
+        out.print(f"  {len(result.only_in_gt)} ground-truth file(s) without a prediction")
+    return 0
+
+
+def _scenes(args: argparse.Namespace) -> list[CarmaScene]:
+    return [CarmaScene.open(resolve_scene(s, args.data)) for s in args.scenes]
+
+
+def _predictions(args: argparse.Namespace, scene: CarmaScene) -> list[list[Any]]:
+    if args.pred is not None:
+        return [read_result_folder(args.pred)]
+    runs = scene.runs(args.run)
+    if not runs:
+        raise DatasetError(f"{scene.root / 'runs'}: no run folder matches {args.run}*")
+    return [run.results for run in runs]
+
+
+def cmd_events(args: argparse.Namespace) -> int:
+    from carma.evaluation import EventResult, flatten_timeline, score_events
+
+    total = EventResult(tolerance=args.tolerance)
+    for scene in _scenes(args):
+        gt = flatten_timeline(scene.timeline)
+        for pred in _predictions(args, scene):
+            total.add(score_events(gt, pred, args.tolerance))
+    data = total.to_json()
+    if args.json:
+        _print_json(data)
+        return 0
+    out = console()
+    out.print(
+        f"events: precision {data['precision']:.3f}  recall {data['recall']:.3f}  F1 {data['f1']:.3f}  "
+        f"(tp {data['tp']}, fp {data['fp']}, fn {data['fn']}; {total.runs} folder(s), ±{args.tolerance:g} s)"
+    )
+    out.print("  F1 per role: " + "  ".join(f"{k} {v:.3f}" for k, v in data["per_role"].items()))
+    for m in total.matches:
+        mark = f"matched at {m.pred.t:.2f} (Δ {m.dt:.2f} s)" if m.pred else "missed"
+        out.print(f"  {m.gt.t:.2f} {m.gt.actor[:8]} {m.gt.triplet.describe():<32} {mark}")
+    return 0
+
+
+def cmd_sequence(args: argparse.Namespace) -> int:
+    from carma.evaluation import flatten_timeline, sequence_accuracy
+
+    matched = length = 0
+    for scene in _scenes(args):
+        gt = flatten_timeline(scene.timeline)
+        for pred in _predictions(args, scene):
+            r = sequence_accuracy(gt, pred)
+            matched += r.matched
+            length += r.length
+    acc = matched / length if length else 1.0
+    if args.json:
+        _print_json({"accuracy": acc, "matched": matched, "length": length})
+    else:
+        console().print(f"sequence accuracy {acc:.3f} ({matched}/{length} steps)")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from carma.evaluation import events_table, roles_table, tsr_results, tsr_table
+
+    if args.target:
+        target = Path(args.target)
+        root = target if target.is_dir() else resolve_scene(args.target, args.data)
+    else:
+        root = data_root(args.data)
+    paths = find_scenes(root)
+    if not paths:
+        raise DatasetError(f"{root}: no CARMA scene here (a scene folder holds person_actions/)")
+    scenes = [CarmaScene.open(p) for p in paths]
+    results = {}
+    with progress(transient=True) as bar:
+        task = bar.add_task("scoring", total=len(scenes))
+        for scene in scenes:
+            results[scene.name] = tsr_results(scene)
+            bar.advance(task)
+    tables = [tsr_table(scenes, results), roles_table(scenes, results), events_table(scenes, args.tolerance)]
+    if args.json:
+        _print_json([t.to_json() for t in tables])
+    elif args.latex:
+        sys.stdout.write("\n\n".join(t.latex() for t in tables) + "\n")
+    elif args.markdown:
+        sys.stdout.write("\n\n".join(t.markdown() for t in tables) + "\n")
+    else:
+        out = console()
+        for t in tables:
+            out.print(t.rich())
+            for note in t.notes:
+                out.print(note)
+    return 0
