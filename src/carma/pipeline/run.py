@@ -1,0 +1,431 @@
+"""The CARMA pipeline: frames in, grounded triplets out (paper Fig. 1).
+
+Per frame and person: the action detector labels the crop and may trigger; the last
+``window`` crops are kept (each JPEG-encoded once); the configuration decides whether the
+reasoner is asked (every ``sampling_interval``-th frame, or on a trigger) and whether the
+prompt carries the previous triplet and/or the label. An answer is validated and grounded
+against the known instances and written when it differs from that person's previous
+answer and is not idle: to Memory and to ``out/<ts>_id_<person>.json`` in the dataset's
+format. ``out/run.json`` records the configuration, backend, counts, timings and every
+reasoner call; ``out/prompts.jsonl`` is the journal a resumed run continues from.
+
+Example::
+
+    from carma import Configuration, RunConfig
+    from carma.pipeline import run_pipeline
+
+    result = run_pipeline(RunConfig(scene=Path("scene_009_PsortO"), configuration=Configuration.TRIGGER,
+                                    reasoner="replay:scene_009_PsortO/runs/False-True-False", out=Path("out")))
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from carma import __version__
+from carma.config import RunConfig
+from carma.datasets.carma import CarmaScene, result_name
+from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
+from carma.perception.action import ActionDetector, get_detector
+from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
+from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
+from carma.types import Frame, PersonView, TimedTriplet, Triplet
+
+logger = logging.getLogger(__name__)
+
+JOURNAL = "prompts.jsonl"
+RUN_FILE = "run.json"
+
+
+@dataclass
+class PromptRecord:
+    """One reasoner call as ``run.json`` lists it."""
+
+    t: float
+    person: str
+    frame: int
+    outcome: str  # written | unchanged | idle | no-change | failed
+    latency_s: float = 0.0
+    tokens_in: int = 0
+    tokens_out: int = 0
+    images: int = 0
+    attempts: int = 0
+    cached: bool = False
+    answer: dict[str, Any] | None = None
+    error: str | None = None
+    key: str = ""
+    evidence: dict[str, Any] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        data = dict(self.__dict__)
+        if not data["evidence"]:
+            data.pop("evidence")
+        return data
+
+
+@dataclass
+class RunResult:
+    """What a run produced."""
+
+    config: RunConfig
+    run_id: str
+    triplets: list[TimedTriplet] = field(default_factory=list)
+    prompts: list[PromptRecord] = field(default_factory=list)
+    frames: int = 0
+    missing_frames: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        outcomes: dict[str, int] = {}
+        for p in self.prompts:
+            outcomes[p.outcome] = outcomes.get(p.outcome, 0) + 1
+        return {
+            "frames": self.frames,
+            "missing_frames": self.missing_frames,
+            "prompts": len(self.prompts),
+            "triplets": len(self.triplets),
+            "failed": outcomes.get("failed", 0),
+            **{f"outcome_{k}": v for k, v in sorted(outcomes.items())},
+        }
+
+
+# -- output folder ------------------------------------------------------------------
+
+
+def _is_result_file(path: Path) -> bool:
+    return path.suffix == ".json" and "_id_" in path.name and path.name != RUN_FILE
+
+
+def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
+    """Create or reopen the output folder; returns the journal of a resumed run.
+
+    An existing folder with results is never silently overwritten: ``resume`` continues
+    it (the configuration must be the same), ``overwrite`` clears carma's files in it.
+    """
+    out = Path(config.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: --out exists and is not a folder")
+    existing = out.is_dir() and any(_is_result_file(p) or p.name in (JOURNAL, RUN_FILE) for p in out.iterdir())
+    if existing and not (config.resume or config.overwrite):
+        raise ConfigError(f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite")
+    if existing and config.overwrite:
+        for p in out.iterdir():
+            if _is_result_file(p) or p.name in (JOURNAL, RUN_FILE):
+                p.unlink()
+            elif p.name == "prompts" and p.is_dir():
+                shutil.rmtree(p)
+        existing = False
+    out.mkdir(parents=True, exist_ok=True)
+    if not existing:
+        return []
+    journal: list[dict[str, Any]] = []
+    path = out / JOURNAL
+    if path.exists():
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                journal.append(json.loads(line))
+            except json.JSONDecodeError:
+                # A run killed mid-write leaves at most one torn last line: redo that prompt.
+                logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
+    run_file = out / RUN_FILE
+    if run_file.exists():
+        try:
+            previous = json.loads(run_file.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            previous = {}
+        old = previous.get("config", {}).get("configuration")
+        if old and old != config.configuration.value:
+            raise ConfigError(f"{out}: holds a run of configuration {old}, not {config.configuration.value}")
+    return journal
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def run_id_for(config: RunConfig) -> str:
+    """A stable id per output folder and configuration: a resumed run keeps its id."""
+    digest = hashlib.sha256(f"{Path(config.out).resolve()}|{config.configuration.value}".encode()).hexdigest()[:10]
+    return f"{Path(config.out).name}-{config.configuration.value}-{digest}"
+
+
+# -- the pipeline ---------------------------------------------------------------------
+
+
+class _PersonState:
+    def __init__(self, window: int) -> None:
+        self.images: deque[PromptImage] = deque(maxlen=window)
+        self.views: deque[PersonView] = deque(maxlen=window)
+        self.previous: Triplet | None = None
+
+
+class Pipeline:
+    """One run of CARMA over a scene; build with a :class:`RunConfig`, call :meth:`run`.
+
+    ``reasoner``, ``detector`` and ``memory`` may be passed in (tests, notebooks); by
+    default they are built from the config's strings.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        *,
+        reasoner: Reasoner | None = None,
+        detector: ActionDetector | None = None,
+        memory: Any = None,
+    ) -> None:
+        self.config = config
+        self.scene = CarmaScene.open(config.scene)
+        self.reasoner = reasoner or get_reasoner(
+            config.reasoner,
+            scene=str(config.scene),
+            base_url=config.base_url,
+            timeout_s=config.timeout_s,
+            max_retries=config.max_retries,
+            cache_dir=str(Path(config.out) / "cache"),
+        )
+        self.detector = detector or get_detector(config.detector)
+        self._memory = memory
+        self._owns_memory = memory is None
+        self.run_id = run_id_for(config)
+        objects = [(o.id, o.image) for o in self.scene.objects if o.id != "robot_hand"]
+        if self.scene.robot_hand is not None:
+            from carma.datasets.carma import read_image
+
+            objects.append(("robot_hand", read_image(self.scene.robot_hand)))
+        self.gallery = ObjectGallery(objects, config.image_width)
+
+    # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
+    def _open_memory(self) -> Any:
+        if self._memory is not None:
+            return self._memory
+        from carma.memory import open_memory
+
+        self._memory = open_memory(self.config.memory_url)
+        return self._memory
+
+    def close(self) -> None:
+        """Close the reasoner, and the Memory if this pipeline opened it."""
+        self.reasoner.close()
+        if self._memory is not None and self._owns_memory:
+            self._memory.close()
+            self._memory = None
+
+    def _import_scene(self, store: Any) -> None:
+        try:  # TEMP until the importer lands
+            from carma.memory.importer import import_scene
+        except ModuleNotFoundError:
+            return
+        import_scene(store, self.scene)
+
+    def frames(self) -> Iterator[Frame]:
+        return self.scene.iter_frames()
+
+    def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
+        cfg = self.config.configuration
+        if cfg.use_trigger:
+            return view.trigger
+        return frame.index % self.config.sampling_interval == 0
+
+    def _ask(self, prompt: Prompt) -> tuple[ReasonerAnswer | None, str | None]:
+        try:
+            return self.reasoner.answer(prompt), None
+        except VLMResponseError as e:
+            return None, f"invalid answer: {e}"
+        except ReasonerError as e:
+            return None, f"reasoner failed: {e}"
+
+    def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
+        """Process every frame; returns the written triplets and the prompt records."""
+        config = self.config
+        journal = {(round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"}
+        store = self._open_memory()
+        from carma.memory import RunRecord
+
+        started = time.time()
+        store.start_run(
+            RunRecord(
+                id=self.run_id,
+                configuration=config.configuration.value,
+                backend=config.reasoner,
+                started=started,
+                meta={"scene": self.scene.name, "out": str(config.out), "detector": config.detector},
+            )
+        )
+        self._import_scene(store)
+        result = RunResult(config=config, run_id=self.run_id)
+        persons: dict[str, _PersonState] = {}
+        out = Path(config.out)
+        t0 = time.perf_counter()
+        reasoner_time = 0.0
+        journal_file = (out / JOURNAL).open("a", encoding="utf-8")
+        pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-reasoner")
+        try:
+            for frame in self.frames():
+                result.frames += 1
+                asks: list[tuple[PersonView, Prompt]] = []
+                for raw_view in frame.persons:
+                    view = self.detector.update(raw_view)
+                    state = persons.setdefault(view.person_id, _PersonState(config.window))
+                    state.images.append(encode_image(view.crop, config.image_width, "image"))
+                    state.views.append(view)
+                    if not self._should_prompt(frame, view):
+                        continue
+                    prompt = build_prompt(
+                        person_id=view.person_id,
+                        timestamp=frame.timestamp,
+                        configuration=config.configuration,
+                        gallery=self.gallery,
+                        person_images=list(state.images),
+                        previous=state.previous,
+                        label=view.label,
+                        frame_index=frame.index,
+                        context={
+                            "history": tuple(result.triplets),
+                            "views": tuple(state.views),
+                            "frame_index": frame.index,
+                        },
+                    )
+                    asks.append((view, prompt))
+                    if config.extra.get("save_prompts"):
+                        self._save_mosaic(prompt)
+                # Different persons of one frame are asked concurrently; results are taken
+                # in person order, so the output never depends on who answered first.
+                futures = []
+                for view, prompt in asks:
+                    done = journal.get((round(frame.timestamp, 6), view.person_id))
+                    futures.append((view, prompt, done, None if done else pool.submit(self._ask, prompt)))
+                for view, prompt, done, future in futures:
+                    state = persons[view.person_id]
+                    if done is not None:
+                        record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
+                        answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
+                        resumed = True
+                    else:
+                        assert future is not None
+                        answer, error = future.result()
+                        resumed = False
+                        record = PromptRecord(
+                            t=frame.timestamp, person=view.person_id, frame=frame.index, outcome="failed",
+                            key=prompt.content_key(),
+                        )
+                        answer_triplet = None
+                        if answer is None:
+                            record.error = error
+                            logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
+                        else:
+                            reasoner_time += answer.latency_s
+                            answer_triplet = answer.triplet
+                            record = replace(
+                                record,
+                                latency_s=round(answer.latency_s, 6),
+                                tokens_in=answer.tokens_in,
+                                tokens_out=answer.tokens_out,
+                                images=answer.images,
+                                attempts=answer.attempts,
+                                cached=answer.cached,
+                                answer=answer.triplet.to_dict() if answer.triplet else None,
+                                evidence=answer.evidence or None,
+                            )
+                    if record.error is None:
+                        record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
+                    result.prompts.append(record)
+                    if not resumed:
+                        journal_file.write(json.dumps(record.to_json()) + "\n")
+                        journal_file.flush()
+                if on_frame is not None:
+                    on_frame(frame, result)
+        finally:
+            pool.shutdown(wait=True)
+            journal_file.close()
+        total = time.perf_counter() - t0
+        result.missing_frames = self.scene.missing_frames
+        result.timings = {
+            "total_s": round(total, 4),
+            "reasoner_s": round(reasoner_time, 4),
+            "overhead_s": round(max(0.0, total - reasoner_time), 4),
+            "per_prompt_overhead_ms": round(1000 * max(0.0, total - reasoner_time) / max(1, len(result.prompts)), 3),
+        }
+        store.finish_run(self.run_id, counts=result.counts, timings=result.timings)
+        self._write_run_file(result, started)
+        return result
+
+    def _apply(
+        self,
+        frame: Frame,
+        view: PersonView,
+        state: _PersonState,
+        answer: Triplet | None,
+        result: RunResult,
+        record: PromptRecord,
+        store: Any,
+    ) -> str:
+        if answer is None:
+            return "no-change"
+        if answer == state.previous:
+            return "unchanged"
+        state.previous = answer
+        if answer.is_idle:
+            return "idle"
+        meta = {
+            "configuration": self.config.configuration.value,
+            "reasoner": self.config.reasoner,
+            "prompt": record.key,
+            "evidence": record.evidence or {},
+        }
+        timed = TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=answer, meta=meta)
+        result.triplets.append(timed)
+        _atomic_write(Path(self.config.out) / result_name(frame.timestamp, view.person_id), json.dumps([answer.to_dict()], indent=4))
+        store.add_triplets(self.run_id, [timed])
+        return "written"
+
+    def _save_mosaic(self, prompt: Prompt) -> None:
+        import cv2
+
+        folder = Path(self.config.out) / "prompts"
+        folder.mkdir(exist_ok=True)
+        cv2.imwrite(str(folder / result_name(prompt.timestamp, prompt.person_id, "jpg")), prompt.mosaic())
+
+    def _write_run_file(self, result: RunResult, started: float) -> None:
+        data = {
+            "carma_version": __version__,
+            "run_id": result.run_id,
+            "scene": self.scene.name,
+            "config": self.config.to_json(),
+            "backend": self.config.reasoner,
+            "detector": self.config.detector,
+            "started": started,
+            "finished": time.time(),
+            "counts": result.counts,
+            "timings": result.timings,
+            "prompts": [p.to_json() for p in result.prompts],
+        }
+        _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
+
+
+def run_pipeline(config: RunConfig, **components: Any) -> RunResult:
+    """Build a :class:`Pipeline` and run it (see its docstring for ``components``)."""
+    pipeline = Pipeline(config, **components)
+    try:
+        return pipeline.run()
+    finally:
+        pipeline.close()
+
+
+__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "prepare_out", "run_pipeline"]

@@ -1,0 +1,106 @@
+"""``replay:DIR``: answer from recorded results instead of a model.
+
+``DIR`` is a published ``runs/<cfg>`` folder (or any folder of ``<ts>_id_<person>.json``
+results, such as a carma ``--out`` folder) or a carma response cache (``<xx>/<key>.json``
+files holding ``person``, ``t`` and the raw ``text``). Answers are keyed by person and
+frame timestamp; a prompt that was not recorded answers "no change" (``triplet=None``),
+which is what the published runs mean by not writing a file. Replay makes runs
+reproducible offline and re-derives the paper's numbers through carma's own pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from carma.datasets.carma import read_result_folder
+from carma.datasets.paths import data_root
+from carma.errors import ConfigError, DatasetError, VLMResponseError
+from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.parse import parse_answer
+from carma.reasoner.prompt import Prompt
+from carma.types import Triplet
+
+logger = logging.getLogger(__name__)
+
+#: Timestamps are matched to this precision (file names keep ~1 µs).
+_TIME_EPS = 1e-4
+
+
+def _resolve(arg: str, scene: Path | None) -> Path:
+    candidates = [Path(arg)]
+    if scene is not None:
+        candidates += [Path(scene).parent / arg, Path(scene) / arg, Path(scene) / "runs" / arg]
+    try:
+        candidates.append(data_root(None) / arg)
+    except DatasetError:
+        pass
+    for candidate in candidates:
+        if candidate.is_dir():
+            return candidate
+    raise ConfigError(f"replay:{arg}: no such folder (looked in {', '.join(str(c) for c in candidates)})")
+
+
+class ReplayReasoner(Reasoner):
+    """Answers recorded for (person, timestamp); everything else is "no change"."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self._answers: dict[str, list[tuple[float, str]]] = {}
+        results = read_result_folder(folder)
+        for row in results:
+            text = json.dumps(row.triplet.to_dict())
+            self._answers.setdefault(row.actor, []).append((row.t, text))
+        if not results:
+            for path in sorted(folder.glob("*/*.json")):
+                entry = self._cache_entry(path)
+                if entry:
+                    self._answers.setdefault(entry[0], []).append((entry[1], entry[2]))
+        if not self._answers:
+            raise DatasetError(f"{folder}: nothing to replay (no <ts>_id_<person>.json results, no cache entries)")
+        logger.info("replay: %d recorded answers from %s", sum(map(len, self._answers.values())), folder)
+
+    @staticmethod
+    def _cache_entry(path: Path) -> tuple[str, float, str] | None:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            logger.warning("replay: skipping unreadable cache file %s", path)
+            return None
+        if not isinstance(data, dict) or not {"person", "t", "text"} <= set(data):
+            return None
+        return str(data["person"]), float(data["t"]), str(data["text"])
+
+    def lookup(self, person: str, t: float) -> str | None:
+        for recorded_t, text in self._answers.get(person, []):
+            if abs(recorded_t - t) < _TIME_EPS:
+                return text
+        return None
+
+    def answer(self, prompt: Prompt) -> ReasonerAnswer:
+        start = time.perf_counter()
+        text = self.lookup(prompt.person_id, prompt.timestamp)
+        if text is None:
+            return ReasonerAnswer(triplet=None, latency_s=time.perf_counter() - start)
+        triplet: Triplet = parse_answer(text, prompt.object_ids)  # grounding applies to replays too
+        return ReasonerAnswer(
+            triplet=triplet,
+            raw=text,
+            latency_s=time.perf_counter() - start,
+            images=len(prompt.objects) + len(prompt.person_images),
+            cached=True,
+        )
+
+
+@register_backend("replay")
+def _factory(arg: str, options: dict[str, Any]) -> Reasoner:
+    if not arg:
+        raise ConfigError("replay needs a folder: replay:DIR")
+    scene = options.get("scene")
+    return ReplayReasoner(_resolve(arg, Path(scene) if scene else None))
+
+
+__all__ = ["ReplayReasoner", "VLMResponseError"]
