@@ -519,6 +519,10 @@ class MemoryStore(ABC):
         """
 
     @abstractmethod
+    def count_triplets(self, run_id: str | None = None) -> int:
+        """How many triplets are stored (of one run)."""
+
+    @abstractmethod
     def triplets(
         self,
         run_id: str | None = None,
