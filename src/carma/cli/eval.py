@@ -72,7 +72,7 @@ def cmd_tsr(args: argparse.Namespace) -> int:
 
 
 def _scenes(args: argparse.Namespace) -> list[CarmaScene]:
-    return [CarmaScene.open(resolve_scene(s, args.data)) for s in args.scenes]
+    return [CarmaScene.open(resolve_scene(s, args.data), need_frames=False) for s in args.scenes]
 
 
 def _predictions(args: argparse.Namespace, scene: CarmaScene) -> list[list[Any]]:
@@ -137,10 +137,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     paths = find_scenes(root)
     if not paths:
         raise DatasetError(f"{root}: no CARMA scene here (a scene folder holds person_actions/)")
-    scenes = [CarmaScene.open(p) for p in paths]
+    scenes = [CarmaScene.open(p, need_frames=False) for p in paths]
     results = {}
     with progress(transient=True) as bar:
-        task = bar.add_task("scoring", total=len(scenes))
+        task = bar.add_task("scoring", total=len(scenes), status="")
         for scene in scenes:
             results[scene.name] = tsr_results(scene)
             bar.advance(task)

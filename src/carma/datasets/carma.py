@@ -303,8 +303,12 @@ class CarmaScene:
         return self.root.name
 
     @classmethod
-    def open(cls, root: str | Path) -> CarmaScene:
-        """List a scene folder; raises :class:`DatasetError` if it is not one."""
+    def open(cls, root: str | Path, *, need_frames: bool = True) -> CarmaScene:
+        """List a scene folder; raises :class:`DatasetError` if it is not one.
+
+        ``need_frames=False`` accepts a scene without ``person_actions/`` (enough for scoring:
+        ground truth and runs only).
+        """
         root = Path(root)
         if not root.exists():
             raise DatasetError(f"{root}: no such scene folder")
@@ -312,22 +316,28 @@ class CarmaScene:
             raise DatasetError(f"{root}: not a folder")
         actions = root / "person_actions"
         objects_dir = root / "object_images"
-        if not actions.is_dir() or not objects_dir.is_dir():
+        if need_frames and (not actions.is_dir() or not objects_dir.is_dir()):
             raise DatasetError(
                 f"{root}: unknown layout (a CARMA scene has person_actions/ and object_images/)"
             )
+        if not need_frames and not any((root / p).exists() for p in ("person_actions", "ground_truth.json", "runs")):
+            raise DatasetError(f"{root}: unknown layout (no person_actions/, ground_truth.json or runs/)")
         refs: list[tuple[float, Path]] = []
-        for path in actions.iterdir():
+        for path in actions.iterdir() if actions.is_dir() else ():
             if path.suffix != ".pkl":
                 continue
             t, _person = parse_result_name(path.name)
             refs.append((t, path))
         refs.sort()
-        if not refs:
+        if need_frames and not refs:
             raise DatasetError(f"{actions}: empty scene (no <ts>_id_<person>.pkl files)")
         frames = [FrameRef(t, p) for t, p in refs]
         objects = sorted(
-            (ObjectInstance(p.stem, p) for p in objects_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")),
+            (
+                ObjectInstance(p.stem, p)
+                for p in (objects_dir.iterdir() if objects_dir.is_dir() else ())
+                if p.suffix.lower() in (".jpg", ".jpeg", ".png")
+            ),
             key=lambda o: _natural_key(o.id),
         )
         return cls(root=root, frames=frames, objects=objects)

@@ -54,8 +54,9 @@ def resolve_scene(scene: str | Path, data: str | Path | None = None) -> Path:
 
 
 def find_scenes(root: Path) -> list[Path]:
-    """Every scene folder (one holding ``person_actions/``) at or below ``root``."""
+    """Every scene folder (one holding ``person_actions/`` or ``ground_truth.json``) at or below ``root``."""
     root = Path(root)
-    if (root / "person_actions").is_dir():
+    marker = ("person_actions", "ground_truth.json")
+    if any((root / m).exists() for m in marker):
         return [root]
-    return sorted(p.parent for p in root.glob("*/person_actions") if p.is_dir())
+    return sorted(p for p in root.iterdir() if p.is_dir() and any((p / m).exists() for m in marker))
