@@ -133,6 +133,7 @@ def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
     journal: list[dict[str, Any]] = []
     path = out / JOURNAL
     if path.exists():
+        torn = False
         for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
             if not line.strip():
                 continue
@@ -141,6 +142,9 @@ def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
             except json.JSONDecodeError:
                 # A run killed mid-write leaves at most one torn last line: redo that prompt.
                 logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
+                torn = True
+        if torn:
+            _atomic_write(path, "".join(json.dumps(e) + "\n" for e in journal))
     run_file = out / RUN_FILE
     if run_file.exists():
         try:
