@@ -232,10 +232,8 @@ class Pipeline:
             self._memory = None
 
     def _import_scene(self, store: Any) -> None:
-        try:  # TEMP until the importer lands
-            from carma.memory.importer import import_scene
-        except ModuleNotFoundError:
-            return
+        from carma.memory.importer import import_scene
+
         import_scene(store, self.scene)
 
     def frames(self) -> Iterator[Frame]:

@@ -1,0 +1,38 @@
+# carma: two commands do all set-up.
+#   make demo   creates .venv if missing, installs carma, runs the pipeline offline on the sample scene
+#   make test   creates .venv if missing, installs carma, starts PostgreSQL where possible, runs the tests
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+export CARMA_DATA ?= $(abspath ../shared/datasets/carma)
+DEMO_OUT ?= out/demo
+
+.PHONY: install demo test lint bench clean
+
+$(BIN)/carma: pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.11)"; exit 2; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo]'
+	@touch $(BIN)/carma
+
+install: $(BIN)/carma
+
+demo: install
+	$(BIN)/carma run scene_009_PsortO --config trigger --reasoner local --out $(DEMO_OUT) --overwrite
+
+test: install
+	@if [ -z "$$CARMA_TEST_POSTGRES_URL" ] && [ "$$(id -u)" = 0 ]; then \
+		eval "$$(bash .ci/postgres.sh)"; fi; \
+	$(BIN)/python -m pytest -q
+
+lint: install
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/mypy
+
+bench: install
+	$(BIN)/python benchmarks/bench_memory.py --sizes 1000,100000
+	$(BIN)/python benchmarks/bench_prompt.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
