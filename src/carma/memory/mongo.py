@@ -117,16 +117,24 @@ class MongoStore(MemoryStore):
             ) from e
         self._pymongo = pymongo
         self._errors = mongo_errors
+        self._closed = False
         try:
             self._client: Any = pymongo.MongoClient(
                 url, serverSelectionTimeoutMS=DEFAULT_TIMEOUT_MS, connectTimeoutMS=DEFAULT_TIMEOUT_MS
             )
+        except (mongo_errors.PyMongoError, ValueError) as e:
+            raise MemoryStoreError(f"cannot open memory at {self.safe_url}: {_one_line(e)}") from e
+        try:
             self._db: Any = self._client.get_default_database(default="carma")
             self._client.admin.command("ping")
         except (mongo_errors.PyMongoError, ValueError) as e:
+            self._client.close()
             raise MemoryStoreError(f"cannot connect to memory at {self.safe_url}: {_one_line(e)}") from e
-        self._closed = False
-        self._guarded(self._migrate)
+        try:
+            self._guarded(self._migrate)
+        except BaseException:
+            self._client.close()
+            raise
 
     # -- plumbing ----------------------------------------------------------------------------
     def _guarded(self, fn: Any, *args: Any, **kwargs: Any) -> Any:
