@@ -48,7 +48,7 @@ def pg_url() -> Iterator[str]:
     """A PostgreSQL memory URL on a fresh schema (skipped without a server)."""
     base = postgres_base()
     if base is None:
-        pytest.skip(f"{PG_ENV} not set (start one with: eval \"$(bash .ci/postgres.sh)\")")
+        pytest.skip(f'{PG_ENV} not set (start one with: eval "$(bash .ci/postgres.sh)")')
     schema = f"t_{uuid.uuid4().hex[:12]}"
     yield with_query(base, f"schema={schema}")
     _drop_pg_schema(base, schema)

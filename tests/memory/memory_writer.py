@@ -30,12 +30,20 @@ def batch_records(prefix: str, b: int, size: int) -> tuple[list[Observation], li
         obj = f"{prefix}object_{k % 5}"
         emb = np.full(8, (k % 7) + 1.0, dtype=np.float32)
         crop = f"crop-{prefix}-{k % 50}".encode()
-        observations.append(Observation(obj, t, source="writer", box=(0, 0, 10, 10), position=(k % 3, 0, 1),
-                                        embedding=emb, crop_jpeg=crop))
+        observations.append(
+            Observation(
+                obj, t, source="writer", box=(0, 0, 10, 10), position=(k % 3, 0, 1), embedding=emb, crop_jpeg=crop
+            )
+        )
         action = ACTIONS[k % 4]
-        triplets.append(TimedTriplet(t, f"{prefix}person_{k % 2}",
-                                     Triplet(action, obj, f"{prefix}object_{(k + 1) % 5}" if action == "place_down" else ""),
-                                     meta={"evidence": {"k": k}, "configuration": "trigger"}))
+        triplets.append(
+            TimedTriplet(
+                t,
+                f"{prefix}person_{k % 2}",
+                Triplet(action, obj, f"{prefix}object_{(k + 1) % 5}" if action == "place_down" else ""),
+                meta={"evidence": {"k": k}, "configuration": "trigger"},
+            )
+        )
     return observations, triplets
 
 

@@ -39,7 +39,9 @@ def test_unreachable_postgres_fails_fast_without_password(caplog: pytest.LogCapt
     pytest.importorskip("psycopg")
     caplog.set_level(logging.DEBUG)
     start = time.monotonic()
-    with pytest.raises(MemoryStoreError, match="cannot connect to memory at postgresql://carma:\\*\\*\\*@127.0.0.1:1/x") as e:
+    with pytest.raises(
+        MemoryStoreError, match=r"cannot connect to memory at postgresql://carma:\*\*\*@127\.0\.0\.1:1/x"
+    ) as e:
         open_memory("postgresql://carma:s3cret-pw@127.0.0.1:1/x")
     assert time.monotonic() - start < 10
     assert "s3cret-pw" not in one_line(e)
@@ -48,11 +50,11 @@ def test_unreachable_postgres_fails_fast_without_password(caplog: pytest.LogCapt
 
 def test_unreachable_mongo_fails_fast(monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("pymongo")
-    import carma.memory.mongo as mongo
+    from carma.memory import mongo
 
     monkeypatch.setattr(mongo, "DEFAULT_TIMEOUT_MS", 500)
     start = time.monotonic()
-    with pytest.raises(MemoryStoreError, match="cannot connect to memory at mongodb://u:\\*\\*\\*@127.0.0.1:1/x") as e:
+    with pytest.raises(MemoryStoreError, match=r"cannot connect to memory at mongodb://u:\*\*\*@127\.0\.0\.1:1/x") as e:
         open_memory("mongodb://u:pw123@127.0.0.1:1/x")
     assert time.monotonic() - start < 10
     assert "pw123" not in one_line(e)
@@ -86,7 +88,7 @@ def test_newer_schema_is_refused(memory_url: str) -> None:
                 cur.execute("INSERT INTO schema_version (version, applied) VALUES (%s, 0)", (SCHEMA_VERSION + 1,))
         else:
             store._col("schema_version").insert_one({"_id": SCHEMA_VERSION + 1, "applied": 0})  # type: ignore[attr-defined]
-    with pytest.raises(MemoryStoreError, match=f"schema version {SCHEMA_VERSION + 1} is newer") as e:
+    with pytest.raises(MemoryStoreError, match=rf"schema version {SCHEMA_VERSION + 1} is newer") as e:
         open_memory(memory_url)
     one_line(e)
 
@@ -106,7 +108,7 @@ def test_newer_schema_sqlite_untouched(tmp_path: Path) -> None:
 def test_not_a_database_file(tmp_path: Path) -> None:
     path = tmp_path / "junk.db"
     path.write_bytes(b"this is not sqlite" * 100)
-    with pytest.raises(MemoryStoreError, match="junk.db") as e:
+    with pytest.raises(MemoryStoreError, match=r"junk\.db") as e:
         open_memory(f"sqlite:///{path}")
     one_line(e)
 

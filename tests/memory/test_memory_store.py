@@ -105,8 +105,15 @@ def test_observations_batched_idempotent_and_ordered(store: MemoryStore) -> None
     seed(store)
     crop = b"\xff\xd8fake-jpeg"
     batch = [
-        Observation("object_1", 3.0, source="cam", box=(1, 2, 3, 4), position=(0.1, 0.2, 0.3),
-                    embedding=np.arange(4, dtype=np.float32), crop_jpeg=crop),
+        Observation(
+            "object_1",
+            3.0,
+            source="cam",
+            box=(1, 2, 3, 4),
+            position=(0.1, 0.2, 0.3),
+            embedding=np.arange(4, dtype=np.float32),
+            crop_jpeg=crop,
+        ),
         Observation("object_1", 1.0, source="cam", crop_jpeg=crop),
         Observation("object_1", 2.0, source="cam"),
         Observation("object_1", 2.0, source="cam"),  # same key twice in one batch: stored once
@@ -164,11 +171,13 @@ def test_bad_observation_is_refused(kwargs: dict[str, object], match: str) -> No
 def test_reid_by_appearance_position_and_kind(store: MemoryStore) -> None:
     seed(store)
     red, blue = np.array([1, 0, 0, 0], np.float32), np.array([0, 1, 0, 0], np.float32)
-    store.add_observations([
-        Observation("object_1", 1.0, embedding=red, position=(0, 0, 0)),
-        Observation("object_2", 1.0, embedding=blue, position=(1, 0, 0)),
-        Observation(P, 1.0, embedding=red * 2, position=(5, 5, 0)),
-    ])
+    store.add_observations(
+        [
+            Observation("object_1", 1.0, embedding=red, position=(0, 0, 0)),
+            Observation("object_2", 1.0, embedding=blue, position=(1, 0, 0)),
+            Observation(P, 1.0, embedding=red * 2, position=(5, 5, 0)),
+        ]
+    )
     assert store.nearest_instance(embedding=np.array([0.9, 0.1, 0, 0]), kind="object").instance_id == "object_1"
     assert store.nearest_instance(embedding=np.array([0.1, 0.9, 0, 0])).instance_id == "object_2"
     assert store.nearest_instance(embedding=red, kind="person").instance_id == P
@@ -183,8 +192,14 @@ def test_reid_by_appearance_position_and_kind(store: MemoryStore) -> None:
 
 def test_reid_prototype_is_mean_of_observations(store: MemoryStore) -> None:
     seed(store)
-    store.add_observations([Observation("object_3", float(t), embedding=np.array([1, 0], np.float32) if t % 2 else
-                                        np.array([0, 1], np.float32)) for t in range(4)])
+    store.add_observations(
+        [
+            Observation(
+                "object_3", float(t), embedding=np.array([1, 0], np.float32) if t % 2 else np.array([0, 1], np.float32)
+            )
+            for t in range(4)
+        ]
+    )
     match = store.nearest_instance(embedding=np.array([1, 1], np.float32))
     assert match.instance_id == "object_3" and match.distance == pytest.approx(0.0, abs=1e-6)
 
@@ -225,7 +240,9 @@ def test_triplets_idempotent_with_same_time_index(store: MemoryStore) -> None:
     assert store.add_triplets("r1", batch) == 0
     got = store.triplets(run_id="r1")
     assert [(t.t, t.actor, t.triplet.action) for t in got] == [
-        (1.0, "person_2", "hold"), (2.0, P, "grasp"), (2.0, P, "pour")
+        (1.0, "person_2", "hold"),
+        (2.0, P, "grasp"),
+        (2.0, P, "pour"),
     ]
     assert got[2].triplet.on == "object_3"
     assert store.count_triplets("r1") == 3
@@ -233,10 +250,20 @@ def test_triplets_idempotent_with_same_time_index(store: MemoryStore) -> None:
 
 def test_triplet_fields_and_meta_round_trip(store: MemoryStore) -> None:
     seed(store)
-    meta = {"configuration": "trigger", "reasoner": "openai:gpt-4o", "prompt": "cache/ab12.json",
-            "evidence": {"latency_s": 1.25, "tokens": [1, 2]}, "file": "1.0_id_p.json"}
-    store.add_triplets("r1", [tt(1.0, "handover", "object_2", receiver="person_2", robot_interaction=True, meta=meta),
-                              tt(2.0, "place_down", "object_4", "object_3", relation="in")])
+    meta = {
+        "configuration": "trigger",
+        "reasoner": "openai:gpt-4o",
+        "prompt": "cache/ab12.json",
+        "evidence": {"latency_s": 1.25, "tokens": [1, 2]},
+        "file": "1.0_id_p.json",
+    }
+    store.add_triplets(
+        "r1",
+        [
+            tt(1.0, "handover", "object_2", receiver="person_2", robot_interaction=True, meta=meta),
+            tt(2.0, "place_down", "object_4", "object_3", relation="in"),
+        ],
+    )
     a, b = store.triplets(run_id="r1")
     assert a.triplet == Triplet("handover", "object_2", "", True, "person_2")
     assert {k: a.meta[k] for k in meta} == meta and a.meta["run_id"] == "r1"
@@ -253,9 +280,15 @@ def test_triplets_of_unknown_run_store_nothing(store: MemoryStore) -> None:
 def test_triplet_queries(store: MemoryStore) -> None:
     seed(store)
     store.start_run(RunRecord("r2", "trigger", "local", started=101.0))
-    store.add_triplets("r1", [tt(1.0, "grasp", "object_1"), tt(3.0, "place_down", "object_1", "object_5"),
-                              tt(2.0, "grasp", "object_2", actor="person_2"),
-                              tt(4.0, "handover", "object_2", actor="person_2", receiver=P)])
+    store.add_triplets(
+        "r1",
+        [
+            tt(1.0, "grasp", "object_1"),
+            tt(3.0, "place_down", "object_1", "object_5"),
+            tt(2.0, "grasp", "object_2", actor="person_2"),
+            tt(4.0, "handover", "object_2", actor="person_2", receiver=P),
+        ],
+    )
     store.add_triplets("r2", [tt(10.0, "grasp", "object_3")])
     assert [t.t for t in store.triplets()] == [1.0, 2.0, 3.0, 4.0, 10.0]
     assert [t.t for t in store.triplets(run_id="r1", actor=P)] == [1.0, 3.0]
@@ -274,11 +307,14 @@ def test_triplet_queries(store: MemoryStore) -> None:
 def test_object_state(store: MemoryStore) -> None:
     seed(store)
     store.add_observations([Observation("object_2", 7.0, position=(0.5, 0.1, 0.9))])
-    store.add_triplets("r1", [
-        tt(1.0, "pick_up", "object_2"),
-        tt(2.0, "pour", "object_2", "object_3"),  # keeps the holder
-        tt(3.0, "place_down", "object_4", "object_3"),
-    ])
+    store.add_triplets(
+        "r1",
+        [
+            tt(1.0, "pick_up", "object_2"),
+            tt(2.0, "pour", "object_2", "object_3"),  # keeps the holder
+            tt(3.0, "place_down", "object_4", "object_3"),
+        ],
+    )
     s2 = store.object_state("object_2", run_id="r1")
     assert (s2.holder, s2.support, s2.last_seen, s2.position) == (P, None, 7.0, (0.5, 0.1, 0.9))
     assert s2.last_triplet is not None and s2.last_triplet.triplet.action == "pour"
@@ -298,10 +334,18 @@ def test_object_state_equals_full_replay(store: MemoryStore) -> None:
     actions = ["grasp", "hold", "pour", "place_down", "handover", "idle", "pick_up", "place", "fill"]
     objects = [f"object_{i}" for i in range(1, 6)]
     record = []
-    for k in range(300):
+    for _ in range(300):
         action = rng.choice(actions)
-        record.append(tt(float(rng.randint(0, 150)), action, rng.choice(objects), rng.choice([*objects, ""]),
-                         actor=rng.choice([P, "person_2"]), receiver=rng.choice(["", "person_2", P])))
+        record.append(
+            tt(
+                float(rng.randint(0, 150)),
+                action,
+                rng.choice(objects),
+                rng.choice([*objects, ""]),
+                actor=rng.choice([P, "person_2"]),
+                receiver=rng.choice(["", "person_2", P]),
+            )
+        )
     for i in range(0, len(record), 50):
         store.add_triplets("r1", record[i : i + 50])
     world = replay_world(store.triplets(run_id="r1"))
@@ -312,8 +356,9 @@ def test_object_state_equals_full_replay(store: MemoryStore) -> None:
 
 def test_export_run_shape(store: MemoryStore) -> None:
     seed(store)
-    store.add_triplets("r1", [tt(1.0, "grasp", "object_1", meta={"evidence": {"x": 1}}),
-                              tt(2.0, "place_down", "object_1", "object_5")])
+    store.add_triplets(
+        "r1", [tt(1.0, "grasp", "object_1", meta={"evidence": {"x": 1}}), tt(2.0, "place_down", "object_1", "object_5")]
+    )
     data = store.export_run("r1")
     json.dumps(data)  # JSON-serialisable
     assert set(data) >= {"run", "instances", "triplets"}
@@ -321,7 +366,12 @@ def test_export_run_shape(store: MemoryStore) -> None:
     assert sorted(i["id"] for i in data["instances"]) == ["object_1", "object_5", P]
     first = data["triplets"][0]
     assert {k: first[k] for k in ("t", "actor", "action", "object", "on", "robot_interaction")} == {
-        "t": 1.0, "actor": P, "action": "grasp", "object": "object_1", "on": "", "robot_interaction": False
+        "t": 1.0,
+        "actor": P,
+        "action": "grasp",
+        "object": "object_1",
+        "on": "",
+        "robot_interaction": False,
     }
     assert first["evidence"] == {"x": 1} and first["run_id"] == "r1"
     with pytest.raises(MemoryStoreError, match="unknown run"):

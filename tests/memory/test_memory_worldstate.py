@@ -50,8 +50,12 @@ def test_replay_sorts_by_time_and_lists_held_objects() -> None:
 
 
 def test_handover_with_robot_and_no_receiver_goes_to_the_robot_hand() -> None:
-    world = replay_world([TimedTriplet(1.0, A, Triplet("grasp", "object_1")),
-                          TimedTriplet(2.0, A, Triplet("handover", "object_1", robot_interaction=True))])
+    world = replay_world(
+        [
+            TimedTriplet(1.0, A, Triplet("grasp", "object_1")),
+            TimedTriplet(2.0, A, Triplet("handover", "object_1", robot_interaction=True)),
+        ]
+    )
     assert world.holder("object_1") == "robot_hand"
 
 

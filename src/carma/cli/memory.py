@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +78,7 @@ def _print_json(data: Any) -> None:
 def _when(t: float | None) -> str:
     if t is None:
         return "-"
-    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
 
 
 def _triplet_table(title: str, triplets: list[TimedTriplet]) -> Any:
@@ -91,7 +91,13 @@ def _triplet_table(title: str, triplets: list[TimedTriplet]) -> Any:
         tr = tt.triplet
         on = f"{tr.relation} {tr.on}" if tr.on else ""
         table.add_row(
-            _when(tt.t), tt.actor, tr.action, tr.object, on, tr.receiver, "yes" if tr.robot_interaction else "",
+            _when(tt.t),
+            tt.actor,
+            tr.action,
+            tr.object,
+            on,
+            tr.receiver,
+            "yes" if tr.robot_interaction else "",
             str(tt.meta.get("run_id", "")),
         )
     return table
@@ -110,7 +116,8 @@ def cmd_show(args: argparse.Namespace) -> int:
 
     out = console()
     table = Table(title=f"{len(instances)} instances")
-    for col in ("id", "kind", "label", "first seen (UTC)", "last seen (UTC)"):
+    table.add_column("id", no_wrap=True, min_width=max([len(i.id) for i in instances] + [2]))
+    for col in ("kind", "label", "first seen (UTC)", "last seen (UTC)"):
         table.add_column(col)
     for inst in instances:
         table.add_row(inst.id, inst.kind, inst.label, _when(inst.first_seen), _when(inst.last_seen))
@@ -162,7 +169,8 @@ def cmd_runs(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     table = Table(title=f"{len(runs)} runs")
-    for col in ("id", "configuration", "backend", "started (UTC)", "finished (UTC)", "triplets"):
+    table.add_column("id", no_wrap=True, min_width=max([len(r.id) for r in runs] + [2]))
+    for col in ("configuration", "backend", "started (UTC)", "finished (UTC)", "triplets"):
         table.add_column(col)
     for r in runs:
         table.add_row(r.id, r.configuration, r.backend, _when(r.started), _when(r.finished), str(counts.get(r.id, "")))

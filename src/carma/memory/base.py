@@ -258,6 +258,7 @@ def triplet_keys(triplets: Sequence[TimedTriplet]) -> list[int]:
 
 
 def make_triplet(
+    *,
     t: float,
     actor: str,
     action: str,
@@ -320,9 +321,7 @@ def unit(vector: np.ndarray) -> np.ndarray:
     return v / n if n > 0 else v
 
 
-def merge_prototype(
-    old: np.ndarray | None, count: int, new: Sequence[np.ndarray]
-) -> tuple[np.ndarray | None, int]:
+def merge_prototype(old: np.ndarray | None, count: int, new: Sequence[np.ndarray]) -> tuple[np.ndarray | None, int]:
     """Running mean of unit-normalised embeddings: an instance's appearance prototype."""
     vectors = [unit(v) for v in new]
     if not vectors:

@@ -81,21 +81,37 @@ def import_scene(store: MemoryStore, scene: CarmaScene) -> int:
     for obj in scene.objects:
         kind = "robot" if obj.id == ROBOT_HAND else "object"
         store.upsert_instance(
-            Instance(obj.id, kind, obj.id, first_seen=t0, last_seen=t0, meta={"scene": scene.name, "reference": obj.path.name})
+            Instance(
+                obj.id,
+                kind,
+                obj.id,
+                first_seen=t0,
+                last_seen=t0,
+                meta={"scene": scene.name, "reference": obj.path.name},
+            )
         )
         observations.append(Observation(obj.id, t0, source=source, crop_jpeg=_jpeg_file(obj.path)))
         count += 1
     hand = scene.robot_hand
     if hand is not None and all(o.id != ROBOT_HAND for o in scene.objects):
         store.upsert_instance(
-            Instance(ROBOT_HAND, "robot", ROBOT_HAND, first_seen=t0, last_seen=t0, meta={"scene": scene.name, "reference": hand.name})
+            Instance(
+                ROBOT_HAND,
+                "robot",
+                ROBOT_HAND,
+                first_seen=t0,
+                last_seen=t0,
+                meta={"scene": scene.name, "reference": hand.name},
+            )
         )
         observations.append(Observation(ROBOT_HAND, t0, source=source, crop_jpeg=_jpeg_file(hand)))
         count += 1
     for pid, crop in scene_persons(scene).items():
         store.upsert_instance(Instance(pid, "person", pid, first_seen=t0, last_seen=t1, meta={"scene": scene.name}))
         if crop is not None:
-            observations.append(Observation(pid, t0, source=f"{scene.name}/person_actions", crop_jpeg=encode_jpeg(crop)))
+            observations.append(
+                Observation(pid, t0, source=f"{scene.name}/person_actions", crop_jpeg=encode_jpeg(crop))
+            )
         count += 1
     new = store.add_observations(observations)
     logger.info("%s: %d instances in memory (%d new reference crops)", scene.name, count, new)
@@ -131,8 +147,12 @@ def import_run(store: MemoryStore, scene: CarmaScene, run_name: str) -> str:
             t=r.t,
             actor=r.actor,
             triplet=r.triplet,
-            meta={**r.meta, "configuration": configuration, "reasoner": f"published:{run_name}",
-                  "prompt": str(r.meta.get("file", ""))},
+            meta={
+                **r.meta,
+                "configuration": configuration,
+                "reasoner": f"published:{run_name}",
+                "prompt": str(r.meta.get("file", "")),
+            },
         )
         for r in results
     ]

@@ -87,9 +87,17 @@ def _triplet(doc: Mapping[str, Any]) -> TimedTriplet:
     columns = {k: doc.get(k) for k in ("configuration", "reasoner", "prompt", "evidence")}
     meta = doc.get("meta")
     return make_triplet(
-        doc["t"], doc["actor"], doc["action"], doc.get("object_id", ""), doc.get("on_id", ""),
-        doc.get("relation", "on"), doc.get("receiver", ""), doc.get("robot_interaction", False), doc["run_id"],
-        columns, dumps(meta) if meta else None,
+        t=doc["t"],
+        actor=doc["actor"],
+        action=doc["action"],
+        object_id=doc.get("object_id", ""),
+        on=doc.get("on_id", ""),
+        relation=doc.get("relation", "on"),
+        receiver=doc.get("receiver", ""),
+        robot=doc.get("robot_interaction", False),
+        run_id=doc["run_id"],
+        columns=columns,
+        meta_json=dumps(meta) if meta else None,
     )
 
 
@@ -112,9 +120,7 @@ class MongoStore(MemoryStore):
             import pymongo
             from pymongo import errors as mongo_errors
         except ImportError as e:
-            raise MemoryStoreError(
-                "the MongoDB memory backend needs pymongo: pip install 'carma[mongo]'"
-            ) from e
+            raise MemoryStoreError("the MongoDB memory backend needs pymongo: pip install 'carma[mongo]'") from e
         self._pymongo = pymongo
         self._errors = mongo_errors
         self._closed = False
@@ -205,14 +211,21 @@ class MongoStore(MemoryStore):
             dumps(dict(stored.meta))  # refuse what JSON cannot hold, as the SQL backends do
             self._col("instances").update_one(
                 {"_id": stored.id},
-                {"$set": {"kind": stored.kind, "label": stored.label, "first_seen": stored.first_seen,
-                          "last_seen": stored.last_seen, "meta": dict(stored.meta)},
-                 "$setOnInsert": {"emb": None, "emb_n": 0, "pos": None, "pos_t": None}},
+                {
+                    "$set": {
+                        "kind": stored.kind,
+                        "label": stored.label,
+                        "first_seen": stored.first_seen,
+                        "last_seen": stored.last_seen,
+                        "meta": dict(stored.meta),
+                    },
+                    "$setOnInsert": {"emb": None, "emb_n": 0, "pos": None, "pos_t": None},
+                },
                 upsert=True,
             )
             return stored
 
-        return self._guarded(run)  # type: ignore[no-any-return]
+        return self._guarded(run)
 
     def get_instance(self, instance_id: str) -> Instance:
         doc = self._guarded(self._col("instances").find_one, {"_id": instance_id})
@@ -271,7 +284,8 @@ class MongoStore(MemoryStore):
                 doc = known[inst_id]
                 ts = [o.t for o in group]
                 emb, n = merge_prototype(
-                    embedding_from_bytes(doc.get("emb")), int(doc.get("emb_n") or 0),
+                    embedding_from_bytes(doc.get("emb")),
+                    int(doc.get("emb_n") or 0),
                     [o.embedding for o in group if o.embedding is not None],
                 )
                 update: dict[str, Any] = {
@@ -324,8 +338,8 @@ class MongoStore(MemoryStore):
                     instance_id=d["instance_id"],
                     t=float(d["t"]),
                     source=d.get("source") or "",
-                    box=tuple(d["box"]) if d.get("box") else None,  # type: ignore[arg-type]
-                    position=tuple(d["position"]) if d.get("position") else None,  # type: ignore[arg-type]
+                    box=tuple(d["box"]) if d.get("box") else None,
+                    position=tuple(d["position"]) if d.get("position") else None,
                     embedding=embedding_from_bytes(d.get("emb")),
                     crop_jpeg=data.get(d.get("crop_sha256") or ""),
                     key=d["_id"],
@@ -334,7 +348,7 @@ class MongoStore(MemoryStore):
                 for d in docs
             ]
 
-        return self._guarded(run)  # type: ignore[no-any-return]
+        return self._guarded(run)
 
     def count_observations(self, instance_id: str | None = None) -> int:
         query = {} if instance_id is None else {"instance_id": instance_id}
@@ -373,7 +387,7 @@ class MongoStore(MemoryStore):
                 logger.info("%s: resuming run %s", self.safe_url, run.id)
             return _run(self._col("runs").find_one({"_id": run.id}))
 
-        return self._guarded(go)  # type: ignore[no-any-return]
+        return self._guarded(go)
 
     def finish_run(self, run_id: str, counts: Mapping[str, Any], timings: Mapping[str, Any]) -> None:
         dumps([dict(counts), dict(timings)])
@@ -408,15 +422,27 @@ class MongoStore(MemoryStore):
             dumps([columns, rest])
             tr = tt.triplet
             t = float(tt.t)
-            docs.append({
-                "_id": f"{run_id}\x1f{tt.actor}\x1f{t!r}\x1f{idx}",
-                "run_id": run_id, "t": t, "actor": tt.actor, "idx": idx, "action": tr.action,
-                "object_id": tr.object or "", "on_id": tr.on or "", "relation": tr.relation or "on",
-                "receiver": tr.receiver or "", "robot_interaction": bool(tr.robot_interaction),
-                "state_change": int(changes_state(tr)),
-                "configuration": columns.get("configuration"), "reasoner": columns.get("reasoner"),
-                "prompt": columns.get("prompt"), "evidence": columns.get("evidence"), "meta": rest or None,
-            })
+            docs.append(
+                {
+                    "_id": f"{run_id}\x1f{tt.actor}\x1f{t!r}\x1f{idx}",
+                    "run_id": run_id,
+                    "t": t,
+                    "actor": tt.actor,
+                    "idx": idx,
+                    "action": tr.action,
+                    "object_id": tr.object or "",
+                    "on_id": tr.on or "",
+                    "relation": tr.relation or "on",
+                    "receiver": tr.receiver or "",
+                    "robot_interaction": bool(tr.robot_interaction),
+                    "state_change": int(changes_state(tr)),
+                    "configuration": columns.get("configuration"),
+                    "reasoner": columns.get("reasoner"),
+                    "prompt": columns.get("prompt"),
+                    "evidence": columns.get("evidence"),
+                    "meta": rest or None,
+                }
+            )
 
         def run() -> int:
             if self._col("runs").find_one({"_id": run_id}, {"_id": 1}) is None:
@@ -425,7 +451,9 @@ class MongoStore(MemoryStore):
 
         return int(self._guarded(run))
 
-    def _find_triplets(self, query: Mapping[str, Any], sort: Any = None, limit: int | None = None) -> list[TimedTriplet]:
+    def _find_triplets(
+        self, query: Mapping[str, Any], sort: Any = None, limit: int | None = None
+    ) -> list[TimedTriplet]:
         def run() -> list[Any]:
             cursor = self._col("triplets").find(dict(query)).sort(sort or _ORDER)
             if limit is not None:
@@ -468,7 +496,12 @@ class MongoStore(MemoryStore):
 
     def history(self, instance_id: str, run_id: str | None = None) -> list[TimedTriplet]:
         query: dict[str, Any] = {
-            "$or": [{"actor": instance_id}, {"object_id": instance_id}, {"on_id": instance_id}, {"receiver": instance_id}]
+            "$or": [
+                {"actor": instance_id},
+                {"object_id": instance_id},
+                {"on_id": instance_id},
+                {"receiver": instance_id},
+            ]
         }
         if run_id is not None:
             query["run_id"] = run_id
@@ -481,9 +514,7 @@ class MongoStore(MemoryStore):
         query: dict[str, Any] = {"object_id": object_id}
         if run_id is not None:
             query["run_id"] = run_id
-        last = self._guarded(
-            self._col("triplets").find_one, {**query, "state_change": 1}, sort=[("t", -1)]
-        )
+        last = self._guarded(self._col("triplets").find_one, {**query, "state_change": 1}, sort=[("t", -1)])
         if last is not None:
             query["t"] = {"$gte": float(last["t"])}
         return self._find_triplets(query)

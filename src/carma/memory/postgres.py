@@ -25,7 +25,7 @@ DEFAULT_CONNECT_TIMEOUT_S = 5
 _SCHEMA_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
 
 
-def split_url(url: str) -> tuple[str, str | None, dict[str, str]]:
+def split_url(url: str) -> tuple[str, str | None, dict[str, Any]]:
     """``(libpq URL without carma's own parameters, schema, connect kwargs)``."""
     parts = urlsplit(url)
     query = parse_qsl(parts.query, keep_blank_values=True)
@@ -38,9 +38,9 @@ def split_url(url: str) -> tuple[str, str | None, dict[str, str]]:
             kept.append((key, value))
     if schema is not None and not _SCHEMA_NAME.match(schema):
         raise MemoryStoreError(f"schema {schema!r} in the memory URL is not a plain SQL name")
-    kwargs: dict[str, str] = {}
+    kwargs: dict[str, Any] = {}
     if not any(k == "connect_timeout" for k, _ in kept):
-        kwargs["connect_timeout"] = str(DEFAULT_CONNECT_TIMEOUT_S)
+        kwargs["connect_timeout"] = DEFAULT_CONNECT_TIMEOUT_S
     scheme = "postgresql"
     return urlunsplit((scheme, parts.netloc, parts.path, urlencode(kept), parts.fragment)), schema, kwargs
 
@@ -56,9 +56,7 @@ class PostgresStore(SqlStore):
         try:
             import psycopg
         except ImportError as e:
-            raise MemoryStoreError(
-                "the PostgreSQL memory backend needs psycopg: pip install 'carma[postgres]'"
-            ) from e
+            raise MemoryStoreError("the PostgreSQL memory backend needs psycopg: pip install 'carma[postgres]'") from e
         self._psycopg = psycopg
         self.driver_errors = (psycopg.Error,)
         conninfo, self.schema, kwargs = split_url(url)

@@ -148,11 +148,25 @@ _OBS_COLS = "o.obs_key, o.instance_id, o.t, o.source, o.x0, o.y0, o.x1, o.y1, o.
 
 
 def _row_triplet(row: Sequence[Any]) -> TimedTriplet:
-    (t, actor, action, obj, on, relation, receiver, robot, run_id, configuration, reasoner, prompt, evidence, meta) = row
+    (t, actor, action, obj, on, relation, receiver, robot, run_id, configuration, reasoner, prompt, evidence, meta) = (
+        row
+    )
     columns: dict[str, Any] = {"configuration": configuration, "reasoner": reasoner, "prompt": prompt}
     if evidence:
         columns["evidence"] = json.loads(evidence)
-    return make_triplet(t, actor, action, obj, on, relation, receiver, robot, run_id, columns, meta)
+    return make_triplet(
+        t=t,
+        actor=actor,
+        action=action,
+        object_id=obj,
+        on=on,
+        relation=relation,
+        receiver=receiver,
+        robot=robot,
+        run_id=run_id,
+        columns=columns,
+        meta_json=meta,
+    )
 
 
 def _row_instance(row: Sequence[Any]) -> Instance:
@@ -301,7 +315,11 @@ class SqlStore(MemoryStore):
 
     def _apply_migrations(self) -> None:
         with self._write() as cur:
-            self._exec(cur, f"CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, applied {self.dialect.float} NOT NULL)")
+            self._exec(
+                cur,
+                "CREATE TABLE IF NOT EXISTS schema_version "
+                f"(version INTEGER PRIMARY KEY, applied {self.dialect.float} NOT NULL)",
+            )
             row = self._exec(cur, "SELECT MAX(version) FROM schema_version").fetchone()
             current = int(row[0]) if row and row[0] is not None else 0
             self._refuse_newer(current)
@@ -327,8 +345,14 @@ class SqlStore(MemoryStore):
                 self._exec(
                     cur,
                     "INSERT INTO instances (id, kind, label, first_seen, last_seen, meta) VALUES (?, ?, ?, ?, ?, ?)",
-                    (instance.id, instance.kind, instance.label, instance.first_seen, instance.last_seen,
-                     dumps(dict(instance.meta))),
+                    (
+                        instance.id,
+                        instance.kind,
+                        instance.label,
+                        instance.first_seen,
+                        instance.last_seen,
+                        dumps(dict(instance.meta)),
+                    ),
                 )
             else:
                 old = _row_instance(row)
@@ -343,12 +367,21 @@ class SqlStore(MemoryStore):
                 self._exec(
                     cur,
                     "UPDATE instances SET kind = ?, label = ?, first_seen = ?, last_seen = ?, meta = ? WHERE id = ?",
-                    (stored.kind, stored.label, stored.first_seen, stored.last_seen, dumps(dict(stored.meta)), stored.id),
+                    (
+                        stored.kind,
+                        stored.label,
+                        stored.first_seen,
+                        stored.last_seen,
+                        dumps(dict(stored.meta)),
+                        stored.id,
+                    ),
                 )
         return stored
 
     def get_instance(self, instance_id: str) -> Instance:
-        rows = self._read("SELECT id, kind, label, first_seen, last_seen, meta FROM instances WHERE id = ?", (instance_id,))
+        rows = self._read(
+            "SELECT id, kind, label, first_seen, last_seen, meta FROM instances WHERE id = ?", (instance_id,)
+        )
         if not rows:
             raise UnknownInstanceError(f"unknown instance {instance_id!r} in {self.safe_url}")
         return _row_instance(rows[0])
@@ -392,8 +425,9 @@ class SqlStore(MemoryStore):
                 marks = ", ".join("?" * len(chunk))
                 existing.update(
                     r[0]
-                    for r in self._exec(cur, f"SELECT obs_key FROM observations WHERE obs_key IN ({marks})", chunk)
-                    .fetchall()
+                    for r in self._exec(
+                        cur, f"SELECT obs_key FROM observations WHERE obs_key IN ({marks})", chunk
+                    ).fetchall()
                 )
             new = [o for k, o in batch.items() if k not in existing]
             if not new:
@@ -408,11 +442,22 @@ class SqlStore(MemoryStore):
             for o in new:
                 box = o.box or (None, None, None, None)
                 pos = o.position or (None, None, None)
-                rows.append((o.obs_key, o.instance_id, o.t, o.source, *box, *pos, embedding_to_bytes(o.embedding),
-                             o.crop_sha256))
+                rows.append(
+                    (
+                        o.obs_key,
+                        o.instance_id,
+                        o.t,
+                        o.source,
+                        *box,
+                        *pos,
+                        embedding_to_bytes(o.embedding),
+                        o.crop_sha256,
+                    )
+                )
             self._execmany(
                 cur,
-                "INSERT INTO observations (obs_key, instance_id, t, source, x0, y0, x1, y1, px, py, pz, emb, crop_sha256) "
+                "INSERT INTO observations "
+                "(obs_key, instance_id, t, source, x0, y0, x1, y1, px, py, pz, emb, crop_sha256) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (obs_key) DO NOTHING",
                 rows,
             )
@@ -438,7 +483,9 @@ class SqlStore(MemoryStore):
             self._execmany(
                 cur, "UPDATE instances SET first_seen = ?, last_seen = ?, emb = ?, emb_n = ? WHERE id = ?", seen_rows
             )
-            self._execmany(cur, "UPDATE instances SET pos_x = ?, pos_y = ?, pos_z = ?, pos_t = ? WHERE id = ?", pos_rows)
+            self._execmany(
+                cur, "UPDATE instances SET pos_x = ?, pos_y = ?, pos_z = ?, pos_t = ? WHERE id = ?", pos_rows
+            )
         return len(new)
 
     def observations(
@@ -516,8 +563,16 @@ class SqlStore(MemoryStore):
             self._exec(
                 cur,
                 f"INSERT INTO runs ({self._RUN_COLS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (run.id, run.configuration, run.backend, float(run.started), run.finished, dumps(dict(run.counts)),
-                 dumps(dict(run.timings)), dumps(dict(run.meta))),
+                (
+                    run.id,
+                    run.configuration,
+                    run.backend,
+                    float(run.started),
+                    run.finished,
+                    dumps(dict(run.counts)),
+                    dumps(dict(run.timings)),
+                    dumps(dict(run.meta)),
+                ),
             )
         return run
 
@@ -552,13 +607,26 @@ class SqlStore(MemoryStore):
             columns, rest = split_triplet_meta(tt.meta)
             tr = tt.triplet
             evidence = columns.get("evidence")
-            rows.append((
-                run_id, float(tt.t), tt.actor, idx, tr.action, tr.object or "", tr.on or "", tr.relation or "on",
-                tr.receiver or "", int(bool(tr.robot_interaction)), int(changes_state(tr)),
-                _opt_str(columns.get("configuration")), _opt_str(columns.get("reasoner")),
-                _opt_str(columns.get("prompt")), None if evidence is None else dumps(evidence),
-                dumps(rest) if rest else None,
-            ))
+            rows.append(
+                (
+                    run_id,
+                    float(tt.t),
+                    tt.actor,
+                    idx,
+                    tr.action,
+                    tr.object or "",
+                    tr.on or "",
+                    tr.relation or "on",
+                    tr.receiver or "",
+                    int(bool(tr.robot_interaction)),
+                    int(changes_state(tr)),
+                    _opt_str(columns.get("configuration")),
+                    _opt_str(columns.get("reasoner")),
+                    _opt_str(columns.get("prompt")),
+                    None if evidence is None else dumps(evidence),
+                    dumps(rest) if rest else None,
+                )
+            )
         with self._write() as cur:
             if self._exec(cur, "SELECT 1 FROM runs WHERE id = ?", (run_id,)).fetchone() is None:
                 raise MemoryStoreError(f"unknown run {run_id!r} in {self.safe_url} (start_run first); nothing stored")
@@ -566,7 +634,8 @@ class SqlStore(MemoryStore):
                 cur,
                 "INSERT INTO triplets (run_id, t, actor, idx, action, object_id, on_id, relation, receiver, "
                 "robot_interaction, state_change, configuration, reasoner, prompt, evidence, meta) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (run_id, actor, t, idx) DO NOTHING",
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
+                "ON CONFLICT (run_id, actor, t, idx) DO NOTHING",
                 rows,
             )
 

@@ -77,7 +77,7 @@ class WorldState:
                 return f"{obj} is not held by {actor}"
             return None
         if action is Action.HANDOVER:
-            if holder is not None and holder != actor and holder != (triplet.receiver or None):
+            if holder is not None and holder not in (actor, triplet.receiver or None):
                 return f"{obj} is held by {holder}"
             return None
         return None
