@@ -62,7 +62,9 @@ def _first_json_object(text: str) -> Any:
                 continue
             try:
                 value, _ = decoder.raw_decode(candidate, start)
-            except (json.JSONDecodeError, RecursionError):
+            except (ValueError, RecursionError):
+                # ValueError, not only JSONDecodeError: an integer of more than 4300 digits
+                # raises a plain ValueError (Python's int max_str_digits guard).
                 continue
             return value
     try:

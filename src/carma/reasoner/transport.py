@@ -1,0 +1,340 @@
+"""carma's own retry loop around one HTTP request to a model server.
+
+Why our own and not the SDK's: the SDK's retries are invisible to us (we could not count
+attempts, cap the total wait across them, make the jitter reproducible or test the loop
+without sleeping). So the SDK runs with ``max_retries=0`` and every attempt passes through
+:meth:`Transport.call`, which
+
+* retries rate limits (429), server errors (5xx, 408, 409), timeouts and connection errors
+  with exponential backoff and jitter drawn from a seedable RNG,
+* honours ``Retry-After`` (seconds or an HTTP date) and ``retry-after-ms`` when the server
+  sends them,
+* caps the total time spent waiting (``max_total_wait_s``), so a storm of 429s cannot
+  stall a run for an hour,
+* never retries what retrying cannot fix (400, 401, 403, 404, 422, other 4xx): those raise
+  :class:`TransportError` at once, with a one-line message and the status code,
+* redacts secrets (the API key, bearer tokens, ``sk-…`` strings) from every message it
+  logs or raises, even when a server echoes them back in an error body.
+
+Time is injected (``sleep``, ``clock``, ``wall``) so tests exercise the loop against a real
+HTTP server without really sleeping.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import ipaddress
+import logging
+import math
+import random
+import re
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import TypeVar
+from urllib.parse import urlsplit
+
+from carma.errors import ConfigError, ReasonerError
+
+logger = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+#: Statuses worth another try: request timeout, conflict (OpenAI's lock timeouts), rate limit.
+RETRY_STATUSES = frozenset({408, 409, 429})
+
+#: When false, only loopback servers may be contacted. Tests set it false (see
+#: ``tests/reasoner/conftest.py``) so that no test can ever reach a real API, whatever
+#: the environment holds; the idea is pydantic-ai's ``ALLOW_MODEL_REQUESTS``.
+ALLOW_REMOTE_REQUESTS = True
+
+
+class TransportError(ReasonerError):
+    """The server could not be reached, refused the request, or kept failing.
+
+    ``status`` is the last HTTP status (``None`` for timeouts and connection errors),
+    ``attempts`` the requests made, ``retriable`` whether the last failure was transient
+    (the retries or the wait budget ran out) rather than final.
+    """
+
+    def __init__(self, message: str, *, status: int | None = None, attempts: int = 0, retriable: bool = False) -> None:
+        super().__init__(message)
+        self.status = status
+        self.attempts = attempts
+        self.retriable = retriable
+
+
+class BadResponse(Exception):
+    """A 2xx response that is not what the API promises (not JSON, not a completion).
+
+    Raised by backends from inside the retried function: usually a proxy's error page or
+    a server restarting, so it is retried like a 5xx.
+    """
+
+
+@dataclass(frozen=True)
+class Failure:
+    """How :func:`classify_openai_error` sees one failed attempt."""
+
+    retriable: bool
+    message: str
+    status: int | None = None
+    retry_after_s: float | None = None
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Backoff parameters.
+
+    Delay before retry ``n`` (1-based) is ``min(max_delay_s, base_delay_s * 2**(n-1))``
+    reduced by up to ``jitter`` (a fraction) at random, so that threads hit by the same 429
+    do not come back in lockstep. A server's ``Retry-After`` replaces the computed delay.
+    """
+
+    max_retries: int = 4
+    base_delay_s: float = 0.5
+    max_delay_s: float = 30.0
+    max_total_wait_s: float = 120.0
+    jitter: float = 0.25
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_retries < 0:
+            raise ConfigError(f"max_retries must be >= 0, got {self.max_retries}")
+        if self.base_delay_s < 0 or self.max_delay_s < 0 or self.max_total_wait_s < 0:
+            raise ConfigError("retry delays must be >= 0")
+        if not 0 <= self.jitter <= 1:
+            raise ConfigError(f"jitter must be in 0..1, got {self.jitter}")
+
+
+@dataclass
+class CallStats:
+    """Accounting of one :meth:`Transport.call`: requests made, time spent, time waited."""
+
+    attempts: int = 0
+    latency_s: float = 0.0
+    waited_s: float = 0.0
+    statuses: list[int | None] = field(default_factory=list)
+
+
+def parse_retry_after(headers: Mapping[str, str] | None, *, now: float | None = None) -> float | None:
+    """Seconds the server asks us to wait, from ``retry-after-ms`` or ``Retry-After``.
+
+    ``Retry-After`` may be a number of seconds or an HTTP date (RFC 9110 §10.2.3); a date
+    in the past means "now" (0). Unparseable or negative values are ignored (``None``).
+    ``now`` is the wall-clock time (epoch seconds) dates are measured from.
+    """
+    if not headers:
+        return None
+    lowered = {str(k).lower(): str(v) for k, v in headers.items()}
+    for name, divisor in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
+        value = lowered.get(name)
+        if value is None:
+            continue
+        try:
+            seconds = float(value.strip()) / divisor
+        except ValueError:
+            continue
+        if math.isnan(seconds) or seconds < 0:
+            return None
+        return seconds
+    value = lowered.get("retry-after")
+    if value is None:
+        return None
+    try:
+        when = email.utils.parsedate_to_datetime(value.strip())
+    except (TypeError, ValueError, IndexError, OverflowError):
+        return None
+    if when.tzinfo is None:  # RFC 9110 dates are GMT; a zone-less one is taken as such
+        return None
+    reference = time.time() if now is None else now
+    return max(0.0, when.timestamp() - reference)
+
+
+_SECRET_PATTERNS = (
+    re.compile(r"(?i)(bearer\s+)[^\s\"',;]+"),
+    re.compile(r"\bsk-[A-Za-z0-9_\-*]{6,}"),
+    re.compile(r"\bAIza[0-9A-Za-z_\-]{10,}"),  # Google API keys
+    re.compile(r"(?i)([?&](?:key|api_key|api-key)=)[^&\s\"']+"),
+)
+
+
+def redact(text: str, secrets: Iterable[str] = ()) -> str:
+    """``text`` with every given secret and anything shaped like a key replaced by ``***``."""
+    for secret in secrets:
+        if secret and len(secret) >= 4:
+            text = text.replace(secret, "***")
+    for pattern in _SECRET_PATTERNS:
+        text = pattern.sub(lambda m: (m.group(1) if m.groups() else "") + "***", text)
+    return text
+
+
+def one_line(text: str, limit: int = 300) -> str:
+    """Collapse whitespace and cut, so a server's HTML error page stays one log line."""
+    flat = " ".join(str(text).split())
+    return flat if len(flat) <= limit else flat[: limit - 1] + "…"
+
+
+def is_loopback_url(url: str) -> bool:
+    """Whether ``url`` points at this machine (``localhost``, ``127.0.0.0/8``, ``::1``)."""
+    host = (urlsplit(url).hostname or "").strip("[]").lower()
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_request_allowed(url: str) -> None:
+    """Raise if remote requests are disabled (tests) and ``url`` is not loopback."""
+    if not ALLOW_REMOTE_REQUESTS and not is_loopback_url(url):
+        raise ReasonerError(f"remote model requests are disabled (ALLOW_REMOTE_REQUESTS=False); refused {url}")
+
+
+def _error_message_from_body(body: object) -> str:
+    """The human part of an OpenAI-style error body (``{"error": {"message": …}}``)."""
+    if isinstance(body, Mapping):
+        inner = body.get("error", body)
+        if isinstance(inner, Mapping):
+            message = inner.get("message")
+            if isinstance(message, str) and message:
+                return message
+        elif isinstance(inner, str) and inner:
+            return inner
+        message = body.get("message")
+        if isinstance(message, str) and message:
+            return message
+    if isinstance(body, str):
+        return body
+    return ""
+
+
+def classify_openai_error(exc: BaseException, *, now: float | None = None) -> Failure | None:
+    """Map an ``openai`` SDK exception to a :class:`Failure`; ``None`` if it is not one.
+
+    Unknown exceptions are not ours to retry (``None``): they propagate unchanged, since
+    they are bugs rather than transport trouble.
+    """
+    import openai
+
+    if isinstance(exc, BadResponse):
+        return Failure(True, one_line(str(exc)))
+    if isinstance(exc, openai.APITimeoutError):
+        return Failure(True, "request timed out")
+    if isinstance(exc, openai.APIConnectionError):
+        cause = exc.__cause__ or exc.__context__
+        detail = f" ({type(cause).__name__})" if cause is not None else ""
+        return Failure(True, f"connection error{detail}")
+    if isinstance(exc, openai.APIStatusError):
+        status = exc.status_code
+        headers = dict(exc.response.headers) if exc.response is not None else {}
+        detail = _error_message_from_body(exc.body) or (exc.response.reason_phrase if exc.response is not None else "")
+        retriable = status in RETRY_STATUSES or status >= 500
+        return Failure(retriable, one_line(detail), status, parse_retry_after(headers, now=now))
+    if isinstance(exc, openai.APIResponseValidationError):
+        # A 2xx whose body is not a chat completion: a proxy's error page or a broken server.
+        return Failure(True, "response is not a chat completion", getattr(exc, "status_code", None))
+    return None
+
+
+class Transport:
+    """Runs one request with carma's retry policy; shared by the threads of one backend.
+
+    Thread-safe: the only shared state is the RNG (behind a lock); each :meth:`call` keeps
+    its own counters.
+    """
+
+    def __init__(
+        self,
+        policy: RetryPolicy | None = None,
+        *,
+        classify: Callable[[BaseException], Failure | None] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+        secrets: Iterable[str] = (),
+    ) -> None:
+        self.policy = policy or RetryPolicy()
+        self._classify = classify or (lambda e: classify_openai_error(e, now=self._wall()))
+        self._sleep = sleep
+        self._clock = clock
+        self._wall = wall
+        self._secrets = tuple(s for s in secrets if s)
+        self._rng = random.Random(self.policy.seed)
+        self._rng_lock = threading.Lock()
+
+    def __repr__(self) -> str:
+        return f"Transport({self.policy!r})"
+
+    def backoff(self, retry: int) -> float:
+        """The computed delay before retry number ``retry`` (1-based), jitter included."""
+        p = self.policy
+        delay = min(p.max_delay_s, p.base_delay_s * 2.0 ** min(retry - 1, 60))
+        with self._rng_lock:
+            u = self._rng.random()
+        return delay * (1.0 - p.jitter * u)
+
+    def _next_wait_or_error(self, failure: Failure, stats: CallStats, what: str) -> float | TransportError:
+        """The wait before the next attempt, or the error to raise instead."""
+        p = self.policy
+        code = f"HTTP {failure.status}" if failure.status is not None else "error"
+        message = redact(f"{what}: {code}: {failure.message}", self._secrets)
+        if not failure.retriable:
+            logger.warning("%s (not retried)", message)
+            return TransportError(message, status=failure.status, attempts=stats.attempts)
+        retry = stats.attempts  # the number of the retry we are about to make
+        if retry > p.max_retries:
+            return TransportError(
+                f"{message} (gave up after {stats.attempts} attempt(s))",
+                status=failure.status, attempts=stats.attempts, retriable=True,
+            )
+        delay = failure.retry_after_s if failure.retry_after_s is not None else self.backoff(retry)
+        remaining = p.max_total_wait_s - stats.waited_s
+        if delay > remaining:
+            return TransportError(
+                f"{message} (next wait {delay:.1f} s exceeds the remaining wait budget "
+                f"{max(remaining, 0.0):.1f} s; gave up after {stats.attempts} attempt(s))",
+                status=failure.status, attempts=stats.attempts, retriable=True,
+            )
+        logger.info("%s; retry %d/%d in %.2f s", message, retry, p.max_retries, delay)
+        return delay
+
+    def call(self, fn: Callable[[], T], *, what: str, stats: CallStats | None = None) -> T:
+        """Call ``fn`` until it succeeds, fails for good, or the retries/wait budget run out.
+
+        ``what`` names the request in messages (``openai:gpt-4o``); ``stats`` (optional)
+        receives attempts, latency and waiting time, also when the call fails.
+
+        Raises:
+            TransportError: a final error, or retries / wait budget exhausted.
+        """
+        stats = stats if stats is not None else CallStats()
+        start = self._clock()
+        try:
+            while True:
+                stats.attempts += 1
+                try:
+                    result = fn()
+                except Exception as exc:
+                    failure = self._classify(exc)
+                    if failure is None:
+                        raise
+                    # Keep the SDK's exception as the cause only when it carries no server
+                    # body (timeouts, connection errors): a body may quote the key back.
+                    cause = exc if failure.status is None else None
+                else:
+                    stats.statuses.append(200)
+                    return result
+                # Out of the ``except`` block on purpose: what we raise gets no implicit
+                # ``__context__`` holding the SDK's exception (and its unredacted body).
+                stats.statuses.append(failure.status)
+                error = self._next_wait_or_error(failure, stats, what)
+                if isinstance(error, TransportError):
+                    raise error from cause
+                self._sleep(error)
+                stats.waited_s += error
+        finally:
+            stats.latency_s = self._clock() - start
+
