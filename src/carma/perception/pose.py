@@ -1,0 +1,421 @@
+"""Body pose of every person in a full frame, with MediaPipe's bundled model (CPU, offline).
+
+MediaPipe's legacy ``solutions.pose`` finds one person per image, and the wheel only bundles
+the ``full`` landmark model (``model_complexity=1``; the ``lite``/``heavy`` ones would be
+downloaded at run time, which carma never does). Several people are found in two passes:
+
+1. *regions*: the boxes where people were last seen (the tracker passes them in) are cut out,
+   enlarged, and the model runs on each cut-out; the pose it finds is mapped back to the frame;
+2. *discovery*: every person found so far is painted out of a copy of the frame and the model
+   runs on the whole copy, again and again, until it finds nobody or ``max_persons`` is reached.
+
+Discovery costs at least one model call per frame even when nobody new is there, so it runs
+every ``discover_every`` frames (and on every frame where a region lost its person): people
+already being tracked are kept by the cheap region pass in between, and a newcomer waits at
+most ``discover_every`` frames to be found.
+
+Landmarks are in frame pixels: :class:`KeyPoints` ``xy (n, 33, 2)``, ``visibility (n, 33)``,
+in MediaPipe's landmark order (:data:`LANDMARK_NAMES`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carma.errors import PerceptionError
+
+logger = logging.getLogger(__name__)
+
+EXTRA_HINT = "pip install 'carma[perception]'"
+
+#: MediaPipe Pose's 33 landmarks, in its order.
+LANDMARK_NAMES: tuple[str, ...] = (
+    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye",
+    "right_eye_outer", "left_ear", "right_ear", "mouth_left", "mouth_right", "left_shoulder",
+    "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_pinky",
+    "right_pinky", "left_index", "right_index", "left_thumb", "right_thumb", "left_hip",
+    "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_heel",
+    "right_heel", "left_foot_index", "right_foot_index",
+)  # fmt: skip
+LANDMARK: dict[str, int] = {name: i for i, name in enumerate(LANDMARK_NAMES)}
+
+#: Skeleton edges for drawing (MediaPipe's POSE_CONNECTIONS, copied so drawing needs no import).
+POSE_CONNECTIONS: tuple[tuple[int, int], ...] = (
+    (0, 1), (1, 2), (2, 3), (3, 7), (0, 4), (4, 5), (5, 6), (6, 8), (9, 10), (11, 12),
+    (11, 13), (13, 15), (15, 17), (15, 19), (15, 21), (17, 19), (12, 14), (14, 16), (16, 18),
+    (16, 20), (16, 22), (18, 20), (11, 23), (12, 24), (23, 24), (23, 25), (24, 26), (25, 27),
+    (26, 28), (27, 29), (28, 30), (29, 31), (30, 32), (27, 31), (28, 32),
+)  # fmt: skip
+
+NUM_LANDMARKS = len(LANDMARK_NAMES)
+_UPPER_BODY = [LANDMARK[n] for n in (
+    "nose", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+    "left_wrist", "right_wrist", "left_index", "right_index", "left_hip", "right_hip",
+)]  # fmt: skip
+
+
+@dataclass
+class KeyPoints:
+    """Poses of ``n`` people: ``xy (n, 33, 2)`` frame pixels, ``visibility (n, 33)`` in 0..1.
+
+    ``scores (n,)`` is a per-person confidence (mean visibility of the upper body);
+    ``data`` holds extra per-person arrays that are indexed along with the rest.
+    """
+
+    xy: np.ndarray
+    visibility: np.ndarray
+    scores: np.ndarray | None = None
+    data: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.xy = np.asarray(self.xy, dtype=np.float32)
+        if self.xy.ndim != 3 or self.xy.shape[2] != 2:
+            raise ValueError(f"xy must be shape (_, _, 2), got {self.xy.shape}")
+        self.visibility = np.asarray(self.visibility, dtype=np.float32)
+        if self.visibility.shape != self.xy.shape[:2]:
+            raise ValueError(f"visibility must be shape {self.xy.shape[:2]}, got {self.visibility.shape}")
+        if self.scores is None:
+            cols = [i for i in _UPPER_BODY if i < self.xy.shape[1]]
+            self.scores = (
+                self.visibility[:, cols].mean(axis=1) if cols and len(self) else np.zeros(len(self), np.float32)
+            )
+        self.scores = np.asarray(self.scores, dtype=np.float32)
+        if self.scores.shape != (len(self),):
+            raise ValueError(f"scores must be shape ({len(self)},), got {self.scores.shape}")
+        for key, value in self.data.items():
+            if len(value) != len(self):
+                raise ValueError(f"data[{key!r}] must have length {len(self)}, got {len(value)}")
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+    def __getitem__(self, index: int | slice | Sequence[int] | np.ndarray) -> KeyPoints:
+        """A new container with the selected people (an int keeps the person axis)."""
+        if isinstance(index, (int, np.integer)):
+            index = [int(index)]
+        assert self.scores is not None
+        return KeyPoints(
+            xy=self.xy[index],
+            visibility=self.visibility[index],
+            scores=self.scores[index],
+            data={k: np.asarray(v)[index] for k, v in self.data.items()},
+        )
+
+    @classmethod
+    def empty(cls, num_landmarks: int = NUM_LANDMARKS) -> KeyPoints:
+        return cls(
+            xy=np.zeros((0, num_landmarks, 2), np.float32), visibility=np.zeros((0, num_landmarks), np.float32)
+        )
+
+    @classmethod
+    def merge(cls, items: Sequence[KeyPoints]) -> KeyPoints:
+        items = [k for k in items if len(k)]
+        if not items:
+            return cls.empty()
+        keys = set(items[0].data)
+        return cls(
+            xy=np.concatenate([k.xy for k in items]),
+            visibility=np.concatenate([k.visibility for k in items]),
+            scores=np.concatenate([np.asarray(k.scores) for k in items]),
+            data={
+                key: np.concatenate([k.data[key] for k in items]) for key in keys if all(key in k.data for k in items)
+            },
+        )
+
+    def boxes(self, min_visibility: float = 0.3) -> np.ndarray:
+        """``(n, 4)`` xyxy boxes around each person's visible upper-body landmarks."""
+        out = np.zeros((len(self), 4), np.float32)
+        for i in range(len(self)):
+            pts = self.xy[i, _UPPER_BODY]
+            ok = self.visibility[i, _UPPER_BODY] >= min_visibility
+            pts = pts[ok] if ok.sum() >= 2 else pts
+            out[i] = (*pts.min(axis=0), *pts.max(axis=0))
+        return out
+
+    def translate(self, dx: float, dy: float) -> KeyPoints:
+        assert self.scores is not None
+        shift = np.array([dx, dy], np.float32)
+        return KeyPoints(self.xy + shift, self.visibility.copy(), self.scores.copy(), dict(self.data))
+
+
+def workspace_box(
+    xy: np.ndarray,
+    visibility: np.ndarray,
+    image_size: tuple[int, int] | None = None,
+    min_visibility: float = 0.3,
+    reach: float = 0.6,
+) -> tuple[float, float, float, float]:
+    """The person crop of one pose: upper body plus the hands' workspace in front of them.
+
+    The scale is the shoulder width ``s``: the box spans head (``0.5 s`` above the highest of
+    nose/ears/shoulders), arms and hips sideways (``0.35 s`` margin), and reaches ``reach * s``
+    below the lowest wrist or hip, i.e. onto the table where the hands work. That matches the
+    dataset's crops (head to table edge, the objects within arm's reach). Landmarks under
+    ``min_visibility`` are ignored unless too few are left. ``image_size`` is ``(width,
+    height)`` to clip to.
+    """
+    xy = np.asarray(xy, np.float32)
+    vis = np.asarray(visibility, np.float32)
+    ls, rs = LANDMARK["left_shoulder"], LANDMARK["right_shoulder"]
+    s = float(np.linalg.norm(xy[ls] - xy[rs]))
+    pts_idx = [i for i in _UPPER_BODY if vis[i] >= min_visibility]
+    if len(pts_idx) < 3:
+        pts_idx = list(_UPPER_BODY)
+    pts = xy[pts_idx]
+    x0, y0 = pts.min(axis=0)
+    x1, y1 = pts.max(axis=0)
+    s = max(s, 0.15 * float(max(x1 - x0, y1 - y0)), 4.0)
+    low_idx = [LANDMARK[n] for n in ("left_wrist", "right_wrist", "left_index", "right_index")]
+    low = max(float(xy[i, 1]) for i in low_idx if vis[i] >= min_visibility) if any(
+        vis[i] >= min_visibility for i in low_idx
+    ) else float(y1)
+    box = (float(x0) - 0.35 * s, float(y0) - 0.5 * s, float(x1) + 0.35 * s, max(float(y1), low) + reach * s)
+    if image_size is not None:
+        w, h = image_size
+        box = (max(0.0, box[0]), max(0.0, box[1]), min(float(w), box[2]), min(float(h), box[3]))
+    return box
+
+
+def _pose_model_path() -> Path:
+    try:
+        import mediapipe  # noqa: F401
+    except ImportError as e:
+        raise PerceptionError(f"MediaPipe is not installed (needed for pose): {EXTRA_HINT}") from e
+    import mediapipe as mp
+
+    return Path(mp.__file__).parent / "modules" / "pose_landmark" / "pose_landmark_full.tflite"
+
+
+class MediaPipePose:
+    """Multi-person pose on full frames with MediaPipe's bundled ``full`` model.
+
+    Args:
+        max_persons: at most this many people per frame.
+        min_detection_confidence: MediaPipe's person-detector threshold.
+        min_score: a pose whose upper-body mean visibility is lower is dropped (false finds
+            in clutter have low visibility everywhere).
+        discover_every: run the full-frame discovery pass every this many frames (1 = always);
+            it also runs whenever no region was given or none yielded a pose.
+        region_margin: a region is enlarged by this fraction of its size on each side before
+            the model sees it, so a person who moved a little is still inside.
+        min_size: images (cut-outs or frames) whose shorter side is smaller are upscaled to it:
+            the model works at 256 px and loses small people otherwise.
+        min_shoulder: a pose whose shoulder width is below this fraction of the image it was
+            found in is dropped (fragments: an arm, a chair back).
+        min_region_iou: a pose found in a region must overlap the region's box this much.
+        tiles: in discovery, also look in square windows of an elongated frame (see ``_windows``).
+    """
+
+    def __init__(
+        self,
+        *,
+        max_persons: int = 4,
+        min_detection_confidence: float = 0.5,
+        min_score: float = 0.35,
+        discover_every: int = 1,
+        region_margin: float = 0.25,
+        min_size: int = 256,
+        tiles: bool = True,
+        min_shoulder: float = 0.08,
+        min_region_iou: float = 0.3,
+    ) -> None:
+        if max_persons < 1:
+            raise ValueError(f"max_persons must be >= 1, got {max_persons}")
+        if discover_every < 1:
+            raise ValueError(f"discover_every must be >= 1, got {discover_every}")
+        model = _pose_model_path()
+        if not model.exists():
+            # Pose(model_complexity=1) would try to download it: refuse instead.
+            raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
+        import mediapipe as mp
+
+        self.max_persons = max_persons
+        self.min_score = min_score
+        self.discover_every = discover_every
+        self.region_margin = region_margin
+        self.min_size = min_size
+        self.tiles = tiles
+        self.min_shoulder = min_shoulder
+        self.min_region_iou = min_region_iou
+        self._pose: Any = mp.solutions.pose.Pose(
+            static_image_mode=True,
+            model_complexity=1,
+            smooth_landmarks=False,
+            enable_segmentation=False,
+            min_detection_confidence=min_detection_confidence,
+        )
+        self._frames = 0
+        self.calls = 0  # model invocations, for benchmarks
+
+    def close(self) -> None:
+        if self._pose is not None:
+            self._pose.close()
+            self._pose = None
+
+    def __enter__(self) -> MediaPipePose:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def reset(self) -> None:
+        self._frames = 0
+
+    def _run(self, image: np.ndarray) -> KeyPoints:
+        """One model call on a BGR image: zero or one pose, in that image's pixels."""
+        import cv2
+
+        if self._pose is None:
+            raise PerceptionError("pose estimator is closed")
+        h, w = image.shape[:2]
+        scale = 1.0
+        if min(h, w) < self.min_size:
+            scale = self.min_size / min(h, w)
+            image = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_LINEAR)
+        rgb = np.ascontiguousarray(image[:, :, ::-1])
+        self.calls += 1
+        result = self._pose.process(rgb)
+        if result.pose_landmarks is None:
+            return KeyPoints.empty()
+        lm = result.pose_landmarks.landmark
+        xy = np.array([[p.x * w, p.y * h] for p in lm], np.float32)
+        vis = np.array([p.visibility for p in lm], np.float32)
+        return KeyPoints(xy=xy[None], visibility=vis[None])
+
+    def detect(self, image: np.ndarray, regions: Sequence[Sequence[float]] | Sequence[np.ndarray] = ()) -> KeyPoints:
+        """Poses of everyone in a BGR frame; ``regions`` are xyxy boxes to look in first."""
+        if image is None or getattr(image, "ndim", 0) != 3 or image.shape[2] != 3:
+            raise PerceptionError(f"pose needs a BGR HxWx3 image, got shape {getattr(image, 'shape', None)}")
+        h, w = image.shape[:2]
+        found: list[KeyPoints] = []
+        for region in regions[: self.max_persons]:
+            x0, y0, x1, y1 = (float(v) for v in region)
+            mx, my = (x1 - x0) * self.region_margin, (y1 - y0) * self.region_margin
+            ix0, iy0 = max(0, int(x0 - mx)), max(0, int(y0 - my))
+            ix1, iy1 = min(w, int(np.ceil(x1 + mx))), min(h, int(np.ceil(y1 + my)))
+            if ix1 - ix0 < 16 or iy1 - iy0 < 16:
+                continue
+            cut = image[iy0:iy1, ix0:ix1]
+            if found:  # paint out people already found, so one region does not yield them twice
+                offset = np.array([ix0, iy0, ix0, iy0], np.float32)
+                cut = _paint_out(cut.copy(), [self._extent(k) - offset for k in found])
+            kp = self._run(cut).translate(ix0, iy0)
+            # the person moves little between frames: a pose far from the region's box is a
+            # part of someone (or something) else; discovery below gets another chance
+            if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
+                self._accept(kp, found, (ix1 - ix0, iy1 - iy0))
+        lost_one = len(found) < min(len(regions), self.max_persons)
+        discover = lost_one or not regions or self._frames % self.discover_every == 0
+        self._frames += 1
+        if discover and len(found) < self.max_persons:
+            # one call per window, best first: painting people out and asking again would
+            # make the model find fragments of them (an arm on the table, a chair)
+            candidates = []
+            for x0, y0, x1, y1 in self._windows(w, h):
+                kp = self._run(image[y0:y1, x0:x1]).translate(x0, y0)
+                if len(kp):
+                    candidates.append((float(np.asarray(kp.scores)[0]), kp, (x1 - x0, y1 - y0)))
+            for _, kp, size in sorted(candidates, key=lambda c: -c[0]):
+                if len(found) >= self.max_persons:
+                    break
+                self._accept(kp, found, size)
+        return KeyPoints.merge(found)
+
+    def _windows(self, w: int, h: int) -> list[tuple[int, int, int, int]]:
+        """The whole frame, then square windows (side = the shorter side, half overlap) when
+        the frame is elongated: the model letterboxes to a square, so people in a wide frame
+        of several become too small for it."""
+        out = [(0, 0, w, h)]
+        side = min(w, h)
+        if not self.tiles or max(w, h) < 1.3 * side:
+            return out
+        step = side // 2
+        span = max(w, h)
+        starts = list(range(0, span - side + 1, step))
+        if starts[-1] != span - side:
+            starts.append(span - side)
+        for s in starts:
+            out.append((s, 0, s + side, h) if w >= h else (0, s, w, s + side))
+        return out
+
+    def _accept(self, kp: KeyPoints, found: list[KeyPoints], window: tuple[int, int]) -> bool:
+        """Keep a pose that looks like a whole person and is not someone already found."""
+        if not len(kp) or float(np.asarray(kp.scores)[0]) < self.min_score:
+            return False
+        vis = kp.visibility[0]
+        core = [LANDMARK["nose"], LANDMARK["left_shoulder"], LANDMARK["right_shoulder"]]
+        if float(vis[core].min()) < 0.5:
+            return False
+        xy = kp.xy[0]
+        shoulders = float(np.linalg.norm(xy[LANDMARK["left_shoulder"]] - xy[LANDMARK["right_shoulder"]]))
+        if shoulders < self.min_shoulder * min(window):
+            return False
+        # a head: face landmarks close together, the nose above the shoulders
+        face_spread = float(np.ptp(xy[:11], axis=0).max())
+        neck = (xy[LANDMARK["left_shoulder"]] + xy[LANDMARK["right_shoulder"]]) / 2
+        if face_spread > 1.0 * shoulders or float(neck[1] - xy[LANDMARK["nose"], 1]) < 0.1 * shoulders:
+            return False
+        box = kp.boxes()[0]
+        for other in found:
+            ob = other.boxes()[0]
+            if box_overlap(box, ob) > 0.3 or box_overlap(ob, box) > 0.3:
+                return False
+        found.append(kp)
+        return True
+
+    @staticmethod
+    def _extent(kp: KeyPoints, reach: float = 0.2) -> np.ndarray:
+        """The area a found person covers: their workspace box (arms and hands included)."""
+        return np.array(workspace_box(kp.xy[0], kp.visibility[0], reach=reach), np.float32)
+
+
+def _paint_out(image: np.ndarray, boxes: Sequence[np.ndarray], pad: float = 0.05) -> np.ndarray:
+    """Fill each (slightly enlarged) box with flat grey: the detector then ignores that person."""
+    h, w = image.shape[:2]
+    for b in boxes:
+        x0, y0, x1, y1 = (float(v) for v in b)
+        px, py = (x1 - x0) * pad, (y1 - y0) * pad
+        ix0, iy0 = max(0, int(x0 - px)), max(0, int(y0 - py))
+        ix1, iy1 = min(w, int(x1 + px) + 1), min(h, int(y1 + py) + 1)
+        if ix1 > ix0 and iy1 > iy0:
+            image[iy0:iy1, ix0:ix1] = 127
+    return image
+
+
+def box_iou(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray) -> float:
+    """Intersection over union of two xyxy boxes (0 when either is empty)."""
+    ix = max(0.0, min(float(a[2]), float(b[2])) - max(float(a[0]), float(b[0])))
+    iy = max(0.0, min(float(a[3]), float(b[3])) - max(float(a[1]), float(b[1])))
+    inter = ix * iy
+    ua = max(0.0, float(a[2]) - float(a[0])) * max(0.0, float(a[3]) - float(a[1]))
+    ub = max(0.0, float(b[2]) - float(b[0])) * max(0.0, float(b[3]) - float(b[1]))
+    union = ua + ub - inter
+    return inter / union if union > 0 else 0.0
+
+
+def box_overlap(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray) -> float:
+    """Intersection over the area of ``a``: how much of ``a`` lies inside ``b``."""
+    ix = max(0.0, min(float(a[2]), float(b[2])) - max(float(a[0]), float(b[0])))
+    iy = max(0.0, min(float(a[3]), float(b[3])) - max(float(a[1]), float(b[1])))
+    area = max(0.0, float(a[2]) - float(a[0])) * max(0.0, float(a[3]) - float(a[1]))
+    return ix * iy / area if area > 0 else 1.0
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of ``(n, 4)`` and ``(m, 4)`` xyxy boxes."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / union, 0.0)

@@ -1,0 +1,373 @@
+"""Person Tracker: a stable id per person across frames, occlusions and re-entry.
+
+Two layers, each ``update(...)`` + ``reset()``:
+
+* :class:`PoseTracker` associates poses with tracks. Per frame it builds one cost matrix
+  between every known track (seen now or lost recently) and every pose: box overlap of the
+  person crops (only for tracks seen within ``max_gap`` frames: older positions say little)
+  plus appearance distance (an HSV colour histogram of the torso, :func:`torso_embedding`).
+  Hungarian assignment (scipy) solves it. A pair is allowed only when its appearance is
+  close enough (``app_gate``) *and* either the boxes overlap or the appearance alone is very
+  close (``reid_gate``): so two people who swap places swap their boxes, not their ids, and a
+  person coming back after an occlusion is recognised by the torso colours. Poses left over
+  are looked up in Memory (``nearest_instance(kind="person")``) when a store is given, which
+  carries re-identification across a tracker reset or a restart; only then a new id is made.
+* :class:`PersonTracker` is the pipeline component: ``update(frame) -> frame`` runs the pose
+  model (looking first where tracks were), the tracker, and cuts each person's crop from the
+  projected pose (upper body plus the hands' workspace, :func:`carma.perception.pose.workspace_box`),
+  returned as :class:`carma.types.PersonView` s in the frame. Ids and observations go to
+  Memory when a store is given.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from carma.errors import PerceptionError
+from carma.perception.appearance import EMBEDDING_SIZE, hsv_embedding
+from carma.perception.pose import LANDMARK, KeyPoints, MediaPipePose, iou_matrix, workspace_box
+from carma.types import Frame, PersonView
+
+logger = logging.getLogger(__name__)
+
+_INFEASIBLE = 1e6
+
+
+def torso_embedding(image: np.ndarray, xy: np.ndarray, visibility: np.ndarray | None = None) -> np.ndarray:
+    """Appearance of one person: :func:`carma.perception.appearance.hsv_embedding` of the chest.
+
+    The chest (between the shoulders, from just below them down ``0.8`` shoulder widths, or to
+    the hips if those are visible and higher; at a table the hips are hidden and guessed) is
+    what stays visible and keeps its colours while arms move and objects pass. Returns
+    ``float32 (54,)``; zeros when the torso is outside the image.
+    """
+    h, w = image.shape[:2]
+    ls, rs = xy[LANDMARK["left_shoulder"]], xy[LANDMARK["right_shoulder"]]
+    lh, rh = xy[LANDMARK["left_hip"]], xy[LANDMARK["right_hip"]]
+    s = float(np.linalg.norm(ls - rs))
+    x0, x1 = sorted((float(ls[0]), float(rs[0])))
+    inset = 0.2 * (x1 - x0)
+    x0, x1 = x0 + inset, x1 - inset
+    y0 = min(float(ls[1]), float(rs[1])) + 0.15 * s
+    y1 = y0 + 0.8 * s
+    hips_seen = visibility is not None and min(float(visibility[LANDMARK[k]]) for k in ("left_hip", "right_hip")) > 0.5
+    if hips_seen:
+        y1 = min(y1, max(float(lh[1]), float(rh[1])))
+    ix0, iy0, ix1, iy1 = max(0, int(x0)), max(0, int(y0)), min(w, int(x1)), min(h, int(y1))
+    if ix1 - ix0 < 3 or iy1 - iy0 < 3:
+        return np.zeros(EMBEDDING_SIZE, np.float32)
+    return hsv_embedding(image[iy0:iy1, ix0:ix1])
+
+
+@dataclass
+class TrackedPersons:
+    """The tracker's output: ``ids[i]`` owns ``keypoints[i]``, ``boxes[i]`` (crop, xyxy) and
+    ``embeddings[i]``; ``reidentified[i]`` says the id came back from a lost track or Memory."""
+
+    ids: list[str]
+    keypoints: KeyPoints
+    boxes: np.ndarray
+    embeddings: np.ndarray
+    reidentified: list[bool] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        if len(self.keypoints) != n:
+            raise ValueError(f"keypoints must hold {n} poses, got {len(self.keypoints)}")
+        self.boxes = np.asarray(self.boxes, np.float32).reshape(-1, 4)
+        if self.boxes.shape != (n, 4):
+            raise ValueError(f"boxes must be shape ({n}, 4), got {self.boxes.shape}")
+        if len(self.embeddings) != n:
+            raise ValueError(f"embeddings must hold {n} rows, got {len(self.embeddings)}")
+        if not self.reidentified:
+            self.reidentified = [False] * n
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def empty(cls) -> TrackedPersons:
+        return cls([], KeyPoints.empty(), np.zeros((0, 4), np.float32), np.zeros((0, EMBEDDING_SIZE), np.float32))
+
+
+@dataclass
+class _Track:
+    id: str
+    box: np.ndarray
+    embedding: np.ndarray
+    last_frame: int
+    first_t: float
+    hits: int = 1
+    gallery: list[np.ndarray] = field(default_factory=list)
+
+    def distance(self, embeddings: np.ndarray) -> np.ndarray:
+        """Smallest distance of each embedding to the track's recent appearances: one odd
+        frame (a leaning torso, an arm across it) does not make the person a stranger."""
+        gallery = np.array(self.gallery or [self.embedding], np.float32)
+        return np.linalg.norm(gallery[:, None, :] - embeddings[None, :, :], axis=2).min(axis=0)
+
+    def add(self, embedding: np.ndarray, size: int) -> None:
+        if float(np.linalg.norm(embedding)) == 0:
+            return
+        self.embedding = embedding
+        self.gallery.append(embedding)
+        del self.gallery[:-size]
+
+
+class PoseTracker:
+    """Hungarian association of poses to person ids by crop overlap and torso appearance.
+
+    Args:
+        memory: a :mod:`carma.memory` store; person ids and observations are written to it
+            and poses no track claims are re-identified through ``nearest_instance``.
+        max_gap: a track's box is used for overlap only this many frames after it was seen.
+        max_lost: a track not seen for this many frames is forgotten (Memory still knows it).
+        min_iou: boxes overlapping less than this do not count as "same place".
+        app_gate: appearance distances above this never match (a different person).
+        reid_gate: appearance distances below this match even without overlap (re-entry, swaps).
+        gallery_size: a track remembers this many recent torso embeddings; its distance to a
+            pose is the smallest over them.
+        store_crops: also write each observation's crop as JPEG into Memory.
+        id_prefix: new ids are ``f"{id_prefix}{n}"``, ``n`` after the highest already in Memory.
+    """
+
+    def __init__(
+        self,
+        memory: Any = None,
+        *,
+        max_gap: int = 5,
+        max_lost: int = 300,
+        min_iou: float = 0.2,
+        app_gate: float = 0.8,
+        reid_gate: float = 0.55,
+        gallery_size: int = 30,
+        w_position: float = 1.0,
+        w_appearance: float = 2.0,
+        store_crops: bool = True,
+        id_prefix: str = "person_",
+        source: str = "person_tracker",
+    ) -> None:
+        self.memory = memory
+        self.max_gap = max_gap
+        self.max_lost = max_lost
+        self.min_iou = min_iou
+        self.app_gate = app_gate
+        self.reid_gate = reid_gate
+        self.gallery_size = gallery_size
+        self.w_position = w_position
+        self.w_appearance = w_appearance
+        self.store_crops = store_crops
+        self.id_prefix = id_prefix
+        self.source = source
+        self._tracks: list[_Track] = []
+        self._frame = -1
+        self._next = 1
+        self._next_loaded = False
+
+    def reset(self) -> None:
+        """Forget every track (Memory, if any, keeps them for re-identification)."""
+        self._tracks = []
+        self._frame = -1
+
+    @property
+    def tracks(self) -> list[str]:
+        return [t.id for t in self._tracks]
+
+    def _new_id(self) -> str:
+        if not self._next_loaded:
+            self._next_loaded = True
+            if self.memory is not None:
+                pattern = re.compile(rf"^{re.escape(self.id_prefix)}(\d+)$")
+                for inst in self.memory.instances("person"):
+                    m = pattern.match(str(inst.id))
+                    if m:
+                        self._next = max(self._next, int(m.group(1)) + 1)
+        new = f"{self.id_prefix}{self._next}"
+        self._next += 1
+        return new
+
+    def update(self, poses: KeyPoints, frame: Frame) -> TrackedPersons:
+        """Assign an id to each pose of ``frame`` (whose ``image`` the poses were found in)."""
+        self._frame += 1
+        image = frame.image
+        if image is None:
+            raise PerceptionError(f"frame {frame.index}: the person tracker needs the full image")
+        h, w = image.shape[:2]
+        n = len(poses)
+        boxes = np.array([workspace_box(poses.xy[i], poses.visibility[i], (w, h)) for i in range(n)], np.float32)
+        boxes = boxes.reshape(-1, 4)
+        emb = np.array([torso_embedding(image, poses.xy[i], poses.visibility[i]) for i in range(n)], np.float32)
+        emb = emb.reshape(n, -1) if n else np.zeros((0, EMBEDDING_SIZE), np.float32)
+
+        tracks = self._tracks
+        assigned: dict[int, _Track] = {}
+        reid = [False] * n
+        if tracks and n:
+            iou = iou_matrix(np.array([t.box for t in tracks]), boxes)
+            app = np.array([t.distance(emb) for t in tracks])
+            recent = np.array([self._frame - t.last_frame <= self.max_gap for t in tracks])[:, None]
+            near = recent & (iou >= self.min_iou)
+            cost = self.w_appearance * app + self.w_position * (1.0 - np.where(recent, iou, 0.0))
+            feasible = (app <= self.app_gate) & (near | (app <= self.reid_gate))
+            cost = np.where(feasible, cost, _INFEASIBLE)
+            if logger.isEnabledFor(logging.DEBUG):
+                logger.debug(
+                    "frame %d: tracks %s\niou\n%s\nappearance\n%s",
+                    frame.index, [t.id for t in tracks], np.round(iou, 2), np.round(app, 2),
+                )
+            from scipy.optimize import linear_sum_assignment
+
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows, cols, strict=True):
+                if cost[r, c] < _INFEASIBLE:
+                    assigned[int(c)] = tracks[int(r)]
+                    reid[int(c)] = self._frame - tracks[int(r)].last_frame > 1
+        taken = {t.id for t in assigned.values()}
+        ids: list[str] = []
+        new_tracks: list[_Track] = []
+        for j in range(n):
+            track = assigned.get(j)
+            if track is None:
+                found = self._from_memory(emb[j], taken)
+                if found is not None:
+                    reid[j] = True
+                    logger.info("frame %d: re-identified %s through Memory", frame.index, found)
+                    track = _Track(found, boxes[j], emb[j], self._frame, frame.timestamp)
+                    # a lost local track with that id is the same person: replace it
+                    self._tracks = [t for t in self._tracks if t.id != found]
+                else:
+                    track = _Track(self._new_id(), boxes[j], emb[j], self._frame, frame.timestamp)
+                    logger.debug("frame %d: new person %s", frame.index, track.id)
+                track.add(emb[j], self.gallery_size)
+                new_tracks.append(track)
+                taken.add(track.id)
+            else:
+                track.box = boxes[j]
+                track.add(emb[j], self.gallery_size)
+                track.last_frame = self._frame
+                track.hits += 1
+            ids.append(track.id)
+        self._tracks = [t for t in self._tracks if self._frame - t.last_frame <= self.max_lost] + new_tracks
+        out = TrackedPersons(ids=ids, keypoints=poses, boxes=boxes, embeddings=emb, reidentified=reid)
+        if self.memory is not None and n:
+            self._write(out, frame)
+        return out
+
+    def _from_memory(self, embedding: np.ndarray, taken: set[str]) -> str | None:
+        if self.memory is None or float(np.linalg.norm(embedding)) == 0:
+            return None
+        # Memory ranks by cosine distance; for unit vectors that is half the squared Euclidean one
+        match = self.memory.nearest_instance(embedding=embedding, kind="person", max_distance=self.reid_gate**2 / 2)
+        found = getattr(match, "instance_id", None)
+        if found is None or found in taken:
+            return None
+        return str(found)
+
+    def _write(self, persons: TrackedPersons, frame: Frame) -> None:
+        import cv2
+
+        from carma.memory import Instance, Observation
+
+        observations = []
+        for i, pid in enumerate(persons.ids):
+            track = next(t for t in self._tracks if t.id == pid)
+            self.memory.upsert_instance(
+                Instance(pid, kind="person", label="person", first_seen=track.first_t, last_seen=frame.timestamp)
+            )
+            x0, y0, x1, y1 = (float(v) for v in persons.boxes[i])
+            jpeg = None
+            if self.store_crops:
+                crop = frame.image[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))]
+                if crop.size:
+                    ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, 85])
+                    jpeg = buf.tobytes() if ok else None
+            observations.append(
+                Observation(
+                    pid,
+                    frame.timestamp,
+                    source=self.source,
+                    box=(x0, y0, x1, y1),
+                    embedding=persons.embeddings[i].astype(np.float32),
+                    crop_jpeg=jpeg,
+                )
+            )
+        self.memory.add_observations(observations)
+
+
+class PersonTracker:
+    """Pipeline component: full frame in, the same frame with one :class:`PersonView` per person out.
+
+    ``pose`` is any object with ``detect(image, regions) -> KeyPoints`` (default
+    :class:`MediaPipePose`); ``tracker`` a :class:`PoseTracker` (built with ``memory`` if not
+    given). A frame without an image (dataset frames that carry crops already) passes through
+    unchanged. A frame with nobody in it comes back with no persons.
+
+    Each view's ``keypoints`` is a one-person :class:`KeyPoints` in crop pixels; ``box`` is the
+    crop's box in the frame.
+    """
+
+    def __init__(
+        self,
+        pose: Any = None,
+        *,
+        tracker: PoseTracker | None = None,
+        memory: Any = None,
+        max_persons: int = 4,
+        discover_every: int = 5,
+        min_crop: int = 16,
+    ) -> None:
+        self.pose = pose if pose is not None else MediaPipePose(max_persons=max_persons, discover_every=discover_every)
+        self.tracker = tracker if tracker is not None else PoseTracker(memory=memory)
+        self.min_crop = min_crop
+        self.last: TrackedPersons = TrackedPersons.empty()
+        self._warned_no_image = False
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self.last = TrackedPersons.empty()
+        reset = getattr(self.pose, "reset", None)
+        if callable(reset):
+            reset()
+
+    def close(self) -> None:
+        close = getattr(self.pose, "close", None)
+        if callable(close):
+            close()
+
+    def __enter__(self) -> PersonTracker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def update(self, frame: Frame) -> Frame:
+        image = frame.image
+        if image is None:
+            if not self._warned_no_image:
+                logger.info("frames without a full image (e.g. dataset crops) pass the person tracker unchanged")
+                self._warned_no_image = True
+            return frame
+        regions = list(self.last.boxes)
+        poses = self.pose.detect(image, regions)
+        tracked = self.tracker.update(poses, frame)
+        self.last = tracked
+        views: list[PersonView] = []
+        for i, pid in enumerate(tracked.ids):
+            x0, y0, x1, y1 = (float(v) for v in tracked.boxes[i])
+            ix0, iy0, ix1, iy1 = int(x0), int(y0), int(np.ceil(x1)), int(np.ceil(y1))
+            if ix1 - ix0 < self.min_crop or iy1 - iy0 < self.min_crop:
+                logger.debug("frame %d: crop of %s too small, skipped", frame.index, pid)
+                continue
+            crop = np.ascontiguousarray(image[iy0:iy1, ix0:ix1])
+            kp = tracked.keypoints[i].translate(-ix0, -iy0)
+            views.append(
+                PersonView(person_id=pid, timestamp=frame.timestamp, crop=crop, box=(x0, y0, x1, y1), keypoints=kp)
+            )
+        if not views:
+            logger.debug("frame %d: nobody in view", frame.index)
+        return replace(frame, persons=tuple(views))
