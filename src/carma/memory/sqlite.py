@@ -84,7 +84,8 @@ class SqliteStore(SqlStore):
         try:
             yield cur
         except BaseException:
-            self._conn.rollback() if self._conn.in_transaction else None
+            if self._conn.in_transaction:
+                self._conn.rollback()
             raise
         else:
             cur.execute("COMMIT")
