@@ -57,9 +57,11 @@ class Row:
 @contextmanager
 def fresh_store(backend: str, pg_base: str | None) -> Iterator[MemoryStore]:
     if backend == "sqlite":
-        with tempfile.TemporaryDirectory(prefix="bench_memory_") as tmp:
-            with open_memory(f"sqlite:///{Path(tmp) / 'memory.db'}") as store:
-                yield store
+        with (
+            tempfile.TemporaryDirectory(prefix="bench_memory_") as tmp,
+            open_memory(f"sqlite:///{Path(tmp) / 'memory.db'}") as store,
+        ):
+            yield store
         return
     assert pg_base is not None
     import psycopg
@@ -87,7 +89,7 @@ def p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-def bench(store: MemoryStore, backend: str, size: int, batch: int, queries: int, seed: int = 0) -> Row:
+def bench(store: MemoryStore, backend: str, size: int, batch: int, queries: int, *, seed: int = 0) -> Row:
     rng = np.random.default_rng(seed)
     objects = [f"object_{i}" for i in range(N_OBJECTS)]
     persons = [f"person_{i}" for i in range(N_PERSONS)]
