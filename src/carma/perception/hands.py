@@ -1,0 +1,183 @@
+"""Hands in a person crop: where each hand is, and how big the person is.
+
+The local reasoner and the ``pose`` action detector reason about hand-object distances,
+so they need, per crop, a point per hand and a length to measure distances in. Both come
+from MediaPipe's bundled pose model (legacy ``mediapipe.solutions.pose``, loaded from
+site-packages, no download): the hand point is the mean of wrist, index and pinky
+knuckles (the palm, where a grasped object sits) and the scale is the shoulder width,
+which does not change when the person reaches or when the crop is cut differently.
+
+Every crop is processed on its own (``static_image_mode``), so the result depends only
+on the pixels: deterministic, cacheable, and independent of the order of calls.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from carma.errors import PerceptionError
+
+logger = logging.getLogger(__name__)
+
+#: MediaPipe Pose landmark indices (BlazePose topology).
+NOSE, L_SHOULDER, R_SHOULDER = 0, 11, 12
+L_WRIST, R_WRIST, L_PINKY, R_PINKY, L_INDEX, R_INDEX, L_THUMB, R_THUMB = 15, 16, 17, 18, 19, 20, 21, 22
+L_HIP, R_HIP = 23, 24
+
+#: Below this pose visibility a hand is reported but flagged as unsure (hidden or out of view).
+MIN_VISIBILITY = 0.3
+
+
+@dataclass(frozen=True, slots=True)
+class Hand:
+    """One hand in crop pixels: ``palm`` (x, y), ``wrist``, ``tip`` (index knuckle) and how
+    sure the pose model is that it sees it. ``side`` is the person's side (left/right)."""
+
+    side: str
+    palm: tuple[float, float]
+    wrist: tuple[float, float]
+    tip: tuple[float, float]
+    visibility: float
+
+    @property
+    def visible(self) -> bool:
+        return self.visibility >= MIN_VISIBILITY
+
+
+@dataclass(frozen=True, slots=True)
+class HandObservation:
+    """The hands of the person in one crop plus the person's scale.
+
+    ``scale`` is the shoulder width in pixels (distances are divided by it, so thresholds
+    mean the same at any camera distance); ``shoulders`` is their mid-point, a reference
+    point on the body. ``found`` is false when no pose was detected (then ``hands`` is empty
+    and ``scale`` falls back to a fraction of the crop height).
+    """
+
+    image_size: tuple[int, int]  # (width, height)
+    hands: tuple[Hand, ...] = ()
+    scale: float = 1.0
+    shoulders: tuple[float, float] | None = None
+    found: bool = False
+    keypoints: Any = field(default=None, repr=False, compare=False)  # (33, 3) x, y, visibility
+
+    def hand(self, side: str) -> Hand | None:
+        for h in self.hands:
+            if h.side == side:
+                return h
+        return None
+
+    def flipped(self) -> HandObservation:
+        """The same observation for the horizontally mirrored crop (used by tests)."""
+        w = self.image_size[0]
+
+        def fx(p: tuple[float, float]) -> tuple[float, float]:
+            return (w - 1 - p[0], p[1])
+
+        hands = tuple(
+            Hand("left" if h.side == "right" else "right", fx(h.palm), fx(h.wrist), fx(h.tip), h.visibility)
+            for h in self.hands
+        )
+        return HandObservation(self.image_size, hands, self.scale, fx(self.shoulders) if self.shoulders else None,
+                               self.found)
+
+
+#: Fallback person scale when no pose is found: shoulder width is about this part of a
+#: CARMA person crop's height (upper body plus workspace), measured on scene_009.
+FALLBACK_SCALE_OF_HEIGHT = 0.42
+
+
+class HandDetector:
+    """MediaPipe Pose on single crops, with a small content-keyed cache.
+
+    The pipeline shows each crop in up to four prompts; the cache (keyed by the pixels'
+    hash) makes the second to fourth look free. Thread-safe (one lock around the graph).
+    """
+
+    def __init__(self, model_complexity: int = 1, min_detection_confidence: float = 0.3, cache_size: int = 64) -> None:
+        self.model_complexity = model_complexity
+        self.min_detection_confidence = min_detection_confidence
+        self._pose: Any = None
+        self._lock = threading.Lock()
+        self._cache: OrderedDict[str, HandObservation] = OrderedDict()
+        self._cache_size = cache_size
+
+    def _graph(self) -> Any:
+        if self._pose is None:
+            try:
+                import mediapipe as mp
+            except ImportError as e:  # pragma: no cover - depends on the install
+                raise PerceptionError("hand detection needs mediapipe: pip install 'carma[perception]'") from e
+            self._pose = mp.solutions.pose.Pose(
+                static_image_mode=True,
+                model_complexity=self.model_complexity,
+                min_detection_confidence=self.min_detection_confidence,
+            )
+        return self._pose
+
+    def detect(self, crop: np.ndarray) -> HandObservation:
+        """Hands and scale in one BGR crop."""
+        if not isinstance(crop, np.ndarray) or crop.ndim != 3 or crop.shape[2] != 3:
+            raise PerceptionError(f"hand detection needs an HxWx3 image, got shape {getattr(crop, 'shape', None)}")
+        key = hashlib.blake2b(np.ascontiguousarray(crop).data, digest_size=16).hexdigest() + str(crop.shape)
+        with self._lock:
+            cached = self._cache.get(key)
+            if cached is not None:
+                self._cache.move_to_end(key)
+                return cached
+            result = self._detect(crop)
+            self._cache[key] = result
+            if len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        return result
+
+    def _detect(self, crop: np.ndarray) -> HandObservation:
+        import cv2
+
+        h, w = crop.shape[:2]
+        rgb = cv2.cvtColor(crop, cv2.COLOR_BGR2RGB)
+        out = self._graph().process(rgb)
+        if not out.pose_landmarks:
+            return HandObservation((w, h), scale=FALLBACK_SCALE_OF_HEIGHT * h)
+        kp = np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in out.pose_landmarks.landmark], dtype=np.float64)
+        return observation_from_keypoints(kp, (w, h))
+
+    def close(self) -> None:
+        if self._pose is not None:
+            self._pose.close()
+            self._pose = None
+
+
+def observation_from_keypoints(kp: np.ndarray, image_size: tuple[int, int]) -> HandObservation:
+    """Build a :class:`HandObservation` from (33, 3) pose keypoints (x, y px, visibility).
+
+    Public so that keypoints computed elsewhere (the full-frame pose of the tracker,
+    mapped into the crop) give the same hands without running the model again.
+    """
+    kp = np.asarray(kp, dtype=np.float64)
+    if kp.ndim != 2 or kp.shape[0] < 25 or kp.shape[1] < 3:
+        raise PerceptionError(f"pose keypoints must be (33, 3), got {kp.shape}")
+    w, h = image_size
+    hands = []
+    for side, wrist, index, pinky in (("left", L_WRIST, L_INDEX, L_PINKY), ("right", R_WRIST, R_INDEX, R_PINKY)):
+        pts = kp[[wrist, index, pinky], :2]
+        palm = pts.mean(axis=0)
+        vis = float(kp[[wrist, index, pinky], 2].mean())
+        hands.append(
+            Hand(side, (float(palm[0]), float(palm[1])), (float(kp[wrist, 0]), float(kp[wrist, 1])),
+                 (float(kp[index, 0]), float(kp[index, 1])), vis)
+        )
+    ls, rs = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2]
+    width = float(np.hypot(*(ls - rs)))
+    # A side view shortens the shoulders; never let the scale fall below a sane share of
+    # the crop (a sitting person's shoulders are rarely under a fifth of its height).
+    scale = max(width, 0.2 * h, 1.0)
+    mid = (ls + rs) / 2.0
+    return HandObservation((w, h), tuple(hands), scale, (float(mid[0]), float(mid[1])), True, keypoints=kp)

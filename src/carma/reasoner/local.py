@@ -1,0 +1,501 @@
+"""The offline ``local`` reasoner: the VLM's question answered from what carma measures.
+
+No network, no key, no learned weights beyond MediaPipe's bundled pose model. Per prompt
+it looks at the four person crops (oldest first) and answers from
+
+* **hands** (:mod:`carma.perception.hands`): a grasp point per hand and the shoulder width,
+  the unit of every distance below (so thresholds hold at any camera distance);
+* **what is in each hand**: the share of a disc around the grasp point whose colour is
+  typical of each known object (the discriminative colour model of
+  :mod:`carma.perception.localize`), with the person's own skin colour (sampled from the
+  face) taken out, since skin has the hue of apples and oranges;
+* **motion**: an object that stays in a hand while that hand travels (relative to the
+  shoulders) has left its resting place with the hand: a grasp;
+* **support**: when a held object comes down to table height and the pixels just around it
+  have the colour of a larger known object (plate, bowl) rather than of the table, it was
+  placed on/in that object;
+* **world state** (:func:`carma.memory.replay_world` over ``prompt.context["history"]``): an
+  object can only be placed by the person who holds it, and a held object stays held
+  (the answer repeats the grasp) until it is seen placed or handed over.
+
+Every answer carries ``confidence`` and ``evidence`` (hand, distances in shoulder widths,
+colour shares, motion); when nothing is decided the answer is ``idle`` with the reason.
+Object ids come only from ``prompt.object_ids``.
+
+The numbers below were chosen on the first half of scene_009 (before 1742756716) and are
+physical: lengths in shoulder widths, colour shares in [0, 1].
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from carma.memory.worldstate import replay_world
+from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation
+from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
+from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.prompt import Prompt
+from carma.types import Action, Triplet, eval_action
+
+logger = logging.getLogger(__name__)
+
+#: Radius of the disc around a hand's grasp point that is searched for a held object.
+HAND_RADIUS = 0.25
+#: Share of the object's expected visible area (its silhouette at the scene's scale) that
+#: must be in the disc, in its colour, for the object to be "in" the hand (a hand covers
+#: up to about half of an apple).
+IN_HAND_SHARE = 0.30
+#: A localisation this good calibrates an object's size in the scene (its scale).
+CALIBRATION_SCORE = 0.70
+#: Crops an object is looked for before the scene's typical scale is assumed for it.
+CALIBRATION_ATTEMPTS = 8
+#: An object localised this well farther than ELSEWHERE_DISTANCE from a hand is resting
+#: there, so the colour near that hand is something else (shadowed skin, another fruit).
+ELSEWHERE_SCORE = 0.65
+ELSEWHERE_DISTANCE = 0.6
+#: How far (shoulder widths, relative to the shoulders) a hand must travel with the object
+#: in it between two crops of the window for the object to count as taken.
+CARRY_DISTANCE = 0.30
+#: An object whose centre is at most this far below the shoulder line is off the table
+#: (lifted); one at least TABLE_DEPTH below it is down at table height.
+LIFTED_DEPTH = 0.95
+TABLE_DEPTH = 1.0
+#: Share of the ring around a placed object that must have a support's colour.
+SUPPORT_SHARE = 0.30
+#: A support must be at least this much larger (silhouette area) than the placed object.
+SUPPORT_AREA_RATIO = 2.0
+#: Minimum pose visibility of a hand that is reasoned about.
+HAND_VISIBILITY = 0.25
+
+
+@dataclass(frozen=True)
+class HandContent:
+    """What one hand holds in one crop: per object, the share of its expected area found in
+    the grasp disc in its colour, and where (centroid, pixels) those pixels are."""
+
+    side: str
+    grasp: tuple[float, float]  # pixels
+    shares: dict[str, float]
+    visibility: float
+    centroids: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CropAnalysis:
+    """Everything the reasoner measures in one crop (cached: a crop is in up to 4 prompts)."""
+
+    hands: HandObservation
+    contents: tuple[HandContent, ...]
+    locations: dict[str, ObjectLocation]
+    hsv: np.ndarray = field(repr=False)
+    lab: np.ndarray = field(repr=False)
+
+    def rel(self, point: tuple[float, float]) -> tuple[float, float]:
+        """``point`` in shoulder widths from the shoulders' mid-point (y grows downwards)."""
+        sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
+        return ((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale)
+
+
+@dataclass
+class _PersonState:
+    held: str = ""
+    side: str = ""
+    since: float = 0.0
+    released: dict[str, float] = field(default_factory=dict)
+
+
+def _grasp_point(hand: Hand) -> tuple[float, float]:
+    # Objects sit just beyond the palm, towards the fingers.
+    px, py = hand.palm
+    wx, wy = hand.wrist
+    return (px + 0.6 * (px - wx), py + 0.6 * (py - wy))
+
+
+class LocalReasoner(Reasoner):
+    """Answers prompts from hands, object colours, motion, supports and world state."""
+
+    def __init__(self, options: dict[str, Any] | None = None) -> None:
+        self.options = dict(options or {})
+        self.hands = HandDetector()
+        self._localizer: ObjectLocalizer | None = None
+        self._localizer_key = ""
+        self._ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
+        self._cache: OrderedDict[str, CropAnalysis] = OrderedDict()
+        self._state: dict[str, _PersonState] = {}
+        #: Per object: (silhouette area in shoulder widths squared, scale vs reference,
+        #: shoulder width in pixels when calibrated).
+        self._calibration: dict[str, tuple[float, float, float]] = {}
+        self._attempts: dict[str, int] = {}
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ set-up
+    def _ensure_objects(self, prompt: Prompt) -> ObjectLocalizer:
+        import cv2
+
+        refs = [(img.caption, img.array) for img in prompt.objects]
+        key = hashlib.blake2b(b"".join(img.jpeg for img in prompt.objects), digest_size=16).hexdigest()
+        if self._localizer is None or key != self._localizer_key:
+            self._localizer = ObjectLocalizer(refs)
+            self._localizer_key = key
+            self._cache.clear()
+            self._calibration = {}
+            self._attempts = {}
+            self._ref_colours = {}
+            for t in self._localizer.templates:
+                lab = cv2.cvtColor(t.image, cv2.COLOR_BGR2LAB).astype(np.float32)
+                fg = lab[t.mask > 0]
+                border = np.concatenate([lab[:3].reshape(-1, 3), lab[-3:].reshape(-1, 3)])
+                table_l = float(np.percentile(border[:, 0], 90))
+                # Mean colour with lightness relative to the table's (lighting-invariant).
+                colour = np.array([np.median(fg[:, 0]) / max(table_l, 1.0), np.median(fg[:, 1]), np.median(fg[:, 2])])
+                self._ref_colours[t.object_id] = (colour, float(t.mask.sum()), table_l)
+        return self._localizer
+
+    # ------------------------------------------------------------------ per crop
+    def _expected_area(self, obj: str, obs: HandObservation) -> float | None:
+        """The object's silhouette area in pixels of a crop with person scale ``obs.scale``."""
+        cal = self._calibration.get(obj)
+        if cal is not None:
+            return cal[0] * obs.scale**2  # area in shoulder widths squared -> pixels
+        if not self._calibration or self._localizer is None:
+            return None
+        # Not seen clearly yet: assume the scene's typical scale (one camera, one set of
+        # reference crops) and this object's own reference silhouette.
+        ref = next((t for t in self._localizer.templates if t.object_id == obj), None)
+        if ref is None:
+            return None
+        scale_px = float(np.median([c[2] for c in self._calibration.values()]))
+        ref_scale = float(np.median([c[1] for c in self._calibration.values()]))
+        return float(ref.mask.sum()) * ref_scale**2 * (obs.scale / scale_px) ** 2
+
+    def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
+        """Learn each chromatic object's size relative to the person from a confident,
+        un-occluded localisation (once per object; scenes differ in zoom and distance)."""
+        todo = [t.object_id for t in localizer.templates if t.chromatic and t.object_id not in self._calibration
+                and t.object_id != "robot_hand" and self._attempts.get(t.object_id, 0) < CALIBRATION_ATTEMPTS]
+        if not todo or not obs.found:
+            return
+        for obj in todo:
+            self._attempts[obj] = self._attempts.get(obj, 0) + 1
+        scales = None
+        if self._calibration:
+            # Same camera, same reference crops: the others are near the known scales.
+            known = [c[1] for c in self._calibration.values()]
+            scales = [min(known) / 1.35 * 1.16**k for k in range(int(np.log(1.35**2 * max(known) / min(known))
+                                                                     / np.log(1.16)) + 1)]
+        found = localizer.locate(crop, object_ids=todo, suppress=face, scales=scales)
+        for t in localizer.templates:
+            loc = found.get(t.object_id)
+            if loc is None or loc.score < CALIBRATION_SCORE:
+                continue
+            area = float(t.mask.sum()) * loc.scale**2
+            self._calibration[t.object_id] = (area / obs.scale**2, loc.scale, obs.scale)
+            logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", t.object_id, loc.scale, area / obs.scale**2)
+
+    def analyse(self, crop: np.ndarray, prompt: Prompt) -> CropAnalysis:
+        """Hands and hand contents of one crop (cached by pixel content)."""
+        import cv2
+
+        localizer = self._ensure_objects(prompt)
+        key = hashlib.blake2b(np.ascontiguousarray(crop).data, digest_size=16).hexdigest() + str(crop.shape)
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                return hit
+        obs = self.hands.detect(crop)
+        hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+        lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
+        h, w = crop.shape[:2]
+        face = np.zeros((h, w), np.uint8)
+        if obs.found and obs.keypoints is not None:
+            nx, ny = obs.keypoints[NOSE, :2]
+            cv2.circle(face, (int(nx), int(ny)), max(2, int(0.45 * obs.scale)), (1,), -1)
+        with self._lock:
+            self._calibrate(crop, obs, localizer, face)
+        calibrated = [o for o in self._calibration if o in localizer.object_ids]
+        locations: dict[str, ObjectLocation] = {}
+        for obj in calibrated:
+            sc = self._calibration[obj][1]
+            locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16),
+                                              suppress=face))
+        bins = localizer.bins(hsv)
+        skin_hist = self._skin_histogram(bins, hsv, obs)
+        contents: list[HandContent] = []
+        yy, xx = np.mgrid[0:h, 0:w]
+        for hand in obs.hands:
+            if hand.visibility < HAND_VISIBILITY:
+                continue
+            g = _grasp_point(hand)
+            r = HAND_RADIUS * obs.scale
+            x0, x1 = max(0, int(g[0] - r)), min(w, int(g[0] + r) + 1)
+            y0, y1 = max(0, int(g[1] - r)), min(h, int(g[1] + r) + 1)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            disc = (xx[y0:y1, x0:x1] - g[0]) ** 2 + (yy[y0:y1, x0:x1] - g[1]) ** 2 <= r * r
+            disc_area = float(np.pi * r * r)
+            shares: dict[str, float] = {}
+            centroids: dict[str, tuple[float, float]] = {}
+            sub = hsv[y0:y1, x0:x1]
+            sub_bins = bins[y0:y1, x0:x1]
+            for t in localizer.templates:
+                if t.object_id == "robot_hand" or not t.chromatic:
+                    continue  # hue says nothing about black, white or grey things
+                prob = localizer.backproject(sub, t.object_id)
+                hit = (prob > 0.5) & disc
+                if skin_hist is not None:
+                    # Skin has the hue of apples and oranges: drop pixels whose colour is
+                    # more typical of this person's face than of the object.
+                    obj_hist = localizer.histogram(t.object_id).reshape(-1)
+                    hit &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                count = float(hit.sum())
+                expected = self._expected_area(t.object_id, obs)
+                share = min(1.0, count / expected) if expected else count / disc_area * 4.0
+                loc = locations.get(t.object_id)
+                if loc is not None and loc.score >= ELSEWHERE_SCORE and \
+                        np.hypot(loc.centre[0] - g[0], loc.centre[1] - g[1]) > ELSEWHERE_DISTANCE * obs.scale:
+                    share = 0.0  # the object is seen resting elsewhere
+                shares[t.object_id] = share
+                if count > 0:
+                    ys, xs = np.nonzero(hit)
+                    centroids[t.object_id] = (float(xs.mean() + x0), float(ys.mean() + y0))
+            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids))
+        result = CropAnalysis(obs, tuple(contents), locations, hsv, lab)
+        with self._lock:
+            self._cache[key] = result
+            if len(self._cache) > 64:
+                self._cache.popitem(last=False)
+        return result
+
+    @staticmethod
+    def _skin_histogram(bins: np.ndarray, hsv: np.ndarray, obs: HandObservation) -> np.ndarray | None:
+        """This person's skin colour (normalised hue/sat histogram) sampled from the face."""
+        import cv2
+
+        if not obs.found or obs.keypoints is None:
+            return None
+        nx, ny = obs.keypoints[NOSE, :2]
+        face = np.zeros(hsv.shape[:2], np.uint8)
+        cv2.circle(face, (int(nx), int(ny)), max(2, int(0.18 * obs.scale)), (1,), -1)
+        sel = (face > 0) & (hsv[..., 1] >= MIN_SATURATION)
+        if sel.sum() < 10:
+            return None
+        counts = np.bincount(bins[sel], minlength=H_BINS * S_BINS).astype(np.float64)
+        return counts / counts.sum()
+
+    # ------------------------------------------------------------------ support
+    def _support(self, analysis: CropAnalysis, centre: tuple[float, float], obj: str,
+                 object_ids: Sequence[str]) -> tuple[str, float, dict[str, float]]:
+        """Which larger known object (or the table, ``""``) surrounds ``centre`` from below."""
+        colours = self._ref_colours
+        if obj not in colours:
+            return "", 0.0, {}
+        size = float(np.sqrt(colours[obj][1]))  # reference px
+        supports = [o for o in object_ids if o != obj and o in colours
+                    and colours[o][1] >= SUPPORT_AREA_RATIO * colours[obj][1]]
+        lab = analysis.lab.astype(np.float32)
+        h, w = lab.shape[:2]
+        scale = analysis.hands.scale
+        # Ring radii: the held object is ~0.25-0.35 shoulder widths across in CARMA crops.
+        r_in, r_out = 0.22 * scale, 0.45 * scale
+        yy, xx = np.mgrid[0:h, 0:w]
+        d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
+        ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1])
+        if ring.sum() < 10 or not supports:
+            return "", 0.0, {}
+        lower = lab[int(h * 0.5):, :, 0]
+        table_l = float(np.percentile(lower, 95)) if lower.size else 255.0
+        pix = lab[ring]
+        feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
+        names = ["", *supports]
+        refs = [np.array([100.0, 128.0, 128.0])]
+        for o in supports:
+            c = colours[o][0]
+            refs.append(np.array([c[0] * 100.0, c[1], c[2]]))
+        dist = np.stack([np.sqrt(((feats - r) ** 2 * np.array([0.25, 1.0, 1.0])).sum(axis=1)) for r in refs], axis=1)
+        label = dist.argmin(axis=1)
+        shares = {names[i]: float((label == i).mean()) for i in range(len(names))}
+        best = max(supports, key=lambda o: shares[o])
+        del size
+        if shares[best] >= SUPPORT_SHARE:
+            return best, shares[best], shares
+        return "", shares[""], shares
+
+    # ------------------------------------------------------------------ answer
+    def answer(self, prompt: Prompt) -> ReasonerAnswer:
+        start = time.perf_counter()
+        ids = prompt.object_ids
+        crops = [img.array for img in prompt.person_images]
+        analyses = [self.analyse(c, prompt) for c in crops]
+        views = prompt.context.get("views") or ()
+        times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
+        history = tuple(prompt.context.get("history") or ())
+        actor = prompt.person_id
+        with self._lock:
+            state = self._state.setdefault(actor, _PersonState())
+            triplet, confidence, evidence = self._decide(
+                prompt, analyses=analyses, history=history, state=state, ids=ids, times=times
+            )
+            if eval_action(triplet.action) == "hold":
+                state.held, state.since = triplet.object, prompt.timestamp
+            elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
+                state.held = ""
+                state.released[triplet.object] = prompt.timestamp
+        evidence["crop_times"] = times
+        if (triplet.object and triplet.object not in ids) or (triplet.on and triplet.on not in ids):
+            # Never name an id the prompt does not offer (cannot happen; belt and braces).
+            triplet, confidence = Triplet.idle(), 0.0
+            evidence["reason"] = "object id not in prompt"
+        return ReasonerAnswer(
+            triplet=triplet,
+            raw="",
+            latency_s=time.perf_counter() - start,
+            images=len(prompt.objects) + len(prompt.person_images),
+            confidence=confidence,
+            evidence=evidence,
+        )
+
+    def _decide(
+        self,
+        prompt: Prompt,
+        *,
+        analyses: Sequence[CropAnalysis],
+        history: Sequence[Any],
+        state: _PersonState,
+        ids: Sequence[str],
+        times: Sequence[float],
+    ) -> tuple[Triplet, float, dict[str, Any]]:
+        actor = prompt.person_id
+        world = replay_world(history) if history else None
+        held_world = [o for o in world.held_by(actor) if o in ids] if world is not None else []
+        held = held_world[0] if held_world else (state.held if state.held in ids else "")
+        if world is not None and state.held and state.held not in held_world and history:
+            # The record (what was written) wins over our own memory.
+            held = held_world[0] if held_world else ""
+        evidence: dict[str, Any] = {
+            "scale_px": [round(a.hands.scale, 1) for a in analyses],
+            "pose_found": [a.hands.found for a in analyses],
+            "held_before": held,
+            "hands": [
+                {c.side: {o: round(s, 3) for o, s in c.shares.items() if s > 0.02} for c in a.contents}
+                for a in analyses
+            ],
+        }
+        if held:
+            return self._while_holding(prompt, analyses, held, ids, evidence)
+        released: dict[str, float] = dict(state.released)
+        for row in history:
+            if row.actor == actor and row.triplet.action in (Action.PLACE_DOWN.value, "place", Action.HANDOVER.value):
+                released[row.triplet.object] = max(released.get(row.triplet.object, row.t), row.t)
+        return self._while_free(prompt, analyses, ids, evidence=evidence, world=world, times=times, released=released)
+
+    def _hand_tracks(
+        self, analyses: Sequence[CropAnalysis], obj: str, usable: Sequence[bool]
+    ) -> dict[str, list[tuple[int, HandContent]]]:
+        tracks: dict[str, list[tuple[int, HandContent]]] = {}
+        for i, a in enumerate(analyses):
+            if not usable[i]:
+                continue
+            for c in a.contents:
+                if c.shares.get(obj, 0.0) >= IN_HAND_SHARE:
+                    tracks.setdefault(c.side, []).append((i, c))
+        return tracks
+
+    @staticmethod
+    def _resting(analyses: Sequence[CropAnalysis], obj: str, usable: Sequence[bool]) -> float | None:
+        """How far (shoulder widths) ``obj`` moved between the first and the last crop when
+        it is clearly localised in both and did not move; else ``None``."""
+        first = next((a for a, ok in zip(analyses, usable, strict=True) if ok), None)
+        if first is None:
+            return None
+        a0, a1 = first.locations.get(obj), analyses[-1].locations.get(obj)
+        if a0 is None or a1 is None or min(a0.score, a1.score) < ELSEWHERE_SCORE:
+            return None
+        p0, p1 = first.rel(a0.centre), analyses[-1].rel(a1.centre)
+        moved = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
+        return moved if moved < CARRY_DISTANCE else None
+
+    def _while_free(self, prompt: Prompt, analyses: Sequence[CropAnalysis], ids: Sequence[str], *,
+                    evidence: dict[str, Any], world: Any, times: Sequence[float],
+                    released: dict[str, float]) -> tuple[Triplet, float, dict[str, Any]]:
+        n = len(analyses)
+        best: tuple[float, str, str, dict[str, Any]] | None = None
+        for obj in ids:
+            if world is not None and world.holder(obj) not in (None, prompt.person_id):
+                continue
+            # Crops from before this person last put the object down show the old carry.
+            cut = released.get(obj)
+            usable = [not (cut is not None and times and times[i] <= cut + 1e-6) for i in range(n)]
+            for side, track in self._hand_tracks(analyses, obj, usable).items():
+                idx = [i for i, _ in track]
+                if n - 1 not in idx or len(idx) < 2:
+                    continue  # must be in the hand now and before
+                first_i, first = track[0]
+                last_c = track[-1][1]
+                # The object itself (its colour's centroid) must travel, not only the hand.
+                c0 = first.centroids.get(obj, first.grasp)
+                c1 = last_c.centroids.get(obj, last_c.grasp)
+                p0 = analyses[first_i].rel(c0)
+                p1 = analyses[-1].rel(c1)
+                travel = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
+                depth = p1[1]
+                lifted = depth <= LIFTED_DEPTH
+                share = float(np.mean([c.shares[obj] for _, c in track]))
+                if travel < CARRY_DISTANCE and not lifted:
+                    continue
+                still = self._resting(analyses, obj, usable)
+                if still is not None:
+                    continue  # the localiser sees it where it was: the hand only passes by
+                score = share * (1.0 + min(travel, 1.0))
+                ev = {"hand": side, "share": round(share, 3), "travel_sw": round(travel, 3),
+                      "depth_sw": round(depth, 3), "lifted": lifted, "crops_in_hand": idx}
+                if best is None or score > best[0]:
+                    best = (score, obj, side, ev)
+        if best is None:
+            evidence["reason"] = "no object moves with a hand"
+            return Triplet.idle(), 0.5, evidence
+        score, obj, side, ev = best
+        evidence.update(ev)
+        evidence["reason"] = f"{obj} in the {side} hand and carried"
+        return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
+
+    def _while_holding(self, prompt: Prompt, analyses: Sequence[CropAnalysis], held: str, ids: Sequence[str],
+                       evidence: dict[str, Any]) -> tuple[Triplet, float, dict[str, Any]]:
+        keep = Triplet(action=Action.GRASP.value, object=held)
+        n = len(analyses)
+        # Where is the held object now? In whichever hand has most of its colour.
+        for i in range(n - 1, max(-1, n - 3), -1):
+            a = analyses[i]
+            cands = [c for c in a.contents if c.shares.get(held, 0.0) >= IN_HAND_SHARE]
+            if not cands:
+                continue
+            c = max(cands, key=lambda c: c.shares[held])
+            depth = a.rel(c.grasp)[1]
+            evidence.update({"hand": c.side, "share": round(c.shares[held], 3), "depth_sw": round(depth, 3),
+                             "crop": i})
+            if depth < TABLE_DEPTH:
+                evidence["reason"] = f"{held} still in the {c.side} hand above the table"
+                return keep, 0.7, evidence
+            support, share, shares = self._support(a, c.grasp, held, ids)
+            evidence["support_shares"] = {k: round(v, 3) for k, v in shares.items()}
+            if support:
+                evidence["reason"] = f"{held} down at table height on {support}"
+                return Triplet(action=Action.PLACE_DOWN.value, object=held, on=support), min(0.9, 0.4 + share), \
+                    evidence
+            evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
+            return keep, 0.5, evidence
+        evidence["reason"] = f"{held} not seen in a hand; still held (world state)"
+        return keep, 0.4, evidence
+
+
+@register_backend("local")
+def _factory(arg: str, options: dict[str, Any]) -> Reasoner:
+    return LocalReasoner(options)
