@@ -21,7 +21,7 @@ from carma.reasoner import get_reasoner
 from carma.reasoner.openai_backend import PLACEHOLDER_KEY, OpenAIBackend, Usage
 from carma.reasoner.transport import TransportError
 from fakes.clock import Sleeps
-from fakes.openai_server import FAKE_KEY, MODEL, Drop, Fail, FakeOpenAIServer, Raw, Reply, Stall
+from fakes.openai_server import FAKE_KEY, MODEL, Drop, Fail, FakeOpenAIServer, Raw, Reply, Scripted, Stall
 from fakes.prompts import make_prompt
 
 VALID = json.dumps({"action": "hold", "object": "object_2", "on": "", "relation": "", "robot_interaction": False})
@@ -214,7 +214,7 @@ def test_retries_exhausted(server: FakeOpenAIServer, openai_key: str, sleeps: Sl
 
 def test_concurrent_calls_lose_and_duplicate_nothing(server: FakeOpenAIServer, openai_key: str) -> None:
     prompts = [make_prompt(str(p), 100.0 + p) for p in range(12)]
-    faults = [Fail(429, headers={"Retry-After": "0"}), Fail(500), Fail(503), Drop(), Raw("garbage")]
+    faults: list[Scripted] = [Fail(429, headers={"Retry-After": "0"}), Fail(500), Fail(503), Drop(), Raw("garbage")]
     server.script(*faults)
     sleeps = Sleeps()
     with backend(server, sleeps, max_retries=6) as reasoner, ThreadPoolExecutor(max_workers=6) as pool:
@@ -228,8 +228,9 @@ def test_concurrent_calls_lose_and_duplicate_nothing(server: FakeOpenAIServer, o
     assert sum(a.attempts for a in answers) == len(server.requests)
     assert usage == Usage(
         calls=12, requests=17, cache_hits=0, tokens_in=12 * 100, tokens_out=12 * 12, images=12 * 7,
-        waited_s=pytest.approx(sum(sleeps)), failures=0,
+        waited_s=usage.waited_s, failures=0,
     )
+    assert usage.waited_s == pytest.approx(sum(sleeps))
     assert server.problems == []
 
 

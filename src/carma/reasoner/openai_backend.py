@@ -25,6 +25,7 @@ Design points, and why:
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -33,7 +34,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 from carma.config import redact_url
 from carma.errors import ConfigError
@@ -179,6 +180,9 @@ class OpenAIBackend(TextReasoner):
         _ = client.chat.completions
         return client
 
+    def __enter__(self) -> Self:  # narrows the base class's return type for ``with`` users
+        return self
+
     def __repr__(self) -> str:
         cache = str(self.cache.root) if self.cache else None
         return (
@@ -243,7 +247,7 @@ class OpenAIBackend(TextReasoner):
             while True:
                 try:
                     response = self.transport.call(
-                        lambda lvl=level: self._create(messages, lvl),  # type: ignore[misc]
+                        functools.partial(self._create, messages, level),
                         what=self.spec,
                         stats=stats,
                     )
