@@ -67,7 +67,7 @@ class PostgresStore(SqlStore):
         try:
             if self.schema:
                 if create:
-                    self._conn.execute(f'CREATE SCHEMA IF NOT EXISTS "{self.schema}"')
+                    self._create_schema()
                 self._conn.execute(f'SET search_path TO "{self.schema}"')
             self._migrate()
         except psycopg.Error as e:
@@ -76,6 +76,12 @@ class PostgresStore(SqlStore):
         except BaseException:
             self._conn.close()
             raise
+
+    def _create_schema(self) -> None:
+        # CREATE SCHEMA IF NOT EXISTS is not safe against a concurrent twin: serialise it.
+        with self._conn.transaction():
+            self._conn.execute("SELECT pg_advisory_xact_lock(hashtext(%s))", (f"carma-schema:{self.schema}",))
+            self._conn.execute(f'CREATE SCHEMA IF NOT EXISTS "{self.schema}"')
 
     def _placeholders(self, sql: str) -> str:
         return sql.replace("%", "%%").replace("?", "%s")
