@@ -282,7 +282,7 @@ class Transport:
         code = f"HTTP {failure.status}" if failure.status is not None else "error"
         message = redact(f"{what}: {code}: {failure.message}", self._secrets)
         if not failure.retriable:
-            logger.warning("%s (not retried)", message)
+            logger.info("%s (not retried)", message)
             return TransportError(message, status=failure.status, attempts=stats.attempts)
         retry = stats.attempts  # the number of the retry we are about to make
         if retry > p.max_retries:
