@@ -50,9 +50,7 @@ ACTORS = {
 
 def compose(crops: list[np.ndarray], layout: list[str | None], step: int) -> np.ndarray:
     """One frame: ``layout[k]`` is the actor in slot ``k`` (``None``: empty)."""
-    tiles = [
-        ACTORS[name].tile(crops, step) if name else np.full((TILE_H, TILE_W, 3), 127, np.uint8) for name in layout
-    ]
+    tiles = [ACTORS[name].tile(crops, step) if name else np.full((TILE_H, TILE_W, 3), 127, np.uint8) for name in layout]
     return np.hstack(tiles)
 
 

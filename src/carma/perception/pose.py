@@ -109,9 +109,7 @@ class KeyPoints:
 
     @classmethod
     def empty(cls, num_landmarks: int = NUM_LANDMARKS) -> KeyPoints:
-        return cls(
-            xy=np.zeros((0, num_landmarks, 2), np.float32), visibility=np.zeros((0, num_landmarks), np.float32)
-        )
+        return cls(xy=np.zeros((0, num_landmarks, 2), np.float32), visibility=np.zeros((0, num_landmarks), np.float32))
 
     @classmethod
     def merge(cls, items: Sequence[KeyPoints]) -> KeyPoints:
@@ -172,9 +170,11 @@ def workspace_box(
     x1, y1 = pts.max(axis=0)
     s = max(s, 0.15 * float(max(x1 - x0, y1 - y0)), 4.0)
     low_idx = [LANDMARK[n] for n in ("left_wrist", "right_wrist", "left_index", "right_index")]
-    low = max(float(xy[i, 1]) for i in low_idx if vis[i] >= min_visibility) if any(
-        vis[i] >= min_visibility for i in low_idx
-    ) else float(y1)
+    low = (
+        max(float(xy[i, 1]) for i in low_idx if vis[i] >= min_visibility)
+        if any(vis[i] >= min_visibility for i in low_idx)
+        else float(y1)
+    )
     box = (float(x0) - 0.35 * s, float(y0) - 0.5 * s, float(x1) + 0.35 * s, max(float(y1), low) + reach * s)
     if image_size is not None:
         w, h = image_size

@@ -290,7 +290,13 @@ class RGBDSource(FrameSource):
             if raw.shape != image.shape[:2] or (k.height, k.width) != image.shape[:2]:
                 logger.warning(
                     "%s: depth is %dx%d, colour %dx%d, intrinsics %dx%d: frame skipped",
-                    dpath, raw.shape[1], raw.shape[0], image.shape[1], image.shape[0], k.width, k.height,
+                    dpath,
+                    raw.shape[1],
+                    raw.shape[0],
+                    image.shape[1],
+                    image.shape[0],
+                    k.width,
+                    k.height,
                 )
                 continue
             depth = raw.astype(np.float32) * np.float32(k.depth_scale)

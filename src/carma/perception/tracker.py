@@ -132,6 +132,8 @@ class PoseTracker:
         reid_gate: appearance distances below this match even without overlap (re-entry, swaps).
         gallery_size: a track remembers this many recent torso embeddings; its distance to a
             pose is the smallest over them.
+        memory_gate: the largest cosine distance (Memory's measure) at which Memory's nearest
+            person is taken to be this one.
         store_crops: also write each observation's crop as JPEG into Memory.
         id_prefix: new ids are ``f"{id_prefix}{n}"``, ``n`` after the highest already in Memory.
     """
@@ -146,6 +148,7 @@ class PoseTracker:
         app_gate: float = 0.8,
         reid_gate: float = 0.55,
         gallery_size: int = 30,
+        memory_gate: float = 0.3,
         w_position: float = 1.0,
         w_appearance: float = 2.0,
         store_crops: bool = True,
@@ -159,6 +162,7 @@ class PoseTracker:
         self.app_gate = app_gate
         self.reid_gate = reid_gate
         self.gallery_size = gallery_size
+        self.memory_gate = memory_gate
         self.w_position = w_position
         self.w_appearance = w_appearance
         self.store_crops = store_crops
@@ -218,7 +222,10 @@ class PoseTracker:
             if logger.isEnabledFor(logging.DEBUG):
                 logger.debug(
                     "frame %d: tracks %s\niou\n%s\nappearance\n%s",
-                    frame.index, [t.id for t in tracks], np.round(iou, 2), np.round(app, 2),
+                    frame.index,
+                    [t.id for t in tracks],
+                    np.round(iou, 2),
+                    np.round(app, 2),
                 )
             from scipy.optimize import linear_sum_assignment
 
@@ -261,8 +268,9 @@ class PoseTracker:
     def _from_memory(self, embedding: np.ndarray, taken: set[str]) -> str | None:
         if self.memory is None or float(np.linalg.norm(embedding)) == 0:
             return None
-        # Memory ranks by cosine distance; for unit vectors that is half the squared Euclidean one
-        match = self.memory.nearest_instance(embedding=embedding, kind="person", max_distance=self.reid_gate**2 / 2)
+        # Memory ranks by cosine distance to an instance's mean appearance (steadier than one
+        # frame's, so a looser gate than ``reid_gate``: different people measured >= 0.38)
+        match = self.memory.nearest_instance(embedding=embedding, kind="person", max_distance=self.memory_gate)
         found = getattr(match, "instance_id", None)
         if found is None or found in taken:
             return None
