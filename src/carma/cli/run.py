@@ -17,7 +17,13 @@ def add_parser(sub: Any) -> None:
         help="run CARMA over a scene: triplets to --out and Memory",
         description="Run the CARMA pipeline over a scene and write <ts>_id_<person>.json results and run.json.",
     )
-    p.add_argument("scene", metavar="SCENE_DIR", help="a scene folder (or a scene name under the data root)")
+    p.add_argument(
+        "scene",
+        metavar="SCENE_DIR",
+        help="a dataset scene folder (or name under the data root), or raw input: a video, camera:N, "
+        "an image folder, an RGB-D recording",
+    )
+    p.add_argument("--objects", type=Path, help="reference crops object_x.jpg of the known objects (raw input)")
     p.add_argument(
         "--config",
         default="trigger",
@@ -45,7 +51,7 @@ def add_parser(sub: Any) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from carma.pipeline import Pipeline
 
-    scene = resolve_scene(args.scene, args.data)
+    scene = _scene_arg(args)
     config = RunConfig(
         scene=scene,
         configuration=Configuration.parse(args.config),
@@ -60,12 +66,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         concurrency=args.concurrency,
         timeout_s=args.timeout,
-        extra={"save_prompts": args.save_prompts},
+        extra={"save_prompts": args.save_prompts, "objects": str(args.objects) if args.objects else None},
     )
     pipeline = Pipeline(config)
     try:
         with progress() as bar:
-            task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=len(pipeline.scene.frames), status="")
+            total = len(pipeline.scene.frames) or None
+            task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")
 
             def on_frame(frame: Any, result: Any) -> None:
                 bar.update(task, advance=1, status=f"prompts {len(result.prompts)}  triplets {len(result.triplets)}")
@@ -84,6 +91,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scene_arg(args: argparse.Namespace) -> Path:
+    from carma.perception.sources import VIDEO_SUFFIXES
+
+    text = str(args.scene)
+    path = Path(text)
+    if text.startswith("camera:") or path.suffix.lower() in VIDEO_SUFFIXES or (path.is_dir() and not (path / "person_actions").is_dir()):
+        if not text.startswith("camera:") and not path.exists():
+            from carma.errors import DatasetError
+
+            raise DatasetError(f"{path}: no such file")
+        return path
+    return resolve_scene(args.scene, args.data)
+
+
 def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
     from carma.datasets import CarmaScene
     from carma.evaluation import flatten_timeline, score_events, sequence_accuracy, task_success_rate
@@ -96,6 +117,8 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
         "triplets": [{"t": t.t, "actor": t.actor, **t.triplet.to_dict()} for t in result.triplets],
     }
     if not evaluate:
+        return summary
+    if not (Path(config.scene) / "person_actions").is_dir():
         return summary
     scene = CarmaScene.open(config.scene)
     if (scene.root / "ground_truth.json").exists():

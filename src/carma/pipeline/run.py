@@ -195,7 +195,8 @@ class Pipeline:
         memory: Any = None,
     ) -> None:
         self.config = config
-        self.scene = CarmaScene.open(config.scene)
+        self.scene = _open_scene(config)
+        self.raw = not (Path(config.scene) / "person_actions").is_dir()
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
@@ -232,12 +233,29 @@ class Pipeline:
             self._memory = None
 
     def _import_scene(self, store: Any) -> None:
+        if self.raw:
+            from carma.memory import Instance
+
+            now = time.time()
+            for obj in self.scene.objects:
+                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=now, last_seen=now))
+            return
         from carma.memory.importer import import_scene
 
         import_scene(store, self.scene)
 
     def frames(self) -> Iterator[Frame]:
-        return self.scene.iter_frames()
+        """Dataset scenes: the recorded crops. Anything else: a source + the person tracker."""
+        if not self.raw:
+            yield from self.scene.iter_frames()
+            return
+        from carma.perception.sources import open_source
+        from carma.perception.tracker import PersonTracker
+
+        tracker = PersonTracker(memory=self._open_memory())
+        with open_source(str(self.config.scene)) as source:
+            for index, frame in enumerate(source):
+                yield replace(tracker.update(frame), index=index)
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
         cfg = self.config.configuration
@@ -419,6 +437,27 @@ class Pipeline:
             "prompts": [p.to_json() for p in result.prompts],
         }
         _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
+
+
+def _open_scene(config: RunConfig) -> CarmaScene:
+    """A dataset scene, or for raw input (video, image folder, RGB-D recording, camera) a
+    scene shell holding the known objects: ``object_images/`` beside the input or the folder
+    given as ``extra["objects"]``."""
+    scene = Path(config.scene)
+    if (scene / "person_actions").is_dir():
+        return CarmaScene.open(scene)
+    objects_dir = Path(config.extra.get("objects") or (scene if scene.is_dir() else scene.parent) / "object_images")
+    if not objects_dir.is_dir():
+        raise ConfigError(f"{scene}: raw input needs reference crops of the objects: pass --objects DIR (object_x.jpg files)")
+    from carma.datasets.carma import ObjectInstance
+
+    objects = sorted(
+        (ObjectInstance(p.stem, p) for p in objects_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")),
+        key=lambda o: o.id,
+    )
+    if not objects:
+        raise ConfigError(f"{objects_dir}: no object reference crops (object_x.jpg)")
+    return CarmaScene(root=scene, frames=[], objects=objects)
 
 
 def run_pipeline(config: RunConfig, **components: Any) -> RunResult:
