@@ -37,8 +37,13 @@ def bench_prompt(scene: CarmaScene, repeat: int) -> list[float]:
         start = time.perf_counter()
         new = encode_image(crops[3 + i % 5], 256, "image")
         prompt = build_prompt(
-            person_id="p", timestamp=float(i), configuration=Configuration.TRIGGER_LABEL_PREV, gallery=gallery,
-            person_images=[*window, new], previous=None, label="grasp",
+            person_id="p",
+            timestamp=float(i),
+            configuration=Configuration.TRIGGER_LABEL_PREV,
+            gallery=gallery,
+            person_images=[*window, new],
+            previous=None,
+            label="grasp",
         )
         prompt.content_key()
         prompt.openai_messages()
@@ -52,7 +57,10 @@ def bench_scene(scene_dir: Path, repeat: int) -> list[float]:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = Configuration.TRIGGER_PREV
             config = RunConfig(
-                scene=scene_dir, configuration=cfg, reasoner=f"replay:{scene_dir / 'runs' / cfg.folder}", out=Path(tmp) / "o"
+                scene=scene_dir,
+                configuration=cfg,
+                reasoner=f"replay:{scene_dir / 'runs' / cfg.folder}",
+                out=Path(tmp) / "o",
             )
             start = time.perf_counter()
             run_pipeline(config)
@@ -74,16 +82,25 @@ def main() -> None:
     for col in ("measure", "median", "p95 / max", "aim"):
         table.add_column(col)
     p95 = sorted(prompt)[int(0.95 * len(prompt))]
-    table.add_row("prompt build (encode + assemble + key + payload)", f"{1000 * statistics.median(prompt):.2f} ms",
-                  f"{1000 * p95:.2f} ms", "<= 20 ms")
-    table.add_row(f"whole scene replayed ({len(scene.frames)} frames, 32 prompts)", f"{statistics.median(whole):.2f} s",
-                  f"{max(whole):.2f} s", "< 3 s")
+    table.add_row(
+        "prompt build (encode + assemble + key + payload)",
+        f"{1000 * statistics.median(prompt):.2f} ms",
+        f"{1000 * p95:.2f} ms",
+        "<= 20 ms",
+    )
+    table.add_row(
+        f"whole scene replayed ({len(scene.frames)} frames, 32 prompts)",
+        f"{statistics.median(whole):.2f} s",
+        f"{max(whole):.2f} s",
+        "< 3 s",
+    )
     Console().print(table)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(
         "| measure | median | p95 / max | aim |\n| --- | --- | --- | --- |\n"
         f"| prompt build | {1000 * statistics.median(prompt):.2f} ms | {1000 * p95:.2f} ms | <= 20 ms |\n"
-        f"| whole scene replayed ({len(scene.frames)} frames) | {statistics.median(whole):.2f} s | {max(whole):.2f} s | < 3 s |\n",
+        f"| whole scene replayed ({len(scene.frames)} frames) | {statistics.median(whole):.2f} s "
+        f"| {max(whole):.2f} s | < 3 s |\n",
         encoding="utf-8",
     )
 

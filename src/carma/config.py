@@ -42,7 +42,7 @@ class Configuration(str, Enum):
         return f"{self.use_label}-{self.use_trigger}-{self.use_previous}"
 
     @property
-    def title(self) -> str:
+    def description(self) -> str:
         return {
             Configuration.SAMPLING_PREV: "discrete sampling + previous triplet",
             Configuration.TRIGGER_PREV: "action trigger + previous triplet",

@@ -204,9 +204,7 @@ class PersonView:
     def __post_init__(self) -> None:
         shape = getattr(self.crop, "shape", None)
         if shape is None or len(shape) != 3 or shape[2] != 3:
-            raise CarmaError(
-                f"person {self.person_id} at {self.timestamp}: crop must be HxWx3, got shape {shape}"
-            )
+            raise CarmaError(f"person {self.person_id} at {self.timestamp}: crop must be HxWx3, got shape {shape}")
 
 
 @dataclass(frozen=True, slots=True)

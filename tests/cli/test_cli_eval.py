@@ -24,7 +24,9 @@ def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict[str, obje
     [("False-False-True", 0.529), ("False-True-True", 0.556), ("False-True-False", 0.667), ("True-True-True", 0.455)],
 )
 def test_eval_tsr_json(scene_dir: Path, capsys: pytest.CaptureFixture[str], folder: str, tsr: float) -> None:
-    data = _json(capsys, ["eval", "tsr", str(scene_dir / "runs" / folder), str(scene_dir / "ground_truth" / folder), "--json"])
+    data = _json(
+        capsys, ["eval", "tsr", str(scene_dir / "runs" / folder), str(scene_dir / "ground_truth" / folder), "--json"]
+    )
     assert {"tsr", "action_accuracy", "object_accuracy", "robot_accuracy", "compared"} <= set(data)
     assert data["tsr"] == pytest.approx(tsr, abs=5e-4)
 
@@ -33,14 +35,18 @@ def test_eval_tsr_json(scene_dir: Path, capsys: pytest.CaptureFixture[str], fold
     ("run", "tp", "fp", "fn"),
     [("trigger-label-gpt-4o-0", 5, 6, 1), ("gpt-5-0", 1, 12, 5), ("trigger-label-full-gemini-2.5-flash-0", 5, 8, 1)],
 )
-def test_eval_events_json(scene_dir: Path, capsys: pytest.CaptureFixture[str], run: str, tp: int, fp: int, fn: int) -> None:
+def test_eval_events_json(
+    scene_dir: Path, capsys: pytest.CaptureFixture[str], run: str, tp: int, fp: int, fn: int
+) -> None:
     data = _json(capsys, ["eval", "events", str(scene_dir), "--run", run, "--json"])
     assert (data["tp"], data["fp"], data["fn"]) == (tp, fp, fn)
     assert set(data["per_role"]) == {"action", "object", "on", "robot"}  # type: ignore[arg-type]
     assert {"precision", "recall", "f1"} <= set(data)
 
 
-def test_eval_events_run_prefix_aggregates_iterations(scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_events_run_prefix_aggregates_iterations(
+    scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # two iterations of one run (runs/NAME-0, runs/NAME-1) are micro-aggregated
     scene = tmp_path / scene_dir.name
     shutil.copytree(scene_dir, scene, ignore=shutil.ignore_patterns("*.pkl", "*.jpg"))
@@ -82,9 +88,18 @@ def _bad_inputs(scene_dir: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
     return {
         "missing folder": (["eval", "tsr", str(tmp / "nope"), str(tmp)], "no such prediction folder"),
         "unknown layout": (["eval", "events", str(tmp), "--run", "x"], "unknown layout"),
-        "hostile pickle": (["run", str(hostile), "--reasoner", "replay:" + str(replay), "--out", str(tmp / "o1")], "unsafe pickle"),
-        "corrupt pickle": (["run", str(corrupt), "--reasoner", "replay:" + str(replay), "--out", str(tmp / "o2")], "corrupt pickle"),
-        "malformed json": (["eval", "events", str(malformed), "--pred", str(scene_dir / "runs" / "gpt-5-0")], "malformed JSON"),
+        "hostile pickle": (
+            ["run", str(hostile), "--reasoner", "replay:" + str(replay), "--out", str(tmp / "o1")],
+            "unsafe pickle",
+        ),
+        "corrupt pickle": (
+            ["run", str(corrupt), "--reasoner", "replay:" + str(replay), "--out", str(tmp / "o2")],
+            "corrupt pickle",
+        ),
+        "malformed json": (
+            ["eval", "events", str(malformed), "--pred", str(scene_dir / "runs" / "gpt-5-0")],
+            "malformed JSON",
+        ),
         "malformed result": (["eval", "events", str(scene_dir), "--pred", str(pred)], "malformed JSON"),
         "bad config": (["run", str(scene_dir), "--config", "7", "--out", str(tmp / "o3")], "unknown configuration"),
         "bad reasoner": (["run", str(scene_dir), "--reasoner", "magic", "--out", str(tmp / "o4")], "unknown reasoner"),
@@ -93,7 +108,16 @@ def _bad_inputs(scene_dir: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
 
 @pytest.mark.parametrize(
     "case",
-    ["missing folder", "unknown layout", "hostile pickle", "corrupt pickle", "malformed json", "malformed result", "bad config", "bad reasoner"],
+    [
+        "missing folder",
+        "unknown layout",
+        "hostile pickle",
+        "corrupt pickle",
+        "malformed json",
+        "malformed result",
+        "bad config",
+        "bad reasoner",
+    ],
 )
 def test_bad_input_is_one_line_exit_2(scene_dir: Path, tmp_path: Path, case: str) -> None:
     argv, message = _bad_inputs(scene_dir, tmp_path)[case]

@@ -26,7 +26,9 @@ def test_scene_lists_frames_objects_and_runs_without_decoding(scene_dir: Path) -
     assert "image" not in scene.objects[0].__dict__
 
 
-def test_frames_carry_crops_labels_triggers_and_count_the_gap(scene_dir: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_frames_carry_crops_labels_triggers_and_count_the_gap(
+    scene_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     scene = CarmaScene.open(scene_dir)
     with caplog.at_level(logging.WARNING):
         frames = list(scene.iter_frames())
@@ -110,7 +112,9 @@ def test_bad_scenes_fail_with_one_line(scene_dir: Path, tmp_path: Path, breakage
     assert "\n" not in str(info.value)
 
 
-def test_scene_resolves_by_name_under_the_data_root(carma_data: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_scene_resolves_by_name_under_the_data_root(
+    carma_data: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("CARMA_DATA", str(carma_data))
     assert resolve_scene("scene_009_PsortO") == carma_data / "scene_009_PsortO"

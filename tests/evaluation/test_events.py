@@ -45,15 +45,21 @@ def ev(t: float, action: str, obj: str = "", on: str = "", who: str = P, robot: 
         ([ev(1, "idle"), ev(10, "grasp", "o1")], [ev(1, "idle"), ev(10, "grasp", "o1")], 5.0, (1, 0, 0)),
         # several persons are matched separately
         ([ev(10, "grasp", "o1", who=P)], [ev(10, "grasp", "o1", who=Q)], 5.0, (0, 1, 1)),
-        ([ev(10, "grasp", "o1", who=P), ev(10, "grasp", "o2", who=Q)],
-         [ev(11, "grasp", "o2", who=Q), ev(11, "grasp", "o1", who=P)], 5.0, (2, 0, 0)),
+        (
+            [ev(10, "grasp", "o1", who=P), ev(10, "grasp", "o2", who=Q)],
+            [ev(11, "grasp", "o2", who=Q), ev(11, "grasp", "o1", who=P)],
+            5.0,
+            (2, 0, 0),
+        ),
         # empty predictions and empty ground truth
         ([ev(10, "grasp", "o1")], [], 5.0, (0, 0, 1)),
         ([], [ev(10, "grasp", "o1")], 5.0, (0, 1, 0)),
         ([], [], 5.0, (0, 0, 0)),
     ],
 )
-def test_matching_rules(gt: list[TimedTriplet], pred: list[TimedTriplet], tolerance: float, expected: tuple[int, int, int]) -> None:
+def test_matching_rules(
+    gt: list[TimedTriplet], pred: list[TimedTriplet], tolerance: float, expected: tuple[int, int, int]
+) -> None:
     c = score_events(gt, pred, tolerance).counts
     assert (c.tp, c.fp, c.fn) == expected
 

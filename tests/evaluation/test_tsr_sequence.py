@@ -35,7 +35,9 @@ def test_tsr_counts_the_longer_list_and_missing_files(tmp_path: Path) -> None:
     _write(tmp_path / "gt", "1.0_id_p.json", [a, b])
     _write(tmp_path / "pred", "1.0_id_p.json", [a])
     _write(tmp_path / "gt", "2.0_id_p.json", [a])  # no prediction for this prompt
-    _write(tmp_path / "pred", "3.0_id_p.json", [{"object": "object_1", "action": "pick_up", "robot_interaction": False}])
+    _write(
+        tmp_path / "pred", "3.0_id_p.json", [{"object": "object_1", "action": "pick_up", "robot_interaction": False}]
+    )
     r = task_success_rate(tmp_path / "pred", tmp_path / "gt")
     assert (r.matched, r.compared) == (1, 4)
     assert r.only_in_gt == ["2.0_id_p.json"] and r.only_in_pred == ["3.0_id_p.json"]
@@ -51,7 +53,7 @@ def test_tsr_errors_name_the_folder(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no such prediction folder"):
         task_success_rate(tmp_path / "x", tmp_path)
     (tmp_path / "gt").mkdir()
-    with pytest.raises(DatasetError, match="no <ts>_id_<person>.json ground-truth files"):
+    with pytest.raises(DatasetError, match=r"no <ts>_id_<person>\.json ground-truth files"):
         task_success_rate(tmp_path, tmp_path / "gt")
 
 

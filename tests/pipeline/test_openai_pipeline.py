@@ -18,11 +18,13 @@ from carma.pipeline import run_pipeline
 from carma.reasoner import get_reasoner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Raw, Reply, Stall  # noqa: E402
+from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Raw, Reply, Stall
 
 
 def _answer(obj: str, action: str = "hold", on: str = "") -> str:
-    return json.dumps({"action": action, "object": obj, "on": on, "relation": "on" if on else "", "robot_interaction": False})
+    return json.dumps(
+        {"action": action, "object": obj, "on": on, "relation": "on" if on else "", "robot_interaction": False}
+    )
 
 
 def test_scene_completes_through_faults(scene_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -30,12 +32,19 @@ def test_scene_completes_through_faults(scene_dir: Path, tmp_path: Path, monkeyp
     waits: list[float] = []
     with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
         server.script(
-            Fail(429, headers={"Retry-After": "1"}), Reply(_answer("object_2")),  # prompt 1: rate limited, then ok
-            Fail(500), Reply(_answer("object_2", "place_down", "object_5")),  # prompt 2: server error
-            Raw("<html>502 bad gateway</html>"), Reply(_answer("object_4")),  # prompt 3: garbage body
-            Reply(_answer("object_9")), Reply(_answer("object_4", "place_down", "object_3")),  # 4: unknown id
-            Stall(3.0, Reply(_answer("object_1"))), Reply(_answer("object_1")),  # 5: timeout, retried
-            Reply("I cannot tell."), Reply(""), Reply("{}"),  # 6: invalid three times: recorded as a failure
+            Fail(429, headers={"Retry-After": "1"}),
+            Reply(_answer("object_2")),  # prompt 1: rate limited, then ok
+            Fail(500),
+            Reply(_answer("object_2", "place_down", "object_5")),  # prompt 2: server error
+            Raw("<html>502 bad gateway</html>"),
+            Reply(_answer("object_4")),  # prompt 3: garbage body
+            Reply(_answer("object_9")),
+            Reply(_answer("object_4", "place_down", "object_3")),  # 4: unknown id
+            Stall(3.0, Reply(_answer("object_1"))),
+            Reply(_answer("object_1")),  # 5: timeout, retried
+            Reply("I cannot tell."),
+            Reply(""),
+            Reply("{}"),  # 6: invalid three times: recorded as a failure
         )
         reasoner = get_reasoner(f"openai:{MODEL}", base_url=server.base_url, timeout_s=1.0, sleep=waits.append)
         out = tmp_path / "run"
@@ -52,7 +61,12 @@ def test_scene_completes_through_faults(scene_dir: Path, tmp_path: Path, monkeyp
     assert requests == 32 + 5 + 2
     assert waits and waits[0] >= 1.0  # Retry-After was honoured
     written = [t.triplet.describe() for t in result.triplets]
-    assert written[:4] == ["hold object_2", "place_down object_2 on object_5", "hold object_4", "place_down object_4 on object_3"]
+    assert written[:4] == [
+        "hold object_2",
+        "place_down object_2 on object_5",
+        "hold object_4",
+        "place_down object_4 on object_3",
+    ]
     assert written[4] == "hold object_1"
     # nothing doubled: one result file per written triplet, one journal line per prompt
     assert len(list(out.glob("*_id_*.json"))) == len(result.triplets)

@@ -27,7 +27,17 @@ def test_image_folder_runs_through_tracker_detector_and_local_reasoner(
         canvas[90 : 90 + h, 170 : 170 + w] = crop
         cv2.imwrite(str(frames / f"{i:04d}.png"), canvas)
     out = tmp_path / "out"
-    argv = ["run", str(frames), "--objects", str(scene_dir / "object_images"), "--detector", "pose", "--out", str(out), "--json"]
+    argv = [
+        "run",
+        str(frames),
+        "--objects",
+        str(scene_dir / "object_images"),
+        "--detector",
+        "pose",
+        "--out",
+        str(out),
+        "--json",
+    ]
     assert cli(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["frames"] == 24

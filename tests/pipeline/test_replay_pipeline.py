@@ -24,7 +24,11 @@ PUBLISHED_TSR = {
 
 def _config(scene_dir: Path, cfg: Configuration, out: Path, **kw: object) -> RunConfig:
     return RunConfig(
-        scene=scene_dir, configuration=cfg, reasoner=f"replay:{scene_dir / 'runs' / cfg.folder}", out=out, **kw  # type: ignore[arg-type]
+        scene=scene_dir,
+        configuration=cfg,
+        reasoner=f"replay:{scene_dir / 'runs' / cfg.folder}",
+        out=out,
+        **kw,  # type: ignore[arg-type]
     )
 
 
@@ -61,13 +65,18 @@ def test_prompt_carries_previous_and_label_as_configured(scene_dir: Path, tmp_pa
     class Recording(ReplayReasoner):
         def answer(self, prompt):  # type: ignore[no-untyped-def]
             seen.setdefault(prompt.configuration, []).append(prompt.person_images[-1].caption)
-            assert len(prompt.person_images) <= 4 and [o.caption for o in prompt.objects][:2] == ["object_1", "object_2"]
+            assert len(prompt.person_images) <= 4 and [o.caption for o in prompt.objects][:2] == [
+                "object_1",
+                "object_2",
+            ]
             return super().answer(prompt)
 
     for cfg in (Configuration.TRIGGER, Configuration.TRIGGER_LABEL_PREV):
         reasoner = Recording(scene_dir / "runs" / cfg.folder)
         run_pipeline(_config(scene_dir, cfg, tmp_path / cfg.value), reasoner=reasoner)
-    assert all(c.startswith("image_") and "previous" not in c and "currently" not in c for c in seen[Configuration.TRIGGER])
+    assert all(
+        c.startswith("image_") and "previous" not in c and "currently" not in c for c in seen[Configuration.TRIGGER]
+    )
     later = seen[Configuration.TRIGGER_LABEL_PREV][5:]
     assert all("person currently" in c and "previous action was" in c for c in later)
 
@@ -81,7 +90,7 @@ def test_existing_out_is_not_overwritten_and_resume_completes(scene_dir: Path, t
         run_pipeline(_config(scene_dir, cfg, out))
     # simulate an interrupted run: keep only the first half of the journal and results
     journal = (out / "prompts.jsonl").read_text().splitlines()
-    (out / "prompts.jsonl").write_text("\n".join(journal[: len(journal) // 2]) + "\n{\"torn")
+    (out / "prompts.jsonl").write_text("\n".join(journal[: len(journal) // 2]) + '\n{"torn')
     for name in files[len(files) // 2 :]:
         (out / name).unlink()
     resumed = run_pipeline(_config(scene_dir, cfg, out, resume=True))
@@ -94,7 +103,19 @@ def test_existing_out_is_not_overwritten_and_resume_completes(scene_dir: Path, t
 
 def test_cli_run_prints_triplets_and_score(scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     replay = scene_dir / "runs" / "False-True-False"
-    code = cli(["run", str(scene_dir), "--config", "3", "--reasoner", f"replay:{replay}", "--out", str(tmp_path / "o"), "--json"])
+    code = cli(
+        [
+            "run",
+            str(scene_dir),
+            "--config",
+            "3",
+            "--reasoner",
+            f"replay:{replay}",
+            "--out",
+            str(tmp_path / "o"),
+            "--json",
+        ]
+    )
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["tsr"]["tsr"] == pytest.approx(0.667, abs=0.06)

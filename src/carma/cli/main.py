@@ -62,8 +62,12 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     from rich.console import Console
     from rich.logging import RichHandler
 
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING)
-    handler = RichHandler(console=Console(stderr=True), show_path=False, show_time=False, markup=False, rich_tracebacks=False)
+    level = (
+        logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING)
+    )
+    handler = RichHandler(
+        console=Console(stderr=True), show_path=False, show_time=False, markup=False, rich_tracebacks=False
+    )
     logging.basicConfig(level=level, format="%(message)s", handlers=[handler], force=True)
     if not verbose:
         # Progress bars show the work; the per-step INFO lines only with -v.

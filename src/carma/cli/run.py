@@ -29,16 +29,24 @@ def add_parser(sub: Any) -> None:
         default="trigger",
         help="sampling-prev|trigger-prev|trigger|trigger-label-prev (or 1-4); default trigger",
     )
-    p.add_argument("--reasoner", default="local", metavar="BACKEND", help="local | openai:MODEL | gemini:MODEL | replay:DIR")
+    p.add_argument(
+        "--reasoner", default="local", metavar="BACKEND", help="local | openai:MODEL | gemini:MODEL | replay:DIR"
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    p.add_argument("--memory", metavar="URL", help="sqlite:///file.db | postgresql://… | mongodb://… (default: OUT/memory.db)")
+    p.add_argument(
+        "--memory", metavar="URL", help="sqlite:///file.db | postgresql://… | mongodb://… (default: OUT/memory.db)"
+    )
     p.add_argument("--detector", default="recorded", help="action detector: recorded (dataset labels) | pose")
-    p.add_argument("--base-url", help="OpenAI-compatible server for openai: backends (vLLM, Ollama, llama.cpp, LM Studio)")
+    p.add_argument(
+        "--base-url", help="OpenAI-compatible server for openai: backends (vLLM, Ollama, llama.cpp, LM Studio)"
+    )
     p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
     p.add_argument("--sampling-interval", type=int, default=4, help="configuration 1 asks every N-th frame (4)")
     p.add_argument("--concurrency", type=int, default=4, help="reasoner calls in flight for persons of one frame")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")
-    p.add_argument("--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/")
+    p.add_argument(
+        "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
+    )
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
@@ -96,7 +104,11 @@ def _scene_arg(args: argparse.Namespace) -> Path:
 
     text = str(args.scene)
     path = Path(text)
-    if text.startswith("camera:") or path.suffix.lower() in VIDEO_SUFFIXES or (path.is_dir() and not (path / "person_actions").is_dir()):
+    if (
+        text.startswith("camera:")
+        or path.suffix.lower() in VIDEO_SUFFIXES
+        or (path.is_dir() and not (path / "person_actions").is_dir())
+    ):
         if not text.startswith("camera:") and not path.exists():
             from carma.errors import DatasetError
 
@@ -143,7 +155,12 @@ def _print(summary: dict[str, Any], result: Any) -> None:
         table.add_column(col)
     for t in result.triplets:
         table.add_row(
-            f"{t.t:.2f}", t.actor[:8], t.triplet.action, t.triplet.object, t.triplet.on, str(t.triplet.robot_interaction).lower()
+            f"{t.t:.2f}",
+            t.actor[:8],
+            t.triplet.action,
+            t.triplet.object,
+            t.triplet.on,
+            str(t.triplet.robot_interaction).lower(),
         )
     out.print(table)
     c, tm = summary["counts"], summary["timings"]

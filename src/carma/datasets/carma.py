@@ -75,8 +75,11 @@ def read_triplet_entries(path: Path) -> list[tuple[str | None, Triplet]]:
     out: list[tuple[str | None, Triplet]] = []
     try:
         for entry in data:
-            if isinstance(entry, dict) and "action" not in entry and entry and all(
-                isinstance(v, dict) for v in entry.values()
+            if (
+                isinstance(entry, dict)
+                and "action" not in entry
+                and entry
+                and all(isinstance(v, dict) for v in entry.values())
             ):
                 out.extend((str(person), Triplet.from_dict(v)) for person, v in entry.items())
             else:
@@ -280,7 +283,7 @@ class FrameCounter:
             self.index += 1
             return self.index
         period = float(np.median(self._steps))
-        step = max(1, int(round(dt / period))) if period > 0 else 1
+        step = max(1, round(dt / period)) if period > 0 else 1
         if step > 1:
             self.gaps.append((last, frame_time, step - 1))
         else:
@@ -317,9 +320,7 @@ class CarmaScene:
         actions = root / "person_actions"
         objects_dir = root / "object_images"
         if need_frames and (not actions.is_dir() or not objects_dir.is_dir()):
-            raise DatasetError(
-                f"{root}: unknown layout (a CARMA scene has person_actions/ and object_images/)"
-            )
+            raise DatasetError(f"{root}: unknown layout (a CARMA scene has person_actions/ and object_images/)")
         if not need_frames and not any((root / p).exists() for p in ("person_actions", "ground_truth.json", "runs")):
             raise DatasetError(f"{root}: unknown layout (no person_actions/, ground_truth.json or runs/)")
         refs: list[tuple[float, Path]] = []
@@ -356,9 +357,7 @@ class CarmaScene:
         self.gaps = counter.gaps
         if counter.gaps:
             spans = ", ".join(f"{a:.2f}..{b:.2f}" for a, b, _ in counter.gaps)
-            logger.warning(
-                "%s: %d frame(s) missing (between %s); continuing", self.name, self.missing_frames, spans
-            )
+            logger.warning("%s: %d frame(s) missing (between %s); continuing", self.name, self.missing_frames, spans)
 
     @property
     def duration(self) -> float:
@@ -418,4 +417,3 @@ class CarmaScene:
 
 def _natural_key(text: str) -> tuple[Any, ...]:
     return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", text))
-

@@ -67,7 +67,16 @@ def loads_restricted(data: bytes, source: str = "<bytes>") -> Any:
         return RestrictedUnpickler(io.BytesIO(data)).load()
     except UnsafePickleError as e:
         raise UnsafePickleError(f"{source}: unsafe pickle, {e} (only numpy arrays and plain values are allowed)") from e
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, MemoryError) as e:
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        IndexError,
+        KeyError,
+        MemoryError,
+    ) as e:
         raise DatasetError(f"{source}: corrupt pickle ({type(e).__name__}: {e})") from e
 
 

@@ -151,9 +151,7 @@ def match_events(
     return counts, matches
 
 
-def score_events(
-    gt: Sequence[TimedTriplet], pred: Sequence[TimedTriplet], tolerance: float = 5.0
-) -> EventResult:
+def score_events(gt: Sequence[TimedTriplet], pred: Sequence[TimedTriplet], tolerance: float = 5.0) -> EventResult:
     """Score one prediction set against one timeline (all persons)."""
     counts, matches = match_events(gt, pred, tolerance)
     result = EventResult(counts=counts, matches=matches, runs=1, tolerance=tolerance)

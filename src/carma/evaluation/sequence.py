@@ -54,7 +54,12 @@ class SequenceResult:
     per_person: dict[str, float]
 
     def to_json(self) -> dict[str, Any]:
-        return {"accuracy": self.accuracy, "matched": self.matched, "length": self.length, "per_person": self.per_person}
+        return {
+            "accuracy": self.accuracy,
+            "matched": self.matched,
+            "length": self.length,
+            "per_person": self.per_person,
+        }
 
 
 def sequence_accuracy(gt: Sequence[TimedTriplet], pred: Sequence[TimedTriplet]) -> SequenceResult:

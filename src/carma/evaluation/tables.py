@@ -103,7 +103,7 @@ def tsr_table(scenes: Sequence[CarmaScene], results: dict[str, dict[Configuratio
     rows: list[list[Any]] = []
     for cfg in Configuration:
         values = [results[n][cfg].tsr if cfg in results[n] else None for n in names]
-        rows.append([f"{cfg.number}) {cfg.title}", *values, _mean([v for v in values if v is not None])])
+        rows.append([f"{cfg.number}) {cfg.description}", *values, _mean([v for v in values if v is not None])])
     notes = []
     if any(n.startswith("scene_009") for n in names):
         paper = ", ".join(f"{v:.2f}" for v in PAPER_TSR_SORTING_1P.values())
@@ -111,7 +111,9 @@ def tsr_table(scenes: Sequence[CarmaScene], results: dict[str, dict[Configuratio
     return Table("Table I: Task Success Rate (TSR)", ["configuration", *names, "mean"], rows, notes)
 
 
-def roles_table(scenes: Sequence[CarmaScene], results: dict[str, dict[Configuration, TsrResult]] | None = None) -> Table:
+def roles_table(
+    scenes: Sequence[CarmaScene], results: dict[str, dict[Configuration, TsrResult]] | None = None
+) -> Table:
     """Paper Table II: per configuration, action and object accuracy per scene."""
     results = results or {s.name: tsr_results(s) for s in scenes}
     header = ["configuration"]
@@ -119,7 +121,7 @@ def roles_table(scenes: Sequence[CarmaScene], results: dict[str, dict[Configurat
         header += [f"{s.name} actions", f"{s.name} objects"]
     rows: list[list[Any]] = []
     for cfg in Configuration:
-        row: list[Any] = [f"{cfg.number}) {cfg.title}"]
+        row: list[Any] = [f"{cfg.number}) {cfg.description}"]
         for s in scenes:
             r = results[s.name].get(cfg)
             row += [r.action_accuracy, r.object_accuracy] if r else [None, None]
@@ -163,7 +165,19 @@ def events_table(scenes: Sequence[CarmaScene], tolerance: float = 5.0) -> Table:
                 seq_len += seq.length
         c = result.counts
         name = family.rstrip("-") + ("*" if family.endswith("-") else "")
-        rows.append([name, result.runs, c.tp, c.fp, c.fn, c.precision, c.recall, c.f1, seq_matched / seq_len if seq_len else None])
+        rows.append(
+            [
+                name,
+                result.runs,
+                c.tp,
+                c.fp,
+                c.fn,
+                c.precision,
+                c.recall,
+                c.f1,
+                seq_matched / seq_len if seq_len else None,
+            ]
+        )
     return Table(
         f"Event scores vs ground_truth.json (tolerance {tolerance:g} s)",
         ["run", "folders", "tp", "fp", "fn", "precision", "recall", "F1", "sequence acc."],

@@ -83,6 +83,7 @@ def task_success_rate(pred_dir: Path, gt_dir: Path) -> TsrResult:
             on_ok += on
             robot_ok += rob
             matched += act and obj and rob
+
     def ratio(n: int) -> float:
         return n / compared if compared else 0.0
 

@@ -274,7 +274,9 @@ class Pipeline:
     def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
         """Process every frame; returns the written triplets and the prompt records."""
         config = self.config
-        journal = {(round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"}
+        journal = {
+            (round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"
+        }
         store = self._open_memory()
         from carma.memory import RunRecord
 
@@ -334,7 +336,9 @@ class Pipeline:
                 for view, prompt, done, future in futures:
                     state = persons[view.person_id]
                     if done is not None:
-                        record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
+                        record = PromptRecord(
+                            **{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__}
+                        )
                         answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
                         resumed = True
                     else:
@@ -342,7 +346,10 @@ class Pipeline:
                         answer, error = future.result()
                         resumed = False
                         record = PromptRecord(
-                            t=frame.timestamp, person=view.person_id, frame=frame.index, outcome="failed",
+                            t=frame.timestamp,
+                            person=view.person_id,
+                            frame=frame.index,
+                            outcome="failed",
                             key=prompt.content_key(),
                         )
                         answer_triplet = None
@@ -411,7 +418,10 @@ class Pipeline:
         }
         timed = TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=answer, meta=meta)
         result.triplets.append(timed)
-        _atomic_write(Path(self.config.out) / result_name(frame.timestamp, view.person_id), json.dumps([answer.to_dict()], indent=4))
+        _atomic_write(
+            Path(self.config.out) / result_name(frame.timestamp, view.person_id),
+            json.dumps([answer.to_dict()], indent=4),
+        )
         store.add_triplets(self.run_id, [timed])
         return "written"
 
@@ -448,7 +458,9 @@ def _open_scene(config: RunConfig) -> CarmaScene:
         return CarmaScene.open(scene)
     objects_dir = Path(config.extra.get("objects") or (scene if scene.is_dir() else scene.parent) / "object_images")
     if not objects_dir.is_dir():
-        raise ConfigError(f"{scene}: raw input needs reference crops of the objects: pass --objects DIR (object_x.jpg files)")
+        raise ConfigError(
+            f"{scene}: raw input needs reference crops of the objects: pass --objects DIR (object_x.jpg files)"
+        )
     from carma.datasets.carma import ObjectInstance
 
     objects = sorted(

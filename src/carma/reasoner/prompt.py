@@ -32,9 +32,9 @@ INTRODUCTION = (
 TASK = (
     "Task: look at the last image (image_{last}) and answer four questions. "
     "(1) Which action is the person performing? One of: {actions}. "
-    "(2) Which of the available objects ({objects}) does the action involve? Use \"\" if none. "
+    '(2) Which of the available objects ({objects}) does the action involve? Use "" if none. '
     "(3) If a second object is involved (for example the object is placed on or poured into it), "
-    "name it and the spatial relation (\"on\" or \"in\"); otherwise use \"\". "
+    'name it and the spatial relation ("on" or "in"); otherwise use "". '
     "(4) Is the robot hand interacting with the person (true/false)? "
     "Answer with one JSON object and nothing else, for example: "
     '{{"object": "object_2", "action": "place_down", "on": "object_4", "robot_interaction": false}}'
@@ -205,7 +205,7 @@ class Prompt:
         import cv2
 
         tiles = (*self.objects, *self.person_images)
-        tile_h = max(1, max(round(img.height * tile_width / img.width) for img in tiles))
+        tile_h = max(1, *(round(img.height * tile_width / img.width) for img in tiles))
         gap = 4
         canvas = np.full((tile_h + caption_height, len(tiles) * (tile_width + gap), 3), 255, np.uint8)
         for i, img in enumerate(tiles):
@@ -216,7 +216,13 @@ class Prompt:
             canvas[: resized.shape[0], x : x + tile_width] = resized
             for line_no, line in enumerate(_wrap(img.caption, 20)[:4]):
                 cv2.putText(
-                    canvas, line, (x + 2, tile_h + 16 + 14 * line_no), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1,
+                    canvas,
+                    line,
+                    (x + 2, tile_h + 16 + 14 * line_no),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.38,
+                    (0, 0, 0),
+                    1,
                     cv2.LINE_AA,
                 )
         return canvas

@@ -10,6 +10,7 @@ reproducible offline and re-derives the paper's numbers through carma's own pipe
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -34,10 +35,8 @@ def _resolve(arg: str, scene: Path | None) -> Path:
     candidates = [Path(arg)]
     if scene is not None:
         candidates += [Path(scene).parent / arg, Path(scene) / arg, Path(scene) / "runs" / arg]
-    try:
+    with contextlib.suppress(DatasetError):
         candidates.append(data_root(None) / arg)
-    except DatasetError:
-        pass
     for candidate in candidates:
         if candidate.is_dir():
             return candidate
