@@ -73,6 +73,17 @@ TABLE_DEPTH = 1.0
 SUPPORT_SHARE = 0.30
 #: A support must be at least this much larger (silhouette area) than the placed object.
 SUPPORT_AREA_RATIO = 2.0
+#: A held object localised this well, farther than RELEASE_DISTANCE (shoulder widths)
+#: from every hand and out of the hands for two crops, has been put down there.
+RELEASE_SCORE = 0.45
+RELEASE_DISTANCE = 0.4
+#: ... and it must lie within this distance of where it was last seen in the hand.
+RELEASE_NEAR_LAST = 0.6
+#: Ring around a placed object whose colours tell its support (in object radii).
+RING_INNER = 1.5
+RING_OUTER = 3.0
+#: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
+TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -111,6 +122,8 @@ class _PersonState:
     side: str = ""
     since: float = 0.0
     released: dict[str, float] = field(default_factory=dict)
+    #: Where (shoulder-relative) the held object was last seen in the hand.
+    last_pos: tuple[float, float] | None = None
 
 
 def _grasp_point(hand: Hand) -> tuple[float, float]:
@@ -293,38 +306,58 @@ class LocalReasoner(Reasoner):
 
     # ------------------------------------------------------------------ support
     def _support(self, analysis: CropAnalysis, centre: tuple[float, float], obj: str,
-                 object_ids: Sequence[str]) -> tuple[str, float, dict[str, float]]:
-        """Which larger known object (or the table, ``""``) surrounds ``centre`` from below."""
+                 object_ids: Sequence[str], radius: float) -> tuple[str, float, dict[str, float]]:
+        """Which larger known object (or the table, ``""``) is under ``centre``.
+
+        Looks at a ring just below the object (outside it and its shadow): a chromatic
+        support (a light blue plate) claims the pixels of its colour model; an achromatic
+        one (a black bowl) the unsaturated pixels of its lightness relative to the table's
+        (so brightness changes do not matter). The support with the largest share wins
+        when the share is large enough.
+        """
         colours = self._ref_colours
-        if obj not in colours:
+        localizer = self._localizer
+        if obj not in colours or localizer is None:
             return "", 0.0, {}
-        size = float(np.sqrt(colours[obj][1]))  # reference px
         supports = [o for o in object_ids if o != obj and o in colours
                     and colours[o][1] >= SUPPORT_AREA_RATIO * colours[obj][1]]
-        lab = analysis.lab.astype(np.float32)
+        if not supports:
+            return "", 0.0, {}
+        lab = analysis.lab
         h, w = lab.shape[:2]
         scale = analysis.hands.scale
-        # Ring radii: the held object is ~0.25-0.35 shoulder widths across in CARMA crops.
-        r_in, r_out = 0.22 * scale, 0.45 * scale
+        # A ring just outside the object (radius ``radius``): what it stands on or in.
+        r_in = max(RING_INNER * radius, 0.05 * scale)
+        r_out = max(r_in + 2.0, RING_OUTER * radius)
         yy, xx = np.mgrid[0:h, 0:w]
         d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
         ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1])
-        if ring.sum() < 10 or not supports:
+        total = int(ring.sum())
+        if total < 10:
             return "", 0.0, {}
         lower = lab[int(h * 0.5):, :, 0]
         table_l = float(np.percentile(lower, 95)) if lower.size else 255.0
-        pix = lab[ring]
+        pix = lab[ring].astype(np.float32)
         feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
-        names = ["", *supports]
-        refs = [np.array([100.0, 128.0, 128.0])]
-        for o in supports:
+        # The table, lit or in shadow (neutral grey at any lightness a shadow gives), and
+        # every support's own colour; each ring pixel goes to the nearest. Chroma counts
+        # more than lightness: lighting changes lightness, hardly chroma.
+        protos: list[tuple[str, np.ndarray]] = [("", np.array([v, 128.0, 128.0])) for v in TABLE_LIGHTNESS]
+        for o in [*supports, obj]:
             c = colours[o][0]
-            refs.append(np.array([c[0] * 100.0, c[1], c[2]]))
-        dist = np.stack([np.sqrt(((feats - r) ** 2 * np.array([0.25, 1.0, 1.0])).sum(axis=1)) for r in refs], axis=1)
+            protos.append((o, np.array([c[0] * 100.0, c[1], c[2]])))
+        weights = np.array([0.25, 1.0, 1.0], np.float32)
+        dist = np.stack([(((feats - ref) ** 2) * weights).sum(axis=1) for _, ref in protos], axis=1)
         label = dist.argmin(axis=1)
-        shares = {names[i]: float((label == i).mean()) for i in range(len(names))}
+        # Pixels of the object itself (its dark side, its rim) say nothing about the support.
+        own = label == len(protos) - 1
+        counted = max(1, int((~own).sum()))
+        shares: dict[str, float] = {o: 0.0 for o in supports}
+        for i, (name, _) in enumerate(protos[:-1]):
+            if name:
+                shares[name] += float((label == i).sum()) / counted
         best = max(supports, key=lambda o: shares[o])
-        del size
+        shares[""] = max(0.0, 1.0 - sum(shares.values()))
         if shares[best] >= SUPPORT_SHARE:
             return best, shares[best], shares
         return "", shares[""], shares
@@ -390,7 +423,7 @@ class LocalReasoner(Reasoner):
             ],
         }
         if held:
-            return self._while_holding(prompt, analyses, held, ids, evidence)
+            return self._while_holding(prompt, analyses, held, ids, evidence, state)
         released: dict[str, float] = dict(state.released)
         for row in history:
             if row.actor == actor and row.triplet.action in (Action.PLACE_DOWN.value, "place", Action.HANDOVER.value):
@@ -467,10 +500,47 @@ class LocalReasoner(Reasoner):
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
 
+    def _object_radius(self, obj: str, analysis: CropAnalysis) -> float:
+        """The object's expected radius in this crop's pixels (silhouette as a disc)."""
+        area = self._expected_area(obj, analysis.hands)
+        if not area:
+            return 0.15 * analysis.hands.scale
+        return float(np.sqrt(area / np.pi))
+
+    def _place(self, a: CropAnalysis, centre: tuple[float, float], held: str, ids: Sequence[str],
+               evidence: dict[str, Any], why: str) -> tuple[Triplet, float, dict[str, Any]] | None:
+        support, share, shares = self._support(a, centre, held, ids, self._object_radius(held, a))
+        evidence["support_shares"] = {k: round(v, 3) for k, v in shares.items()}
+        if support:
+            evidence["reason"] = f"{held} {why} on {support}"
+            return Triplet(action=Action.PLACE_DOWN.value, object=held, on=support), min(0.9, 0.4 + share), evidence
+        return None
+
     def _while_holding(self, prompt: Prompt, analyses: Sequence[CropAnalysis], held: str, ids: Sequence[str],
-                       evidence: dict[str, Any]) -> tuple[Triplet, float, dict[str, Any]]:
+                       evidence: dict[str, Any], state: _PersonState) -> tuple[Triplet, float, dict[str, Any]]:
         keep = Triplet(action=Action.GRASP.value, object=held)
         n = len(analyses)
+        last = analyses[-1]
+        in_hand = [any(c.shares.get(held, 0.0) >= IN_HAND_SHARE for c in a.contents) for a in analyses]
+        # Released: out of every hand in the last two crops and seen lying away from the hands.
+        loc = last.locations.get(held)
+        if n >= 2 and not in_hand[-1] and not in_hand[-2] and loc is not None and loc.score >= RELEASE_SCORE:
+            far = min((np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in last.contents),
+                      default=np.inf) / last.hands.scale
+            depth = last.rel(loc.centre)[1]
+            evidence.update({"located": [round(v, 1) for v in loc.centre], "location_score": round(loc.score, 3),
+                             "hand_distance_sw": round(float(far), 3), "depth_sw": round(depth, 3)})
+            last_seen = state.last_pos
+            rel = last.rel(loc.centre)
+            near_last = last_seen is None or float(np.hypot(rel[0] - last_seen[0], rel[1] - last_seen[1])) \
+                <= RELEASE_NEAR_LAST
+            evidence["near_last_seen"] = near_last
+            if far > RELEASE_DISTANCE and depth >= TABLE_DEPTH and near_last:
+                placed = self._place(last, loc.centre, held, ids, evidence, "left lying away from the hand")
+                if placed is not None:
+                    return placed
+                evidence["reason"] = f"{held} left lying on the table"
+                return Triplet(action=Action.PLACE_DOWN.value, object=held), 0.5, evidence
         # Where is the held object now? In whichever hand has most of its colour.
         for i in range(n - 1, max(-1, n - 3), -1):
             a = analyses[i]
@@ -478,18 +548,17 @@ class LocalReasoner(Reasoner):
             if not cands:
                 continue
             c = max(cands, key=lambda c: c.shares[held])
-            depth = a.rel(c.grasp)[1]
+            centre = c.centroids.get(held, c.grasp)
+            state.last_pos = a.rel(centre)
+            depth = a.rel(centre)[1]
             evidence.update({"hand": c.side, "share": round(c.shares[held], 3), "depth_sw": round(depth, 3),
                              "crop": i})
             if depth < TABLE_DEPTH:
                 evidence["reason"] = f"{held} still in the {c.side} hand above the table"
                 return keep, 0.7, evidence
-            support, share, shares = self._support(a, c.grasp, held, ids)
-            evidence["support_shares"] = {k: round(v, 3) for k, v in shares.items()}
-            if support:
-                evidence["reason"] = f"{held} down at table height on {support}"
-                return Triplet(action=Action.PLACE_DOWN.value, object=held, on=support), min(0.9, 0.4 + share), \
-                    evidence
+            placed = self._place(a, centre, held, ids, evidence, "down at table height")
+            if placed is not None:
+                return placed
             evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
             return keep, 0.5, evidence
         evidence["reason"] = f"{held} not seen in a hand; still held (world state)"
