@@ -1,0 +1,171 @@
+"""Benchmark the offline ``local`` reasoner (and the ``pose`` detector) on scene_009.
+
+    python benchmarks/bench_local.py [--scene DIR] [--variants all|base] [--out FILE]
+
+Runs ``carma run SCENE --config trigger --reasoner local --detector recorded|pose`` through
+the library pipeline (Memory in a temporary folder) and scores the written triplets
+against ``ground_truth.json``: event F1 (5 s tolerance) for the whole scene and for each
+half (split at 1742756716: thresholds were chosen on the first half), sequence accuracy,
+and the real-time factor (wall time of the run / the scene's duration; < 1 is faster than
+real time). Robustness variants transform every person crop (and, for the mirror, the
+reference crops too): horizontal mirror, gamma 0.6 / 1.6, brightness -35 / +35, and a
+camera 1/0.7 times farther away (crops scaled 0.7 and padded back to their size with the
+edge colours). For the pose detector it also reports trigger recall: the share of
+non-idle ground-truth events with a trigger within +-1.0 s, and the trigger count.
+Writes benchmarks/results/local.md. Run on one core: ``taskset -c 0 python ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from carma.config import Configuration, RunConfig
+from carma.datasets import CarmaScene
+from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
+from carma.pipeline.run import Pipeline
+from carma.reasoner import ObjectGallery
+from carma.types import Frame, TimedTriplet
+
+SPLIT_T = 1742756716.0
+Transform = Callable[[np.ndarray], np.ndarray]
+
+
+def _gamma(g: float) -> Transform:
+    lut = np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8)
+    return lambda im: cv2.LUT(im, lut)
+
+
+def _brightness(delta: int) -> Transform:
+    return lambda im: np.clip(im.astype(np.int16) + delta, 0, 255).astype(np.uint8)
+
+
+def _farther(factor: float) -> Transform:
+    def apply(im: np.ndarray) -> np.ndarray:
+        h, w = im.shape[:2]
+        small = cv2.resize(im, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA)
+        top, left = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
+        return cv2.copyMakeBorder(small, top, h - small.shape[0] - top, left, w - small.shape[1] - left,
+                                  cv2.BORDER_REPLICATE)
+
+    return apply
+
+
+def _mirror(im: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(im[:, ::-1])
+
+
+#: name -> (crop transform, also transform the reference crops?)
+VARIANTS: dict[str, tuple[Transform | None, bool]] = {
+    "original": (None, False),
+    "mirrored": (_mirror, True),
+    "gamma 0.6": (_gamma(0.6), False),
+    "gamma 1.6": (_gamma(1.6), False),
+    "brightness -35": (_brightness(-35), False),
+    "brightness +35": (_brightness(35), False),
+    "0.7x farther": (_farther(0.7), False),
+}
+
+
+class TransformedPipeline(Pipeline):
+    """The real pipeline over a scene whose crops (and optionally references) are changed."""
+
+    def __init__(self, config: RunConfig, transform: Transform | None, references: bool) -> None:
+        super().__init__(config)
+        self.transform = transform
+        if transform is not None and references:
+            self.gallery = ObjectGallery([(o.id, transform(o.image)) for o in self.scene.objects], config.image_width)
+
+    def frames(self) -> Iterator[Frame]:
+        for frame in super().frames():
+            if self.transform is None:
+                yield frame
+                continue
+            persons = tuple(dataclasses.replace(p, crop=self.transform(p.crop)) for p in frame.persons)
+            yield dataclasses.replace(frame, persons=persons)
+
+
+def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[TimedTriplet], list[float], float]:
+    """One run: written triplets, trigger times (prompt times) and wall seconds."""
+    transform, refs = VARIANTS[variant]
+    with tempfile.TemporaryDirectory() as tmp:
+        config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local",
+                           out=Path(tmp) / "run", detector=detector, concurrency=1)
+        start = time.perf_counter()
+        pipeline = TransformedPipeline(config, transform, refs)
+        try:
+            result = pipeline.run()
+        finally:
+            pipeline.close()
+        elapsed = time.perf_counter() - start
+    return list(result.triplets), [p.t for p in result.prompts], elapsed
+
+
+def trigger_recall(gt: list[TimedTriplet], triggers: list[float], tolerance: float = 1.0) -> float:
+    events = [r for r in gt if not r.triplet.is_idle]
+    hit = sum(1 for r in events if any(abs(t - r.t) <= tolerance for t in triggers))
+    return hit / len(events) if events else 1.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    default_scene = Path(os.environ.get("CARMA_DATA", "../shared/datasets/carma")) / "scene_009_PsortO"
+    parser.add_argument("--scene", type=Path, default=default_scene)
+    parser.add_argument("--variants", choices=["all", "base"], default="all")
+    parser.add_argument("--detectors", default="recorded,pose")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "local.md")
+    args = parser.parse_args(argv)
+    cv2.setNumThreads(1)
+    scene = CarmaScene.open(args.scene)
+    gt = flatten_timeline(scene.timeline)
+    duration = scene.duration
+    variants = list(VARIANTS) if args.variants == "all" else ["original"]
+    table = Table(title=f"local reasoner on {scene.name}, config trigger (scene {duration:.1f} s)")
+    for col in ("detector", "variant", "F1", "F1 1st half", "F1 2nd half", "P", "R", "seq acc", "written",
+                "prompts", "trigger recall +-1s", "wall s", "RTF"):
+        table.add_column(col)
+    rows: list[list[str]] = []
+    for detector in args.detectors.split(","):
+        for variant in variants:
+            pred, prompts, wall = run_variant(args.scene, detector, variant)
+            full = score_events(gt, pred)
+            first = score_events([r for r in gt if r.t < SPLIT_T], [r for r in pred if r.t < SPLIT_T])
+            second = score_events([r for r in gt if r.t >= SPLIT_T], [r for r in pred if r.t >= SPLIT_T])
+            seq = sequence_accuracy(gt, pred)
+            recall = f"{trigger_recall(gt, prompts):.2f}" if detector != "recorded" else "-"
+            row = [detector, variant, f"{full.counts.f1:.3f}", f"{first.counts.f1:.3f}", f"{second.counts.f1:.3f}",
+                   f"{full.counts.precision:.3f}", f"{full.counts.recall:.3f}", f"{seq.accuracy:.3f}", str(len(pred)),
+                   str(len(prompts)), recall, f"{wall:.1f}", f"{wall / duration:.2f}"]
+            rows.append(row)
+            table.add_row(*row)
+    Console().print(table)
+    header = ("| detector | variant | F1 | F1 1st half | F1 2nd half | P | R | seq acc | written | prompts | "
+              "trigger recall ±1 s | wall s | RTF |")
+    lines = [
+        f"# local reasoner on {scene.name} (config trigger)",
+        "",
+        f"Scene duration {duration:.1f} s; RTF = wall time of the whole run (pipeline, Memory, detector, "
+        "reasoner) / scene duration. Halves split at 1742756716 (parameters chosen on the first).",
+        "",
+        header,
+        "|" + "---|" * (header.count("|") - 1),
+        *("| " + " | ".join(r) + " |" for r in rows),
+        "",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
