@@ -45,6 +45,8 @@ LEVEL_RATIO = 1.19
 #: achromatic ones (black, white, grey) hue is noise and the weight is small.
 COLOUR_WEIGHT = 0.55
 ACHROMATIC_COLOUR_WEIGHT = 0.1
+#: A half-template match counts this much of a whole one (it is weaker evidence).
+HALF_WEIGHT = 0.9
 #: Padding (share of the image's shorter side) that lets objects cut by the border be found.
 PAD_SHARE = 0.12
 #: How much object colour in the ring around a window costs (same-coloured larger things).
@@ -187,6 +189,7 @@ class ObjectLocalizer:
         self._levels: tuple[float, ...] = tuple(float(LEVEL_RATIO**-k) for k in range(12))
         self._scaled: dict[tuple[str, float], tuple[int, np.ndarray, np.ndarray, np.ndarray, float, float]] = {}
         self._shape_masks: dict[tuple[str, float], np.ndarray] = {}
+        self._half_masks: dict[tuple[str, float], list[np.ndarray]] = {}
         for t in templates:
             side = max(t.image.shape[:2])
             for s in self.scales:
@@ -206,6 +209,22 @@ class ObjectLocalizer:
                 shape_mask = cv2.dilate(m, np.ones((margin, margin), np.uint8))
                 self._scaled[(t.object_id, s)] = (level, gray, m, ring, float(m.sum()), float(ring.sum()))
                 self._shape_masks[(t.object_id, s)] = shape_mask
+                if not t.chromatic:
+                    # Achromatic objects are found by shape alone; a hand over one half of
+                    # them ruins a whole-template correlation, so halves are tried as well.
+                    halves = []
+                    for part in range(4):
+                        half = shape_mask.copy()
+                        if part == 0:
+                            half[: th // 2] = 0
+                        elif part == 1:
+                            half[th // 2 :] = 0
+                        elif part == 2:
+                            half[:, : tw // 2] = 0
+                        else:
+                            half[:, tw // 2 :] = 0
+                        halves.append(half)
+                    self._half_masks[(t.object_id, s)] = halves
 
     @property
     def object_ids(self) -> tuple[str, ...]:
@@ -310,6 +329,9 @@ class ObjectLocalizer:
                 prob = probs[(k, t.object_id)]
                 ncc = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=self._shape_masks[(t.object_id, s)])
                 ncc = np.nan_to_num(ncc, nan=0.0, posinf=0.0, neginf=0.0)
+                for half in self._half_masks.get((t.object_id, s), ()):
+                    part = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=half)
+                    ncc = np.maximum(ncc, HALF_WEIGHT * np.nan_to_num(part, nan=0.0, posinf=0.0, neginf=0.0))
                 col = cv2.matchTemplate(prob, m, cv2.TM_CCORR) / max(msum, 1.0)
                 if rsum > 0:
                     col = col - RING_PENALTY * cv2.matchTemplate(prob, ring, cv2.TM_CCORR) / rsum

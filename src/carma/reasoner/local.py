@@ -84,6 +84,18 @@ RING_INNER = 1.5
 RING_OUTER = 3.0
 #: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
 TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
+#: Median level (0..1) of a person crop after the level stretch of :func:`normalise_lighting`
+#: (mean over the first half of scene_009: 0.38).
+MEDIAN_LEVEL: float | None = None
+#: The disc in which an object's position is measured, in grasp-disc radii.
+CENTROID_RADIUS = 2.0
+#: An object with fewer in-hand pixels than this share of the most present one is not held.
+DOMINANT_SHARE = 0.5
+#: An object seen within this distance (shoulder widths) of where it last lay has not moved.
+REST_TOLERANCE = 0.35
+#: Localisation score that counts as "seen lying there" for the resting-place memory (a
+#: position match is required as well, so this may be lower than ELSEWHERE_SCORE).
+REST_SCORE = 0.5
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -124,6 +136,31 @@ class _PersonState:
     released: dict[str, float] = field(default_factory=dict)
     #: Where (shoulder-relative) the held object was last seen in the hand.
     last_pos: tuple[float, float] | None = None
+    #: Per object, where it was last seen lying clearly, away from the hands.
+    rest: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+def normalise_lighting(crop: np.ndarray) -> np.ndarray:
+    """Undo brightness offset, gain and gamma of a person crop before judging colours.
+
+    Levels are stretched so that the darkest and brightest percent (a dark garment, the
+    white table) span the full range, then a gamma brings the median to
+    :data:`MEDIAN_LEVEL`, the typical mid-level of a person-at-a-table crop. Hue and
+    saturation, on which the colour models rest, then mean the same under other lighting.
+    """
+    import cv2
+
+    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+    lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
+    if hi - lo < 20:
+        return crop
+    gamma = 1.0
+    if MEDIAN_LEVEL:
+        med = float(np.median(np.clip((gray.astype(np.float32) - lo) / (hi - lo), 0, 1)))
+        gamma = float(np.clip(np.log(MEDIAN_LEVEL) / np.log(min(max(med, 0.02), 0.98)), 0.4, 2.5))
+    x = np.arange(256, dtype=np.float32)
+    lut = np.clip(255.0 * np.clip((x - lo) / (hi - lo), 0, 1) ** gamma, 0, 255).astype(np.uint8)
+    return cv2.LUT(crop, lut)
 
 
 def _grasp_point(hand: Hand) -> tuple[float, float]:
@@ -225,6 +262,7 @@ class LocalReasoner(Reasoner):
             if hit is not None:
                 return hit
         obs = self.hands.detect(crop)
+        crop = normalise_lighting(crop)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
         h, w = crop.shape[:2]
@@ -249,13 +287,18 @@ class LocalReasoner(Reasoner):
                 continue
             g = _grasp_point(hand)
             r = HAND_RADIUS * obs.scale
-            x0, x1 = max(0, int(g[0] - r)), min(w, int(g[0] + r) + 1)
-            y0, y1 = max(0, int(g[1] - r)), min(h, int(g[1] + r) + 1)
+            # The object's position is measured in a disc twice as large, so that an object
+            # only partly inside the grasp disc does not seem to move with the hand.
+            r2 = CENTROID_RADIUS * r
+            x0, x1 = max(0, int(g[0] - r2)), min(w, int(g[0] + r2) + 1)
+            y0, y1 = max(0, int(g[1] - r2)), min(h, int(g[1] + r2) + 1)
             if x1 <= x0 or y1 <= y0:
                 continue
-            disc = (xx[y0:y1, x0:x1] - g[0]) ** 2 + (yy[y0:y1, x0:x1] - g[1]) ** 2 <= r * r
+            d2 = (xx[y0:y1, x0:x1] - g[0]) ** 2 + (yy[y0:y1, x0:x1] - g[1]) ** 2
+            disc, wide = d2 <= r * r, d2 <= r2 * r2
             disc_area = float(np.pi * r * r)
             shares: dict[str, float] = {}
+            counts: dict[str, float] = {}
             centroids: dict[str, tuple[float, float]] = {}
             sub = hsv[y0:y1, x0:x1]
             sub_bins = bins[y0:y1, x0:x1]
@@ -263,12 +306,13 @@ class LocalReasoner(Reasoner):
                 if t.object_id == "robot_hand" or not t.chromatic:
                     continue  # hue says nothing about black, white or grey things
                 prob = localizer.backproject(sub, t.object_id)
-                hit = (prob > 0.5) & disc
+                colour = prob > 0.5
                 if skin_hist is not None:
                     # Skin has the hue of apples and oranges: drop pixels whose colour is
                     # more typical of this person's face than of the object.
                     obj_hist = localizer.histogram(t.object_id).reshape(-1)
-                    hit &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                    colour &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                hit = colour & disc
                 count = float(hit.sum())
                 expected = self._expected_area(t.object_id, obs)
                 share = min(1.0, count / expected) if expected else count / disc_area * 4.0
@@ -277,9 +321,17 @@ class LocalReasoner(Reasoner):
                         np.hypot(loc.centre[0] - g[0], loc.centre[1] - g[1]) > ELSEWHERE_DISTANCE * obs.scale:
                     share = 0.0  # the object is seen resting elsewhere
                 shares[t.object_id] = share
-                if count > 0:
-                    ys, xs = np.nonzero(hit)
+                counts[t.object_id] = count
+                around = colour & wide
+                if around.any():
+                    ys, xs = np.nonzero(around)
                     centroids[t.object_id] = (float(xs.mean() + x0), float(ys.mean() + y0))
+            # One hand holds one thing: an object whose colour is a minor part of what is
+            # in the hand (the red blush of a yellow apple) is not in it.
+            most = max(counts.values(), default=0.0)
+            for o, c in counts.items():
+                if c < DOMINANT_SHARE * most:
+                    shares[o] = 0.0
             contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids))
         result = CropAnalysis(obs, tuple(contents), locations, hsv, lab)
         with self._lock:
@@ -424,11 +476,14 @@ class LocalReasoner(Reasoner):
         }
         if held:
             return self._while_holding(prompt, analyses, held, ids, evidence, state)
+        # Resting places are learnt before deciding (the window's first crops show them).
+        self._update_rest(state, analyses[:-1])
         released: dict[str, float] = dict(state.released)
         for row in history:
             if row.actor == actor and row.triplet.action in (Action.PLACE_DOWN.value, "place", Action.HANDOVER.value):
                 released[row.triplet.object] = max(released.get(row.triplet.object, row.t), row.t)
-        return self._while_free(prompt, analyses, ids, evidence=evidence, world=world, times=times, released=released)
+        return self._while_free(prompt, analyses, ids, evidence=evidence, world=world, times=times, released=released,
+                                state=state)
 
     def _hand_tracks(
         self, analyses: Sequence[CropAnalysis], obj: str, usable: Sequence[bool]
@@ -456,9 +511,32 @@ class LocalReasoner(Reasoner):
         moved = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
         return moved if moved < CARRY_DISTANCE else None
 
+    @staticmethod
+    def _update_rest(state: _PersonState, analyses: Sequence[CropAnalysis]) -> None:
+        """Remember where each object lies when it is clearly seen away from every hand."""
+        for a in analyses:
+            for obj, loc in a.locations.items():
+                if loc.score < REST_SCORE:
+                    continue
+                near = min((np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents),
+                           default=np.inf)
+                if near > ELSEWHERE_DISTANCE * a.hands.scale:
+                    state.rest[obj] = a.rel(loc.centre)
+
+    @staticmethod
+    def _still_at_rest(state: _PersonState, a: CropAnalysis, obj: str) -> float | None:
+        """Distance (shoulder widths) of ``obj`` from its remembered resting place when it is
+        clearly seen there now, else ``None``."""
+        rest, loc = state.rest.get(obj), a.locations.get(obj)
+        if rest is None or loc is None or loc.score < REST_SCORE:
+            return None
+        p = a.rel(loc.centre)
+        d = float(np.hypot(p[0] - rest[0], p[1] - rest[1]))
+        return d if d <= REST_TOLERANCE else None
+
     def _while_free(self, prompt: Prompt, analyses: Sequence[CropAnalysis], ids: Sequence[str], *,
                     evidence: dict[str, Any], world: Any, times: Sequence[float],
-                    released: dict[str, float]) -> tuple[Triplet, float, dict[str, Any]]:
+                    released: dict[str, float], state: _PersonState) -> tuple[Triplet, float, dict[str, Any]]:
         n = len(analyses)
         best: tuple[float, str, str, dict[str, Any]] | None = None
         for obj in ids:
@@ -487,6 +565,8 @@ class LocalReasoner(Reasoner):
                 still = self._resting(analyses, obj, usable)
                 if still is not None:
                     continue  # the localiser sees it where it was: the hand only passes by
+                if self._still_at_rest(state, analyses[-1], obj) is not None:
+                    continue  # it still lies where it was last seen lying
                 score = share * (1.0 + min(travel, 1.0))
                 ev = {"hand": side, "share": round(share, 3), "travel_sw": round(travel, 3),
                       "depth_sw": round(depth, 3), "lifted": lifted, "crops_in_hand": idx}
