@@ -96,6 +96,12 @@ REST_TOLERANCE = 0.35
 #: Localisation score that counts as "seen lying there" for the resting-place memory (a
 #: position match is required as well, so this may be lower than ELSEWHERE_SCORE).
 REST_SCORE = 0.5
+#: Half-size (shoulder widths) of the window around a hand in which a candidate object's
+#: whole appearance is matched, and the match score it needs to count as held.
+LOCAL_WINDOW = 0.5
+LOCAL_SCORE = 0.35
+#: ... and how far (shoulder widths) from the grasp point that match may be.
+LOCAL_OFFSET = 0.35
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -110,6 +116,8 @@ class HandContent:
     shares: dict[str, float]
     visibility: float
     centroids: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: Appearance match score of each candidate object right at the hand.
+    matches: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -227,6 +235,15 @@ class LocalReasoner(Reasoner):
         ref_scale = float(np.median([c[1] for c in self._calibration.values()]))
         return float(ref.mask.sum()) * ref_scale**2 * (obs.scale / scale_px) ** 2
 
+    def _object_scale(self, obj: str) -> float | None:
+        """The object's scale relative to its reference crop in this scene (or the typical one)."""
+        cal = self._calibration.get(obj)
+        if cal is not None:
+            return cal[1]
+        if not self._calibration:
+            return None
+        return float(np.median([c[1] for c in self._calibration.values()]))
+
     def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
         """Learn each chromatic object's size relative to the person from a confident,
         un-occluded localisation (once per object; scenes differ in zoom and distance)."""
@@ -332,7 +349,28 @@ class LocalReasoner(Reasoner):
             for o, c in counts.items():
                 if c < DOMINANT_SHARE * most:
                     shares[o] = 0.0
-            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids))
+            # Colour alone mistakes skin for a dark red apple; the whole appearance (shape,
+            # colour, and no such colour around it) near the hand must agree.
+            matches: dict[str, float] = {}
+            candidates = [o for o, v in shares.items() if v >= IN_HAND_SHARE]
+            if candidates:
+                rr = int(LOCAL_WINDOW * obs.scale)
+                wx0, wx1 = max(0, int(g[0]) - rr), min(w, int(g[0]) + rr + 1)
+                wy0, wy1 = max(0, int(g[1]) - rr), min(h, int(g[1]) + rr + 1)
+                window = crop[wy0:wy1, wx0:wx1]
+                for o in candidates:
+                    sc = self._object_scale(o)
+                    if window.shape[0] < 8 or window.shape[1] < 8 or sc is None:
+                        continue
+                    found = localizer.locate(window, object_ids=[o], scales=(sc / 1.16, sc, sc * 1.16)).get(o)
+                    if found is not None:
+                        # The match must be at the hand, not a neighbour lying next to it.
+                        off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
+                        matches[o] = found.score if off <= LOCAL_OFFSET else 0.0
+                for o in candidates:
+                    if o in matches and matches[o] < LOCAL_SCORE:
+                        shares[o] = 0.0
+            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
         result = CropAnalysis(obs, tuple(contents), locations, hsv, lab)
         with self._lock:
             self._cache[key] = result
