@@ -102,6 +102,11 @@ LOCAL_WINDOW = 0.5
 LOCAL_SCORE = 0.35
 #: ... and how far (shoulder widths) from the grasp point that match may be.
 LOCAL_OFFSET = 0.35
+#: Radius (shoulder widths) around the nose where no object is looked for: skin and hair
+#: have the colours of fruit.
+FACE_RADIUS = 0.7
+#: Objects rest on the table: a resting place is at least this far below the shoulders.
+REST_BELOW_SHOULDERS = 0.5
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -286,7 +291,7 @@ class LocalReasoner(Reasoner):
         face = np.zeros((h, w), np.uint8)
         if obs.found and obs.keypoints is not None:
             nx, ny = obs.keypoints[NOSE, :2]
-            cv2.circle(face, (int(nx), int(ny)), max(2, int(0.45 * obs.scale)), (1,), -1)
+            cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
         with self._lock:
             self._calibrate(crop, obs, localizer, face)
         calibrated = [o for o in self._calibration if o in localizer.object_ids]
@@ -359,10 +364,10 @@ class LocalReasoner(Reasoner):
                 wy0, wy1 = max(0, int(g[1]) - rr), min(h, int(g[1]) + rr + 1)
                 window = crop[wy0:wy1, wx0:wx1]
                 for o in candidates:
-                    sc = self._object_scale(o)
-                    if window.shape[0] < 8 or window.shape[1] < 8 or sc is None:
+                    known = self._object_scale(o)
+                    if window.shape[0] < 8 or window.shape[1] < 8 or known is None:
                         continue
-                    found = localizer.locate(window, object_ids=[o], scales=(sc / 1.16, sc, sc * 1.16)).get(o)
+                    found = localizer.locate(window, object_ids=[o], scales=(known / 1.16, known, known * 1.16)).get(o)
                     if found is not None:
                         # The match must be at the hand, not a neighbour lying next to it.
                         off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
@@ -554,8 +559,8 @@ class LocalReasoner(Reasoner):
         """Remember where each object lies when it is clearly seen away from every hand."""
         for a in analyses:
             for obj, loc in a.locations.items():
-                if loc.score < REST_SCORE:
-                    continue
+                if loc.score < REST_SCORE or a.rel(loc.centre)[1] < REST_BELOW_SHOULDERS:
+                    continue  # things rest on the table, below the shoulders
                 near = min((np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents),
                            default=np.inf)
                 if near > ELSEWHERE_DISTANCE * a.hands.scale:
