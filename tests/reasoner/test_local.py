@@ -1,0 +1,183 @@
+"""The offline ``local`` reasoner on the real scene_009: scores, robustness, grounding rules.
+
+Runs go through the real pipeline (``carma run ... --reasoner local``) with Memory in a
+temporary folder; the robustness variants change every person crop on the way in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from carma.config import Configuration, RunConfig
+from carma.datasets import CarmaScene
+from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
+from carma.pipeline.run import Pipeline
+from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
+from carma.reasoner.local import LocalReasoner
+from carma.reasoner.prompt import Prompt
+from carma.types import Frame, PersonView, TimedTriplet, Triplet
+
+pytestmark = pytest.mark.dataset
+Transform = Callable[[np.ndarray], np.ndarray]
+
+
+def _gamma(g: float) -> Transform:
+    lut = np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8)
+    return lambda im: cv2.LUT(im, lut)
+
+
+def _brightness(delta: int) -> Transform:
+    return lambda im: np.clip(im.astype(np.int16) + delta, 0, 255).astype(np.uint8)
+
+
+def _farther(im: np.ndarray) -> np.ndarray:
+    h, w = im.shape[:2]
+    small = cv2.resize(im, (round(w * 0.7), round(h * 0.7)), interpolation=cv2.INTER_AREA)
+    top, left = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
+    return cv2.copyMakeBorder(small, top, h - small.shape[0] - top, left, w - small.shape[1] - left,
+                              cv2.BORDER_REPLICATE)
+
+
+def _mirror(im: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(im[:, ::-1])
+
+
+class _Transformed(Pipeline):
+    def __init__(self, config: RunConfig, transform: Transform | None, references: bool) -> None:
+        super().__init__(config)
+        self.transform = transform
+        if transform is not None and references:
+            self.gallery = ObjectGallery([(o.id, transform(o.image)) for o in self.scene.objects])
+
+    def frames(self) -> Iterator[Frame]:
+        for frame in super().frames():
+            if self.transform is None:
+                yield frame
+            else:
+                persons = tuple(dataclasses.replace(p, crop=self.transform(p.crop)) for p in frame.persons)
+                yield dataclasses.replace(frame, persons=persons)
+
+
+def _run(scene_dir: Path, out: Path, detector: str = "recorded", transform: Transform | None = None,
+         references: bool = False) -> list[TimedTriplet]:
+    config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out,
+                       detector=detector, concurrency=1)
+    pipeline = _Transformed(config, transform, references)
+    try:
+        return list(pipeline.run().triplets)
+    finally:
+        pipeline.close()
+
+
+def _f1(scene_dir: Path, pred: list[TimedTriplet]) -> float:
+    return score_events(flatten_timeline(CarmaScene.open(scene_dir).timeline), pred).counts.f1
+
+
+def test_factory_builds_local() -> None:
+    assert isinstance(get_reasoner("local"), LocalReasoner)
+
+
+@pytest.mark.slow
+def test_trigger_config_beats_published_gpt4o_and_is_deterministic(scene_dir: Path, tmp_path: Path) -> None:
+    first = _run(scene_dir, tmp_path / "a")
+    second = _run(scene_dir, tmp_path / "b")
+    assert [(r.t, r.triplet) for r in first] == [(r.t, r.triplet) for r in second]
+    # Published CARMA with GPT-4o on this scene: 0.588. The best reachable here is 5/6
+    # (the annotated "orange on the red apple" contradicts the images; not tuned to).
+    assert _f1(scene_dir, first) >= 0.59
+    gt = flatten_timeline(CarmaScene.open(scene_dir).timeline)
+    assert sequence_accuracy(gt, first).accuracy >= 0.5
+    # Every written triplet explains itself.
+    for row in first:
+        evidence = row.meta.get("evidence") or {}
+        assert evidence.get("reason"), row
+
+
+@pytest.mark.slow
+def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path) -> None:
+    assert _f1(scene_dir, _run(scene_dir, tmp_path / "pose", detector="pose")) >= 0.59
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("transform", "references", "min_f1"),
+    [
+        pytest.param(_mirror, True, 0.59, id="mirrored crops and references"),
+        pytest.param(_gamma(0.6), False, 0.59, id="brighter (gamma 0.6)"),
+        pytest.param(_brightness(35), False, 0.59, id="brightness +35"),
+        pytest.param(_farther, False, 0.45, id="camera 1/0.7 farther"),
+        # Darker scenes: the dark red apple and shadowed skin become alike (known limit).
+        pytest.param(_gamma(1.6), False, 0.3, id="darker (gamma 1.6)"),
+        pytest.param(_brightness(-35), False, 0.3, id="brightness -35"),
+    ],
+)
+def test_robust_to_mirror_lighting_and_distance(
+    scene_dir: Path, tmp_path: Path, transform: Transform, references: bool, min_f1: float
+) -> None:
+    assert _f1(scene_dir, _run(scene_dir, tmp_path / "v", transform=transform, references=references)) >= min_f1
+
+
+def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:
+    """Prompts as the pipeline builds them on the recorded triggers (config trigger)."""
+    scene = CarmaScene.open(scene_dir)
+    gallery = ObjectGallery(objects)
+    images: deque = deque(maxlen=4)
+    views: deque[PersonView] = deque(maxlen=4)
+    for frame in scene.iter_frames():
+        view = frame.persons[0]
+        if stop is not None and view.timestamp > stop:
+            return
+        images.append(encode_image(view.crop, 256, "image"))
+        views.append(view)
+        if view.trigger:
+            yield build_prompt(person_id=view.person_id, timestamp=frame.timestamp,
+                               configuration=Configuration.TRIGGER, gallery=gallery, person_images=list(images),
+                               previous=None, label=None, frame_index=frame.index,
+                               context={"history": (), "views": tuple(views), "frame_index": frame.index})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "keep",
+    [
+        ("object_3", "object_5"),  # only the supports: no fruit to name
+        ("object_1", "object_4"),  # the fruit the person moves last, without the plate
+        ("object_2",),  # one object
+    ],
+)
+def test_never_names_an_object_the_prompt_does_not_offer(scene_dir: Path, keep: tuple[str, ...]) -> None:
+    scene = CarmaScene.open(scene_dir)
+    objects = [(o.id, o.image) for o in scene.objects if o.id in keep]
+    reasoner = LocalReasoner()
+    for prompt in _prompts(scene_dir, objects, stop=1742756727.0):
+        answer = reasoner.answer(prompt)
+        assert answer.triplet is not None
+        assert answer.triplet.object in ("", *keep)
+        assert answer.triplet.on in ("", *keep)
+        assert answer.confidence is not None and 0.0 <= answer.confidence <= 1.0
+        assert answer.evidence.get("reason")
+
+
+def test_world_state_held_object_stays_held_and_no_place_without_grasp(scene_dir: Path) -> None:
+    scene = CarmaScene.open(scene_dir)
+    objects = [(o.id, o.image) for o in scene.objects]
+    prompts = list(_prompts(scene_dir, objects, stop=1742756711.0))
+    person = prompts[0].person_id
+    # 1. The record says the person holds the yellow apple; the first prompt (hands at rest)
+    # shows nothing new, so the held object stays held.
+    held = (TimedTriplet(t=1742756700.0, actor=person, triplet=Triplet("grasp", "object_2")),)
+    first = dataclasses.replace(prompts[0], context={**prompts[0].context, "history": held})
+    answer = LocalReasoner().answer(first)
+    assert answer.triplet == Triplet("grasp", "object_2")
+    # 2. The apple lands on the plate at 1742756710.68, but a reasoner that never saw it
+    # taken (empty record, first call) may not say "placed": nobody holds it.
+    landing = next(p for p in prompts if abs(p.timestamp - 1742756710.68) < 0.05)
+    answer = LocalReasoner().answer(landing)
+    assert answer.triplet is not None and answer.triplet.action != "place_down"
