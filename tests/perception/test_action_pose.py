@@ -36,8 +36,7 @@ def test_reach_stop_carry_stop_triggers_each_change() -> None:
     track: list[tuple[float, tuple[float, float]]] = []
     t = 0.0
     # rest 2 s, reach 1 s (1 shoulder width/s), still 1 s, carry 1 s further out, still 1 s
-    for phase, (vx, n) in enumerate([(0.0, 8), (100.0, 4), (0.0, 4), (100.0, 4), (0.0, 4)]):
-        del phase
+    for vx, n in [(0.0, 8), (100.0, 4), (0.0, 4), (100.0, 4), (0.0, 4)]:
         for _ in range(n):
             last = track[-1][1] if track else (220.0, 200.0)
             track.append((t, (last[0] + vx * dt, last[1])))
@@ -48,8 +47,11 @@ def test_reach_stop_carry_stop_triggers_each_change() -> None:
     # one trigger per motion change (start reach, stop, start carry, stop), each within 0.75 s
     for change in (2.0, 3.0, 4.0, 5.0):
         assert any(0 <= tt - change <= 0.75 for tt in times), (change, times)
-    assert len(triggers) == 5
-    assert [label for _, label in triggers][1:] == ["grasp", "grasp", "hold", "place_down"]
+    # plus at most one look-again per movement (moving for RETRIGGER_S without a trigger)
+    assert 5 <= len(triggers) <= 7
+    labels = [label for _, label in triggers]
+    assert labels[0] == "idle" and labels[-1] == "place_down"
+    assert labels.index("grasp") < labels.index("hold") < labels.index("place_down")
 
 
 @pytest.mark.parametrize(

@@ -47,6 +47,8 @@ CONFIRM_FRAMES = 2
 EXTENDED = 0.3
 #: A gap in the frames longer than this (seconds) triggers on the next frame.
 GAP_S = 1.0
+#: While a hand keeps moving this long (seconds) since the last trigger, trigger again.
+RETRIGGER_S = 0.75
 #: Frames over which the speed is measured (the 4-frame window: 3 intervals).
 WINDOW = 4
 
@@ -64,6 +66,7 @@ class _Track:
     phase: str = Action.IDLE.value
     segments: int = 0  # motion segments since the hand left its rest
     last_t: float | None = None
+    last_trigger: float | None = None
 
 
 class PoseActionDetector(ActionDetector):
@@ -114,7 +117,14 @@ class PoseActionDetector(ActionDetector):
             if track.moving and side:
                 track.active = side
             trigger = True
+            track.last_trigger = t
             self._advance(track, rel)
+        elif track.moving and track.last_trigger is not None and t - track.last_trigger >= RETRIGGER_S:
+            # A quick grasp needs no stop: during a long movement look again now and then.
+            trigger = True
+            track.last_trigger = t
+        if gap:
+            track.last_trigger = t
         if not track.moving:
             self._learn_rest(track, rel)
         label = track.phase

@@ -322,8 +322,8 @@ class ObjectLocalizer:
                 k, gray_t, m, ring, msum, rsum = self._scaled[(t.object_id, s)]
                 gray, hsv, block = level(k)
                 th, tw = gray_t.shape[:2]
-                if th > gray.shape[0] or tw > gray.shape[1]:
-                    continue
+                if th >= gray.shape[0] or tw >= gray.shape[1]:
+                    continue  # (OpenCV's masked matching also fails on equal sizes)
                 if (k, t.object_id) not in probs:
                     probs[(k, t.object_id)] = self.backproject(hsv, t.object_id)
                 prob = probs[(k, t.object_id)]
