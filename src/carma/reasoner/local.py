@@ -348,14 +348,9 @@ class LocalReasoner(Reasoner):
                 if around.any():
                     ys, xs = np.nonzero(around)
                     centroids[t.object_id] = (float(xs.mean() + x0), float(ys.mean() + y0))
-            # One hand holds one thing: an object whose colour is a minor part of what is
-            # in the hand (the red blush of a yellow apple) is not in it.
-            most = max(counts.values(), default=0.0)
-            for o, c in counts.items():
-                if c < DOMINANT_SHARE * most:
-                    shares[o] = 0.0
-            # Colour alone mistakes skin for a dark red apple; the whole appearance (shape,
-            # colour, and no such colour around it) near the hand must agree.
+            # Colour alone mistakes skin for a dark red apple, and a shadowed orange has some
+            # of its colour too: the whole appearance (shape, colour, and no such colour
+            # around it) right at the hand decides, and one hand holds one thing.
             matches: dict[str, float] = {}
             candidates = [o for o, v in shares.items() if v >= IN_HAND_SHARE]
             if candidates:
@@ -372,9 +367,16 @@ class LocalReasoner(Reasoner):
                         # The match must be at the hand, not a neighbour lying next to it.
                         off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
                         matches[o] = found.score if off <= LOCAL_OFFSET else 0.0
-                for o in candidates:
-                    if o in matches and matches[o] < LOCAL_SCORE:
-                        shares[o] = 0.0
+                if matches:
+                    best = max(matches, key=lambda o: matches[o])
+                    for o in candidates:
+                        if o != best or matches[best] < LOCAL_SCORE:
+                            shares[o] = 0.0
+                else:
+                    most = max(counts[o] for o in candidates)
+                    for o in candidates:
+                        if counts[o] < DOMINANT_SHARE * most:
+                            shares[o] = 0.0
             contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
         result = CropAnalysis(obs, tuple(contents), locations, hsv, lab)
         with self._lock:
