@@ -294,10 +294,19 @@ class LocalReasoner(Reasoner):
             cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
         with self._lock:
             self._calibrate(crop, obs, localizer, face)
-        calibrated = [o for o in self._calibration if o in localizer.object_ids]
+        # Localise every fruit-like (chromatic) object at its known scale; one never seen
+        # clearly enough to calibrate is searched at the scene's typical scale once the
+        # calibration attempts are used up.
         locations: dict[str, ObjectLocation] = {}
-        for obj in calibrated:
-            sc = self._calibration[obj][1]
+        for t in localizer.templates:
+            obj = t.object_id
+            if not t.chromatic or obj == "robot_hand":
+                continue
+            if obj not in self._calibration and self._attempts.get(obj, 0) < CALIBRATION_ATTEMPTS:
+                continue
+            sc = self._object_scale(obj)
+            if sc is None:
+                continue
             locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16),
                                               suppress=face))
         bins = localizer.bins(hsv)
