@@ -86,7 +86,7 @@ RING_OUTER = 3.0
 TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
 #: Median level (0..1) of a person crop after the level stretch of :func:`normalise_lighting`
 #: (mean over the first half of scene_009: 0.38).
-MEDIAN_LEVEL: float | None = None
+MEDIAN_LEVEL: float | None = 0.38  # None: stretch levels only
 #: The disc in which an object's position is measured, in grasp-disc radii.
 CENTROID_RADIUS = 2.0
 #: An object with fewer in-hand pixels than this share of the most present one is not held.
