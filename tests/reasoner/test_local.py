@@ -112,10 +112,9 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
         pytest.param(_mirror, True, 0.59, id="mirrored crops and references"),
         pytest.param(_gamma(0.6), False, 0.59, id="brighter (gamma 0.6)"),
         pytest.param(_brightness(35), False, 0.59, id="brightness +35"),
-        pytest.param(_farther, False, 0.45, id="camera 1/0.7 farther"),
-        # Darker scenes: the dark red apple and shadowed skin become alike (known limit).
-        pytest.param(_gamma(1.6), False, 0.3, id="darker (gamma 1.6)"),
-        pytest.param(_brightness(-35), False, 0.3, id="brightness -35"),
+        pytest.param(_farther, False, 0.59, id="camera 1/0.7 farther"),
+        pytest.param(_gamma(1.6), False, 0.59, id="darker (gamma 1.6)"),
+        pytest.param(_brightness(-35), False, 0.59, id="brightness -35"),
     ],
 )
 def test_robust_to_mirror_lighting_and_distance(
@@ -181,3 +180,45 @@ def test_world_state_held_object_stays_held_and_no_place_without_grasp(scene_dir
     landing = next(p for p in prompts if abs(p.timestamp - 1742756710.68) < 0.05)
     answer = LocalReasoner().answer(landing)
     assert answer.triplet is not None and answer.triplet.action != "place_down"
+
+
+def _gripper() -> np.ndarray:
+    """A stand-in for a robot hand's reference crop: a striped grey-blue block on white."""
+    patch = np.full((48, 48, 3), 235, np.uint8)
+    patch[8:40, 8:40] = (160, 120, 90)
+    patch[8:40:6, 8:40] = (40, 40, 40)
+    return patch
+
+
+@pytest.mark.parametrize(("paste", "expected"), [(True, True), (False, False)])
+def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
+    scene_dir: Path, paste: bool, expected: bool
+) -> None:
+    from carma.perception.hands import HandDetector
+    from carma.reasoner.local import _grasp_point
+
+    scene = CarmaScene.open(scene_dir)
+    frames = [ref.load() for ref in scene.frames[21:26]]  # 1742756708.56..709.61: apple taken
+    detector = HandDetector()
+    gripper = _gripper()
+    crops, views = [], []
+    for frame in frames[-4:]:
+        crop = frame.persons[0].crop.copy()
+        if paste:
+            hand = detector.detect(crop).hand("right")
+            assert hand is not None
+            gx, gy = (int(v) for v in _grasp_point(hand))
+            x, y = max(0, gx - 24), min(crop.shape[0] - 48, gy + 22)  # just below the hand
+            crop[y : y + 48, x : x + 48] = gripper[: crop.shape[0] - y, : crop.shape[1] - x]
+        crops.append(crop)
+        views.append(dataclasses.replace(frame.persons[0], crop=crop))
+    gallery = ObjectGallery([*((o.id, o.image) for o in scene.objects), ("robot_hand", gripper)])
+    prompt = build_prompt(person_id=views[-1].person_id, timestamp=views[-1].timestamp,
+                          configuration=Configuration.TRIGGER, gallery=gallery,
+                          person_images=[encode_image(c, 256, "image") for c in crops], previous=None, label=None,
+                          context={"history": (), "views": tuple(views)})
+    answer = LocalReasoner().answer(prompt)
+    assert answer.triplet is not None
+    assert answer.triplet.object != "robot_hand"
+    assert answer.triplet.action == "grasp" and answer.triplet.object == "object_2", answer.evidence
+    assert answer.triplet.robot_interaction is expected, answer.evidence

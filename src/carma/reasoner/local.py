@@ -28,6 +28,7 @@ physical: lengths in shoulder widths, colour shares in [0, 1].
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import threading
@@ -107,6 +108,10 @@ LOCAL_OFFSET = 0.35
 FACE_RADIUS = 0.7
 #: Objects rest on the table: a resting place is at least this far below the shoulders.
 REST_BELOW_SHOULDERS = 0.5
+#: The robot's hand (caption ``robot_hand``) localised this well within ROBOT_NEAR shoulder
+#: widths of one of the person's hands takes part in what the person does.
+ROBOT_SCORE = 0.6
+ROBOT_NEAR = 0.5
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -309,6 +314,8 @@ class LocalReasoner(Reasoner):
                 continue
             locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16),
                                               suppress=face))
+        if "robot_hand" in localizer.object_ids:
+            locations.update(localizer.locate(crop, object_ids=["robot_hand"], suppress=face))
         bins = localizer.bins(hsv)
         skin_hist = self._skin_histogram(bins, hsv, obs)
         contents: list[HandContent] = []
@@ -489,6 +496,11 @@ class LocalReasoner(Reasoner):
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
         evidence["crop_times"] = times
+        robot = self._robot_near(analyses[-1]) if prompt.has_robot else None
+        if robot is not None:
+            evidence["robot_hand_distance_sw"] = round(robot, 3)
+            if robot <= ROBOT_NEAR and not triplet.is_idle:
+                triplet = dataclasses.replace(triplet, robot_interaction=True)
         if (triplet.object and triplet.object not in ids) or (triplet.on and triplet.on not in ids):
             # Never name an id the prompt does not offer (cannot happen; belt and braces).
             triplet, confidence = Triplet.idle(), 0.0
@@ -501,6 +513,16 @@ class LocalReasoner(Reasoner):
             confidence=confidence,
             evidence=evidence,
         )
+
+    @staticmethod
+    def _robot_near(a: CropAnalysis) -> float | None:
+        """Distance (shoulder widths) from the robot's hand, when it is clearly seen, to the
+        person's nearest visible hand; ``None`` when it is not seen."""
+        loc = a.locations.get("robot_hand")
+        if loc is None or loc.score < ROBOT_SCORE or not a.contents:
+            return None
+        return float(min(np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents)
+                     / a.hands.scale)
 
     def _decide(
         self,
