@@ -14,7 +14,8 @@ Labels follow that segment sequence in the task's vocabulary: ``idle`` at rest, 
 while reaching and at contact, ``hold`` while carrying, ``place_down`` at the release, and
 ``idle`` again once the hand is back near its resting place. A frame after a gap in the
 recording (or the first frame of a person) also triggers: the detector has not seen what
-happened meanwhile.
+happened meanwhile; so does a movement that lasts :data:`RETRIGGER_S` without a trigger
+(a quick grasp needs no stop, so reach and carry can be one movement).
 
 Thresholds were chosen on the first half of scene_009 (before 1742756716).
 """

@@ -15,9 +15,14 @@ works:
   Finds an object held in a hand in front of clothing, and survives a hand covering part
   of it.
 
-The reference crops come from the same camera as the scene, so the scale search is
-narrow (0.6-1.35 of the reference). Everything runs at a reduced working resolution;
-localising five objects in a 300 px crop takes a few tens of milliseconds.
+Reference crops need not have the scene's resolution (scene_009's objects appear at about
+0.45 of their reference size), so scales 0.25-1.5 are searched unless the caller narrows
+them (the local reasoner does once it knows an object's scale). Each scale is matched on
+a pyramid level where the template is about :data:`TEMPLATE_SIDE` pixels: a full search of
+five objects in a 300 px crop takes about 0.2 s, a narrowed one a few tens of ms.
+Achromatic objects (found by shape alone) are also matched by template halves, so a hand
+over part of them does not hide them. Known limit: a pale plate half covered by a hand is
+often missed (1/6 in the paste test), fruit are not (17/18).
 """
 
 from __future__ import annotations

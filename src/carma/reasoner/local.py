@@ -5,15 +5,25 @@ it looks at the four person crops (oldest first) and answers from
 
 * **hands** (:mod:`carma.perception.hands`): a grasp point per hand and the shoulder width,
   the unit of every distance below (so thresholds hold at any camera distance);
+* **lighting**: each crop's levels are stretched and its gamma brought to the typical
+  mid-level of a person-at-a-table crop before any colour is judged;
 * **what is in each hand**: the share of a disc around the grasp point whose colour is
   typical of each known object (the discriminative colour model of
   :mod:`carma.perception.localize`), with the person's own skin colour (sampled from the
-  face) taken out, since skin has the hue of apples and oranges;
-* **motion**: an object that stays in a hand while that hand travels (relative to the
-  shoulders) has left its resting place with the hand: a grasp;
+  face) taken out, since skin has the hue of apples and oranges; then the whole
+  appearance (:class:`~carma.perception.localize.ObjectLocalizer` in a window at the hand)
+  decides which one object the hand holds;
+* **where objects rest**: each fruit's size in the scene is calibrated from a clear view
+  (so any camera distance works) and where it lies, away from the hands, is remembered;
+  an object still seen lying there, or seen lying elsewhere, is not in a hand;
+* **motion**: an object that stays in a hand while it travels (relative to the
+  shoulders) or is lifted off the table has left its resting place with the hand: a grasp;
 * **support**: when a held object comes down to table height and the pixels just around it
   have the colour of a larger known object (plate, bowl) rather than of the table, it was
-  placed on/in that object;
+  placed on/in that object; a held object seen lying away from the hands near where it
+  was last held was put down there;
+* **robot**: where the scene has a ``robot_hand`` reference, the robot's hand seen next
+  to the person's hand sets ``robot_interaction``;
 * **world state** (:func:`carma.memory.replay_world` over ``prompt.context["history"]``): an
   object can only be placed by the person who holds it, and a held object stays held
   (the answer repeats the grasp) until it is seen placed or handed over.
