@@ -129,3 +129,18 @@ def test_sqlite_readers_during_writes(tmp_path: Path) -> None:
     assert len({n for n in seen if n}) > 2, "reads did not overlap the writes"
     with open_memory(url) as store:
         assert store.count_triplets("run-r") == 30 * 200
+
+
+def test_processes_opening_a_new_sqlite_file_together(tmp_path: Path) -> None:
+    """Switching a new file to WAL needs an exclusive lock; the losers must wait, not fail."""
+    code = "import sys; from carma.memory import open_memory; open_memory(sys.argv[1]).close(); print('done')"
+    for round_no in range(5):
+        url = f"sqlite:///{tmp_path / f'race{round_no}.db'}"
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", code, url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+            for _ in range(4)
+        ]
+        for proc in procs:
+            finish(proc)

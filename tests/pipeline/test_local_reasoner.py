@@ -14,7 +14,9 @@ from carma.pipeline import run_pipeline
 
 
 def _run(scene_dir: Path, out: Path, detector: str = "recorded") -> list[tuple[float, str]]:
-    config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out, detector=detector)
+    config = RunConfig(
+        scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out, detector=detector
+    )
     result = run_pipeline(config)
     gt = flatten_timeline(CarmaScene.open(scene_dir).timeline)
     f1 = score_events(gt, result.triplets).counts.f1

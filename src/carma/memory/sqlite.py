@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -61,7 +62,7 @@ class SqliteStore(SqlStore):
         try:
             self._conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
             if self.path != ":memory:":
-                mode = self._conn.execute("PRAGMA journal_mode = WAL").fetchone()
+                mode = self._switch_to_wal()
                 if mode is None or str(mode[0]).lower() != "wal":
                     logger.warning("%s: could not switch to WAL journal (got %s)", self.path, mode)
             self._conn.execute("PRAGMA synchronous = NORMAL")
@@ -73,6 +74,24 @@ class SqliteStore(SqlStore):
         except BaseException:
             self._conn.close()
             raise
+
+    def _switch_to_wal(self) -> Any:
+        """``PRAGMA journal_mode = WAL``, retried while another process holds the file.
+
+        Switching the journal mode needs an exclusive lock and SQLite answers "database is
+        locked" at once, without its busy handler, when two processes open a new file
+        together; so wait here, up to the busy timeout.
+        """
+        deadline = time.monotonic() + BUSY_TIMEOUT_S
+        delay = 0.005
+        while True:
+            try:
+                return self._conn.execute("PRAGMA journal_mode = WAL").fetchone()
+            except sqlite3.OperationalError as e:
+                if "locked" not in str(e) or time.monotonic() > deadline:
+                    raise
+                time.sleep(delay)
+                delay = min(delay * 2, 0.2)
 
     def _cursor(self) -> Any:
         return self._conn.cursor()
