@@ -31,8 +31,10 @@ lint: install
 	$(BIN)/mypy
 
 bench: install
-	$(BIN)/python benchmarks/bench_memory.py --sizes 1000,100000
 	$(BIN)/python benchmarks/bench_prompt.py
+	$(BIN)/python benchmarks/bench_memory.py
+	$(BIN)/python benchmarks/bench_perception.py --action-detector carma.perception.action:pose_frame_detector
+	$(BIN)/python benchmarks/bench_local.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

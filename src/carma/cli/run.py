@@ -139,10 +139,13 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
         summary["events"] = {k: v for k, v in events.to_json().items() if k != "matches"}
         summary["sequence_accuracy"] = sequence_accuracy(gt, result.triplets).accuracy
     gt_dir = scene.root / "ground_truth" / config.configuration.folder
-    if gt_dir.is_dir():
-        summary["tsr"] = task_success_rate(Path(config.out), gt_dir).to_json()
-        summary["tsr"].pop("only_in_pred", None)
-        summary["tsr"].pop("only_in_gt", None)
+    if gt_dir.is_dir() and result.triplets:
+        # TSR compares files by name with the published run's per-prompt annotation: it only
+        # means something when this run wrote at (mostly) the same frames, as a replay does.
+        tsr = task_success_rate(Path(config.out), gt_dir).to_json()
+        only_pred, only_gt = tsr.pop("only_in_pred"), tsr.pop("only_in_gt")
+        if len(only_pred) <= tsr["files"] / 2 and len(only_gt) <= tsr["files"] / 2:
+            summary["tsr"] = tsr
     return summary
 
 

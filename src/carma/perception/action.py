@@ -11,10 +11,11 @@ from __future__ import annotations
 import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from carma.errors import ConfigError
-from carma.types import PersonView
+from carma.types import Frame, PersonView
 
 
 class ActionDetector(ABC):
@@ -67,3 +68,21 @@ def get_detector(name: str, **options: Any) -> ActionDetector:
     detector = factory(options)
     detector.name = name
     return detector
+
+
+class FrameDetector:
+    """Applies a per-person detector to every person of a frame (``update(frame) -> frame``)."""
+
+    def __init__(self, detector: ActionDetector) -> None:
+        self.detector = detector
+
+    def update(self, frame: Frame) -> Frame:
+        return replace(frame, persons=tuple(self.detector.update(view) for view in frame.persons))
+
+    def reset(self) -> None:
+        self.detector.reset()
+
+
+def pose_frame_detector() -> FrameDetector:
+    """The ``pose`` detector over whole frames (for ``benchmarks/bench_perception.py``)."""
+    return FrameDetector(get_detector("pose"))

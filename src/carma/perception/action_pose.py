@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from carma.perception.action import ActionDetector, register_detector
-from carma.perception.hands import HandDetector, HandObservation, observation_from_keypoints
+from carma.perception.hands import HandDetector, HandObservation, observation_from_keypoints, pose_array
 from carma.types import Action, PersonView
 
 logger = logging.getLogger(__name__)
@@ -83,8 +83,9 @@ class PoseActionDetector(ActionDetector):
         self._tracks.clear()
 
     def _observe(self, view: PersonView) -> HandObservation:
-        kp = view.keypoints
-        if isinstance(kp, np.ndarray) and kp.ndim == 2 and kp.shape[0] >= 25 and kp.shape[1] >= 3:
+        # Keypoints the person tracker already computed spare a second pose-model run.
+        kp = pose_array(view.keypoints)
+        if kp is not None:
             h, w = view.crop.shape[:2]
             return observation_from_keypoints(kp, (w, h))
         return self.hands.detect(view.crop)
@@ -130,8 +131,14 @@ class PoseActionDetector(ActionDetector):
             self._learn_rest(track, rel)
         label = track.phase
         if trigger:
-            logger.debug("pose detector: %s at %.3f -> %s (speed %.2f sw/s, %s hand)", view.person_id, t, label,
-                         speed, side or "no")
+            logger.debug(
+                "pose detector: %s at %.3f -> %s (speed %.2f sw/s, %s hand)",
+                view.person_id,
+                t,
+                label,
+                speed,
+                side or "no",
+            )
         return replace(view, label=label, trigger=trigger)
 
     @staticmethod

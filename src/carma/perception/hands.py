@@ -85,8 +85,9 @@ class HandObservation:
             Hand("left" if h.side == "right" else "right", fx(h.palm), fx(h.wrist), fx(h.tip), h.visibility)
             for h in self.hands
         )
-        return HandObservation(self.image_size, hands, self.scale, fx(self.shoulders) if self.shoulders else None,
-                               self.found)
+        return HandObservation(
+            self.image_size, hands, self.scale, fx(self.shoulders) if self.shoulders else None, self.found
+        )
 
 
 #: Fallback person scale when no pose is found: shoulder width is about this part of a
@@ -155,6 +156,19 @@ class HandDetector:
             self._pose = None
 
 
+def pose_array(keypoints: Any) -> np.ndarray | None:
+    """(33, 3) x, y, visibility from what a :class:`~carma.types.PersonView` may carry: such an
+    array, or the person tracker's one-person ``KeyPoints``; ``None`` for anything else."""
+    if isinstance(keypoints, np.ndarray):
+        ok = keypoints.ndim == 2 and keypoints.shape[0] >= 25 and keypoints.shape[1] >= 3
+        return keypoints if ok else None
+    xy = getattr(keypoints, "xy", None)
+    vis = getattr(keypoints, "visibility", None)
+    if isinstance(xy, np.ndarray) and isinstance(vis, np.ndarray) and xy.ndim == 3 and len(xy) == 1:
+        return np.concatenate([xy[0], vis[0][:, None]], axis=1).astype(np.float64)
+    return None
+
+
 def observation_from_keypoints(kp: np.ndarray, image_size: tuple[int, int]) -> HandObservation:
     """Build a :class:`HandObservation` from (33, 3) pose keypoints (x, y px, visibility).
 
@@ -171,8 +185,13 @@ def observation_from_keypoints(kp: np.ndarray, image_size: tuple[int, int]) -> H
         palm = pts.mean(axis=0)
         vis = float(kp[[wrist, index, pinky], 2].mean())
         hands.append(
-            Hand(side, (float(palm[0]), float(palm[1])), (float(kp[wrist, 0]), float(kp[wrist, 1])),
-                 (float(kp[index, 0]), float(kp[index, 1])), vis)
+            Hand(
+                side,
+                (float(palm[0]), float(palm[1])),
+                (float(kp[wrist, 0]), float(kp[wrist, 1])),
+                (float(kp[index, 0]), float(kp[index, 1])),
+                vis,
+            )
         )
     ls, rs = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2]
     width = float(np.hypot(*(ls - rs)))
