@@ -56,3 +56,20 @@ def test_raw_input_without_object_crops_is_one_line_error(tmp_path: Path, capsys
     folder.mkdir()
     assert cli(["run", str(folder), "--out", str(tmp_path / "o")]) == 2
     assert "needs reference crops" in capsys.readouterr().err
+
+
+def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """No reference crops: the Object Detector finds the objects at start and they go to Memory."""
+    from carma.perception.sources import write_rgbd_recording
+    from carma.perception.synthetic import TableScene
+
+    table = TableScene.random(3)
+    views = [table.render(seed) for seed in range(3)]
+    recording = write_rgbd_recording(tmp_path / "rec", [(v.image, v.depth) for v in views], views[0].intrinsics)
+    out = tmp_path / "out"
+    assert cli(["run", str(recording), "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["counts"]["frames"] == 3 and summary["counts"]["prompts"] == 0  # nobody at this table
+    assert cli(["memory", "show", f"sqlite:///{out / 'memory.db'}", "--json"]) == 0
+    objects = [i for i in json.loads(capsys.readouterr().out)["instances"] if i["kind"] == "object"]
+    assert len(objects) == len(table.shapes)

@@ -215,6 +215,9 @@ class Pipeline:
 
             objects.append(("robot_hand", read_image(self.scene.robot_hand)))
         self.gallery = ObjectGallery(objects, config.image_width)
+        # RGB-D input without reference crops: the Object Detector finds the objects at
+        # start-up and again after every interaction (event-driven, paper section III).
+        self.object_detector: Any = None
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -291,6 +294,8 @@ class Pipeline:
             )
         )
         self._import_scene(store)
+        if self.raw and not self.gallery.images and is_rgbd(Path(config.scene)):
+            self._detect_objects_at_start(store)
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
         out = Path(config.out)
@@ -376,6 +381,10 @@ class Pipeline:
                     if not resumed:
                         journal_file.write(json.dumps(record.to_json()) + "\n")
                         journal_file.flush()
+                if self.object_detector is not None and any(
+                    r.outcome == "written" for r in result.prompts[-len(asks) :]
+                ):
+                    self._redetect(frame)
                 if on_frame is not None:
                     on_frame(frame, result)
         finally:
@@ -425,6 +434,35 @@ class Pipeline:
         store.add_triplets(self.run_id, [timed])
         return "written"
 
+    def _detect_objects_at_start(self, store: Any) -> None:
+        from carma.perception.objects3d import ObjectDetector
+        from carma.perception.sources import RGBDSource
+
+        source = RGBDSource(Path(self.config.scene))
+        intrinsics = source.intrinsics
+        with source:
+            first = next(iter(source), None)
+        if first is None:
+            raise ConfigError(f"{self.config.scene}: RGB-D recording has no readable frame")
+        self.object_detector = ObjectDetector(intrinsics=intrinsics, memory=store)
+        found = self.object_detector.update(first)
+        if not found.ids:
+            raise ConfigError(
+                f"{self.config.scene}: the Object Detector found no object on the table in the first frame"
+            )
+        self.gallery = ObjectGallery(list(zip(found.ids, found.crops, strict=True)), self.config.image_width)
+        logger.info("object detector: %d objects at start (%s)", len(found.ids), ", ".join(found.ids))
+
+    def _redetect(self, frame: Frame) -> None:
+        if frame.depth is None or frame.image is None:
+            return
+        try:
+            found = self.object_detector.update(frame)
+        except CarmaError as e:  # a bad depth frame must not end the run
+            logger.warning("object re-detection at %.3f skipped: %s", frame.timestamp, e)
+            return
+        logger.info("object detector after an interaction: %s", ", ".join(found.ids))
+
     def _save_mosaic(self, prompt: Prompt) -> None:
         import cv2
 
@@ -449,6 +487,10 @@ class Pipeline:
         _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
 
 
+def is_rgbd(path: Path) -> bool:
+    return (path / "color").is_dir() and (path / "depth").is_dir()
+
+
 def _open_scene(config: RunConfig) -> CarmaScene:
     """A dataset scene, or for raw input (video, image folder, RGB-D recording, camera) a
     scene shell holding the known objects: ``object_images/`` beside the input or the folder
@@ -457,9 +499,12 @@ def _open_scene(config: RunConfig) -> CarmaScene:
     if (scene / "person_actions").is_dir():
         return CarmaScene.open(scene)
     objects_dir = Path(config.extra.get("objects") or (scene if scene.is_dir() else scene.parent) / "object_images")
+    if not objects_dir.is_dir() and is_rgbd(scene):
+        return CarmaScene(root=scene, frames=[], objects=[])  # the Object Detector finds them
     if not objects_dir.is_dir():
         raise ConfigError(
-            f"{scene}: raw input needs reference crops of the objects: pass --objects DIR (object_x.jpg files)"
+            f"{scene}: raw input needs reference crops of the objects: pass --objects DIR (object_x.jpg files), "
+            "or give an RGB-D recording so the Object Detector can find them"
         )
     from carma.datasets.carma import ObjectInstance
 
