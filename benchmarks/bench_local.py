@@ -18,83 +18,22 @@ Writes benchmarks/results/local.md. Run on one core: ``taskset -c 0 python ...``
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import tempfile
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.run import Pipeline
-from carma.reasoner import ObjectGallery
-from carma.types import Frame, TimedTriplet
+from carma.pipeline.variants import VARIANTS, VariantPipeline
+from carma.types import TimedTriplet
 
 SPLIT_T = 1742756716.0
-Transform = Callable[[np.ndarray], np.ndarray]
-
-
-def _gamma(g: float) -> Transform:
-    lut = np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8)
-    return lambda im: cv2.LUT(im, lut)
-
-
-def _brightness(delta: int) -> Transform:
-    return lambda im: np.clip(im.astype(np.int16) + delta, 0, 255).astype(np.uint8)
-
-
-def _farther(factor: float) -> Transform:
-    def apply(im: np.ndarray) -> np.ndarray:
-        h, w = im.shape[:2]
-        small = cv2.resize(im, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA)
-        top, left = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
-        return cv2.copyMakeBorder(small, top, h - small.shape[0] - top, left, w - small.shape[1] - left,
-                                  cv2.BORDER_REPLICATE)
-
-    return apply
-
-
-def _mirror(im: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(im[:, ::-1])
-
-
-#: name -> (crop transform, also transform the reference crops?)
-VARIANTS: dict[str, tuple[Transform | None, bool]] = {
-    "original": (None, False),
-    "mirrored": (_mirror, True),
-    "gamma 0.6": (_gamma(0.6), False),
-    "gamma 1.6": (_gamma(1.6), False),
-    "brightness -35": (_brightness(-35), False),
-    "brightness +35": (_brightness(35), False),
-    "0.7x farther": (_farther(0.7), False),
-}
-
-
-class TransformedPipeline(Pipeline):
-    """The real pipeline over a scene whose crops (and optionally references) are changed."""
-
-    def __init__(self, config: RunConfig, transform: Transform | None, references: bool) -> None:
-        super().__init__(config)
-        self.transform = transform
-        if transform is not None and references:
-            self.gallery = ObjectGallery([(o.id, transform(o.image)) for o in self.scene.objects], config.image_width)
-
-    def frames(self) -> Iterator[Frame]:
-        for frame in super().frames():
-            if self.transform is None:
-                yield frame
-                continue
-            persons = tuple(dataclasses.replace(p, crop=self.transform(p.crop)) for p in frame.persons)
-            yield dataclasses.replace(frame, persons=persons)
-
-
 def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[TimedTriplet], list[float], float]:
     """One run: written triplets, trigger times (prompt times) and wall seconds."""
     transform, refs = VARIANTS[variant]
@@ -102,7 +41,7 @@ def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[Time
         config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local",
                            out=Path(tmp) / "run", detector=detector, concurrency=1)
         start = time.perf_counter()
-        pipeline = TransformedPipeline(config, transform, refs)
+        pipeline = VariantPipeline(config, transform, refs)
         try:
             result = pipeline.run()
         finally:

@@ -8,68 +8,27 @@ from __future__ import annotations
 
 import dataclasses
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.run import Pipeline
+from carma.pipeline.variants import Transform, VariantPipeline, brightness, farther, gamma, mirror
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
-from carma.types import Frame, PersonView, TimedTriplet, Triplet
+from carma.types import PersonView, TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset
-Transform = Callable[[np.ndarray], np.ndarray]
-
-
-def _gamma(g: float) -> Transform:
-    lut = np.clip(255.0 * (np.arange(256) / 255.0) ** g, 0, 255).astype(np.uint8)
-    return lambda im: cv2.LUT(im, lut)
-
-
-def _brightness(delta: int) -> Transform:
-    return lambda im: np.clip(im.astype(np.int16) + delta, 0, 255).astype(np.uint8)
-
-
-def _farther(im: np.ndarray) -> np.ndarray:
-    h, w = im.shape[:2]
-    small = cv2.resize(im, (round(w * 0.7), round(h * 0.7)), interpolation=cv2.INTER_AREA)
-    top, left = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
-    return cv2.copyMakeBorder(small, top, h - small.shape[0] - top, left, w - small.shape[1] - left,
-                              cv2.BORDER_REPLICATE)
-
-
-def _mirror(im: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(im[:, ::-1])
-
-
-class _Transformed(Pipeline):
-    def __init__(self, config: RunConfig, transform: Transform | None, references: bool) -> None:
-        super().__init__(config)
-        self.transform = transform
-        if transform is not None and references:
-            self.gallery = ObjectGallery([(o.id, transform(o.image)) for o in self.scene.objects])
-
-    def frames(self) -> Iterator[Frame]:
-        for frame in super().frames():
-            if self.transform is None:
-                yield frame
-            else:
-                persons = tuple(dataclasses.replace(p, crop=self.transform(p.crop)) for p in frame.persons)
-                yield dataclasses.replace(frame, persons=persons)
-
-
 def _run(scene_dir: Path, out: Path, detector: str = "recorded", transform: Transform | None = None,
          references: bool = False) -> list[TimedTriplet]:
     config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out,
                        detector=detector, concurrency=1)
-    pipeline = _Transformed(config, transform, references)
+    pipeline = VariantPipeline(config, transform, references)
     try:
         return list(pipeline.run().triplets)
     finally:
@@ -109,12 +68,12 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
 @pytest.mark.parametrize(
     ("transform", "references", "min_f1"),
     [
-        pytest.param(_mirror, True, 0.59, id="mirrored crops and references"),
-        pytest.param(_gamma(0.6), False, 0.59, id="brighter (gamma 0.6)"),
-        pytest.param(_brightness(35), False, 0.59, id="brightness +35"),
-        pytest.param(_farther, False, 0.59, id="camera 1/0.7 farther"),
-        pytest.param(_gamma(1.6), False, 0.59, id="darker (gamma 1.6)"),
-        pytest.param(_brightness(-35), False, 0.59, id="brightness -35"),
+        pytest.param(mirror, True, 0.59, id="mirrored crops and references"),
+        pytest.param(gamma(0.6), False, 0.59, id="brighter (gamma 0.6)"),
+        pytest.param(brightness(35), False, 0.59, id="brightness +35"),
+        pytest.param(farther(0.7), False, 0.59, id="camera 1/0.7 farther"),
+        pytest.param(gamma(1.6), False, 0.59, id="darker (gamma 1.6)"),
+        pytest.param(brightness(-35), False, 0.59, id="brightness -35"),
     ],
 )
 def test_robust_to_mirror_lighting_and_distance(

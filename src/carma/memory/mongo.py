@@ -36,6 +36,16 @@ from carma.types import TimedTriplet
 
 logger = logging.getLogger(__name__)
 
+
+def _time_range(t0: float | None, t1: float | None) -> dict[str, float]:
+    """A ``t0 <= t <= t1`` filter; either bound may be open."""
+    rng: dict[str, float] = {}
+    if t0 is not None:
+        rng["$gte"] = float(t0)
+    if t1 is not None:
+        rng["$lte"] = float(t1)
+    return rng
+
 DEFAULT_TIMEOUT_MS = 5000
 _ORDER = [("t", 1), ("run_id", 1), ("actor", 1), ("idx", 1)]
 _ORDER_DESC = [("t", -1), ("run_id", -1), ("actor", -1), ("idx", -1)]
@@ -314,13 +324,8 @@ class MongoStore(MemoryStore):
         crops: bool = True,
     ) -> list[Observation]:
         query: dict[str, Any] = {"instance_id": instance_id}
-        rng: dict[str, float] = {}
-        if t0 is not None:
-            rng["$gte"] = float(t0)
-        if t1 is not None:
-            rng["$lte"] = float(t1)
-        if rng:
-            query["t"] = rng
+        if t0 is not None or t1 is not None:
+            query["t"] = _time_range(t0, t1)
 
         def run() -> list[Observation]:
             if limit is not None:
@@ -478,13 +483,8 @@ class MongoStore(MemoryStore):
         for key, value in (("run_id", run_id), ("actor", actor), ("object_id", object_id)):
             if value is not None:
                 query[key] = value
-        rng: dict[str, float] = {}
-        if t0 is not None:
-            rng["$gte"] = float(t0)
-        if t1 is not None:
-            rng["$lte"] = float(t1)
-        if rng:
-            query["t"] = rng
+        if t0 is not None or t1 is not None:
+            query["t"] = _time_range(t0, t1)
         return self._find_triplets(query)
 
     def last_triplet(self, actor: str, run_id: str | None = None) -> TimedTriplet | None:
