@@ -36,12 +36,11 @@ from carma.types import TimedTriplet
 SPLIT_T = 1742756716.0
 def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[TimedTriplet], list[float], float]:
     """One run: written triplets, trigger times (prompt times) and wall seconds."""
-    transform, refs = VARIANTS[variant]
     with tempfile.TemporaryDirectory() as tmp:
         config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local",
                            out=Path(tmp) / "run", detector=detector, concurrency=1)
         start = time.perf_counter()
-        pipeline = VariantPipeline(config, transform, refs)
+        pipeline = VariantPipeline(config, VARIANTS[variant])
         try:
             result = pipeline.run()
         finally:
@@ -60,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     default_scene = Path(os.environ.get("CARMA_DATA", "../shared/datasets/carma")) / "scene_009_PsortO"
     parser.add_argument("--scene", type=Path, default=default_scene)
-    parser.add_argument("--variants", choices=["all", "base"], default="all")
+    parser.add_argument("--variants", default="all", help="all, base, or names from VARIANTS separated by ';'")
     parser.add_argument("--detectors", default="recorded,pose")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "local.md")
     args = parser.parse_args(argv)
@@ -68,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     scene = CarmaScene.open(args.scene)
     gt = flatten_timeline(scene.timeline)
     duration = scene.duration
-    variants = list(VARIANTS) if args.variants == "all" else ["original"]
+    variants = {"all": list(VARIANTS), "base": ["original"]}.get(args.variants) or args.variants.split(";")
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        parser.error(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
     table = Table(title=f"local reasoner on {scene.name}, config trigger (scene {duration:.1f} s)")
     for col in ("detector", "variant", "F1", "F1 1st half", "F1 2nd half", "P", "R", "seq acc", "written",
                 "prompts", "trigger recall +-1s", "wall s", "RTF"):

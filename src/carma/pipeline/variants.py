@@ -1,14 +1,25 @@
-"""Changed copies of a scene for robustness checks: mirrored, relit, farther away.
+"""Changed copies of a scene: the same recording as another camera or room would give it.
 
-A variant transforms every person crop (and, for a mirror, the objects' reference crops
-too, so that the scene stays consistent) and otherwise runs the real pipeline unchanged.
-Used by the local reasoner's tests and ``benchmarks/bench_local.py``.
+A *variant* is a named :class:`Variant`: a transform of every person crop and, optionally,
+of the objects' reference crops (a mirror, or another camera's white balance, changes
+those too; a camera moved farther away does not, since the references were taken once).
+:class:`VariantPipeline` runs the real pipeline over the changed frames, nothing else
+differs. The transforms are plain functions ``BGR uint8 -> BGR uint8`` and compose with
+:func:`compose`; noise is seeded by the image's content, so every run is reproducible.
+
+:data:`VARIANTS` is the catalogue the local reasoner's tests and
+``benchmarks/bench_local.py`` use (the changes of issue 9 and combinations of them)::
+
+    from carma.pipeline.variants import VARIANTS, VariantPipeline
+    pipeline = VariantPipeline(config, VARIANTS["warm white balance"])
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,7 +45,8 @@ def brightness(delta: int) -> Transform:
 
 
 def farther(factor: float) -> Transform:
-    """The camera ``1/factor`` times farther: shrink by ``factor``, pad back to size."""
+    """The camera ``1/factor`` times farther: shrink by ``factor``, pad back to size with
+    the edge colours (the crop box stays as large, the person in it gets smaller)."""
     import cv2
 
     def apply(im: np.ndarray) -> np.ndarray:
@@ -49,35 +61,126 @@ def farther(factor: float) -> Transform:
     return apply
 
 
+def resolution(factor: float) -> Transform:
+    """A lower-resolution camera: the crop itself becomes ``factor`` times as large."""
+    import cv2
+
+    def apply(im: np.ndarray) -> np.ndarray:
+        h, w = im.shape[:2]
+        return cv2.resize(im, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA)
+
+    return apply
+
+
+def white_balance(blue: float, green: float, red: float) -> Transform:
+    """Gains per channel: ``white_balance(0.8, 1.0, 1.15)`` is a warmer camera."""
+    gains = np.array([blue, green, red], np.float32)
+    return lambda im: np.clip(im.astype(np.float32) * gains, 0, 255).astype(np.uint8)
+
+
+def jpeg(quality: int) -> Transform:
+    """Re-encode at JPEG ``quality`` (block artefacts, smeared colour)."""
+    import cv2
+
+    def apply(im: np.ndarray) -> np.ndarray:
+        ok, buf = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else im
+
+    return apply
+
+
+def noise(sigma: float) -> Transform:
+    """Gaussian sensor noise of ``sigma`` grey levels, seeded by the image's content."""
+
+    def apply(im: np.ndarray) -> np.ndarray:
+        seed = int.from_bytes(hashlib.blake2b(np.ascontiguousarray(im).data, digest_size=8).digest(), "little")
+        n = np.random.default_rng(seed).normal(0.0, sigma, im.shape)
+        return np.clip(im.astype(np.float32) + n, 0, 255).astype(np.uint8)
+
+    return apply
+
+
+def blur(size: int) -> Transform:
+    """A ``size`` x ``size`` box blur (an out-of-focus or moving camera)."""
+    import cv2
+
+    return lambda im: cv2.blur(im, (size, size))
+
+
 def mirror(im: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(im[:, ::-1])
 
 
-#: name -> (crop transform, also transform the reference crops?)
-VARIANTS: dict[str, tuple[Transform | None, bool]] = {
-    "original": (None, False),
-    "mirrored": (mirror, True),
-    "gamma 0.6": (gamma(0.6), False),
-    "gamma 1.6": (gamma(1.6), False),
-    "brightness -35": (brightness(-35), False),
-    "brightness +35": (brightness(35), False),
-    "0.7x farther": (farther(0.7), False),
-}
+def compose(*transforms: Transform) -> Transform:
+    """Apply ``transforms`` left to right."""
+
+    def apply(im: np.ndarray) -> np.ndarray:
+        for t in transforms:
+            im = t(im)
+        return im
+
+    return apply
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A change of the recording: what happens to the person crops and to the references."""
+
+    name: str
+    crops: Transform | None = None
+    references: Transform | None = None
+
+
+_WARM = white_balance(0.8, 1.0, 1.15)
+_COOL = white_balance(1.15, 1.0, 0.85)
+
+
+def _variants(*items: Variant) -> dict[str, Variant]:
+    return {v.name: v for v in items}
+
+
+#: The catalogue: single changes (issue 9's table and the older lighting checks), then
+#: combinations of them.
+VARIANTS: dict[str, Variant] = _variants(
+    Variant("original"),
+    Variant("half resolution", resolution(0.5)),
+    Variant("2x farther", farther(0.5)),
+    Variant("0.8x farther", farther(0.8)),
+    Variant("0.7x farther", farther(0.7)),
+    Variant("warm white balance", _WARM),
+    Variant("cool white balance", _COOL),
+    Variant("warm camera (crops and references)", _WARM, _WARM),
+    Variant("mirrored", mirror, mirror),
+    Variant("gamma 0.6", gamma(0.6)),
+    Variant("gamma 1.4", gamma(1.4)),
+    Variant("gamma 1.6", gamma(1.6)),
+    Variant("brightness -35", brightness(-35)),
+    Variant("brightness +35", brightness(35)),
+    Variant("jpeg 25", jpeg(25)),
+    Variant("noise 8", noise(8)),
+    Variant("blur 5", blur(5)),
+    Variant("half resolution + warm", compose(resolution(0.5), _WARM)),
+    Variant("2x farther + warm + noise 8", compose(farther(0.5), _WARM, noise(8))),
+    Variant("0.7x farther + gamma 1.4 + jpeg 25", compose(farther(0.7), gamma(1.4), jpeg(25))),
+    Variant("mirrored + cool + blur 5", compose(mirror, _COOL, blur(5)), mirror),
+)
 
 
 class VariantPipeline(Pipeline):
     """The real pipeline over a scene whose crops (and optionally references) are changed."""
 
-    def __init__(self, config: RunConfig, transform: Transform | None, references: bool = False) -> None:
+    def __init__(self, config: RunConfig, variant: Variant | None = None) -> None:
         super().__init__(config)
-        self.transform = transform
-        if transform is not None and references:
-            self.gallery = ObjectGallery([(o.id, transform(o.image)) for o in self.scene.objects], config.image_width)
+        self.variant = variant or Variant("original")
+        ref = self.variant.references
+        if ref is not None:
+            self.gallery = ObjectGallery([(o.id, ref(o.image)) for o in self.scene.objects], config.image_width)
 
     def frames(self) -> Iterator[Frame]:
+        transform = self.variant.crops
         for frame in super().frames():
-            if self.transform is None:
+            if transform is None:
                 yield frame
                 continue
-            persons = tuple(dataclasses.replace(p, crop=self.transform(p.crop)) for p in frame.persons)
+            persons = tuple(dataclasses.replace(p, crop=transform(p.crop)) for p in frame.persons)
             yield dataclasses.replace(frame, persons=persons)
