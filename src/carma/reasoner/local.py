@@ -51,7 +51,8 @@ from typing import Any
 import numpy as np
 
 from carma.memory.worldstate import replay_world
-from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation
+from carma.perception.colour import balance, normalise_lighting
+from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation, observation_from_keypoints
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.prompt import Prompt
@@ -95,9 +96,6 @@ RING_INNER = 1.5
 RING_OUTER = 3.0
 #: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
 TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
-#: Median level (0..1) of a person crop after the level stretch of :func:`normalise_lighting`
-#: (mean over the first half of scene_009: 0.38).
-MEDIAN_LEVEL: float | None = 0.38  # None: stretch levels only
 #: The disc in which an object's position is measured, in grasp-disc radii.
 CENTROID_RADIUS = 2.0
 #: An object with fewer in-hand pixels than this share of the most present one is not held.
@@ -122,6 +120,13 @@ REST_BELOW_SHOULDERS = 0.5
 #: widths of one of the person's hands takes part in what the person does.
 ROBOT_SCORE = 0.6
 ROBOT_NEAR = 0.5
+#: A held object not seen in any hand for this long (seconds) while the hands are in view is
+#: no longer held (its release was missed).
+HOLD_DECAY_S = 3.0
+#: Shoulder width (pixels) every crop is resampled to before it is measured, and the most it
+#: is enlarged or shrunk for that.
+CANONICAL_SCALE = 120.0
+MAX_RESAMPLE = 4.0
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
@@ -166,29 +171,11 @@ class _PersonState:
     last_pos: tuple[float, float] | None = None
     #: Per object, where it was last seen lying clearly, away from the hands.
     rest: dict[str, tuple[float, float]] = field(default_factory=dict)
-
-
-def normalise_lighting(crop: np.ndarray) -> np.ndarray:
-    """Undo brightness offset, gain and gamma of a person crop before judging colours.
-
-    Levels are stretched so that the darkest and brightest percent (a dark garment, the
-    white table) span the full range, then a gamma brings the median to
-    :data:`MEDIAN_LEVEL`, the typical mid-level of a person-at-a-table crop. Hue and
-    saturation, on which the colour models rest, then mean the same under other lighting.
-    """
-    import cv2
-
-    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
-    lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
-    if hi - lo < 20:
-        return crop
-    gamma = 1.0
-    if MEDIAN_LEVEL:
-        med = float(np.median(np.clip((gray.astype(np.float32) - lo) / (hi - lo), 0, 1)))
-        gamma = float(np.clip(np.log(MEDIAN_LEVEL) / np.log(min(max(med, 0.02), 0.98)), 0.4, 2.5))
-    x = np.arange(256, dtype=np.float32)
-    lut = np.clip(255.0 * np.clip((x - lo) / (hi - lo), 0, 1) ** gamma, 0, 255).astype(np.uint8)
-    return cv2.LUT(crop, lut)
+    #: When the held object was last seen in a hand.
+    seen_held: float = 0.0
+    #: Per object, when this person was judged to hold it no longer (not seen in a hand
+    #: for HOLD_DECAY_S): a hold in the record from before then no longer counts.
+    let_go: dict[str, float] = field(default_factory=dict)
 
 
 def _grasp_point(hand: Hand) -> tuple[float, float]:
@@ -219,7 +206,9 @@ class LocalReasoner(Reasoner):
     def _ensure_objects(self, prompt: Prompt) -> ObjectLocalizer:
         import cv2
 
-        refs = [(img.caption, img.array) for img in prompt.objects]
+        # References are white-balanced like the crops, so both speak of the same colours
+        # whatever the camera's balance.
+        refs = [(img.caption, balance(img.array)) for img in prompt.objects]
         key = hashlib.blake2b(b"".join(img.jpeg for img in prompt.objects), digest_size=16).hexdigest()
         if self._localizer is None or key != self._localizer_key:
             self._localizer = ObjectLocalizer(refs)
@@ -298,7 +287,7 @@ class LocalReasoner(Reasoner):
             hit = self._cache.get(key)
             if hit is not None:
                 return hit
-        obs = self.hands.detect(crop)
+        crop, obs = self._canonical(crop)
         crop = normalise_lighting(crop)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
@@ -411,6 +400,32 @@ class LocalReasoner(Reasoner):
                 self._cache.popitem(last=False)
         return result
 
+    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation]:
+        """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
+        wide, with its pose: every pixel count below then means the same whatever the camera's
+        resolution or distance. A person too small for the pose model is looked for again in
+        a crop enlarged twice."""
+        import cv2
+
+        obs = self.hands.detect(crop)
+        if not obs.found and max(crop.shape[:2]) < 2 * CANONICAL_SCALE * 2.5:
+            big = cv2.resize(crop, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+            obs2 = self.hands.detect(big)
+            if obs2.found:
+                crop, obs = big, obs2
+        if not obs.found or obs.keypoints is None:
+            return crop, obs
+        f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
+        if abs(np.log(f)) < np.log(1.2):
+            return crop, obs
+        h, w = crop.shape[:2]
+        size = (max(8, round(w * f)), max(8, round(h * f)))
+        resized = cv2.resize(crop, size, interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
+        kp = np.array(obs.keypoints, dtype=np.float64, copy=True)
+        kp[:, 0] *= size[0] / w
+        kp[:, 1] *= size[1] / h
+        return resized, observation_from_keypoints(kp, size)
+
     @staticmethod
     def _skin_histogram(bins: np.ndarray, hsv: np.ndarray, obs: HandObservation) -> np.ndarray | None:
         """This person's skin colour (normalised hue/sat histogram) sampled from the face."""
@@ -501,6 +516,8 @@ class LocalReasoner(Reasoner):
                 prompt, analyses=analyses, history=history, state=state, ids=ids, times=times
             )
             if eval_action(triplet.action) == "hold":
+                if state.held != triplet.object:
+                    state.seen_held = prompt.timestamp
                 state.held, state.since = triplet.object, prompt.timestamp
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
                 state.held = ""
@@ -551,6 +568,11 @@ class LocalReasoner(Reasoner):
         if world is not None and state.held and state.held not in held_world and history:
             # The record (what was written) wins over our own memory.
             held = held_world[0] if held_world else ""
+        if held and held in state.let_go:
+            grasped = max((row.t for row in history if row.actor == actor and row.triplet.object == held
+                           and eval_action(row.triplet.action) == "hold"), default=-np.inf)
+            if state.let_go[held] >= grasped and state.held != held:
+                held = ""  # it went out of sight after that grasp: no longer held
         evidence: dict[str, Any] = {
             "scale_px": [round(a.hands.scale, 1) for a in analyses],
             "pose_found": [a.hands.found for a in analyses],
@@ -561,7 +583,9 @@ class LocalReasoner(Reasoner):
             ],
         }
         if held:
-            return self._while_holding(prompt, analyses, held, ids, evidence, state)
+            if state.held != held:
+                state.seen_held = prompt.timestamp  # a hold we learn of now starts the clock
+            return self._while_holding(prompt, analyses, held, ids, evidence, state, times)
         # Resting places are learnt before deciding (the window's first crops show them).
         self._update_rest(state, analyses[:-1])
         released: dict[str, float] = dict(state.released)
@@ -683,7 +707,8 @@ class LocalReasoner(Reasoner):
         return None
 
     def _while_holding(self, prompt: Prompt, analyses: Sequence[CropAnalysis], held: str, ids: Sequence[str],
-                       evidence: dict[str, Any], state: _PersonState) -> tuple[Triplet, float, dict[str, Any]]:
+                       evidence: dict[str, Any], state: _PersonState,
+                       times: Sequence[float] = ()) -> tuple[Triplet, float, dict[str, Any]]:
         keep = Triplet(action=Action.GRASP.value, object=held)
         n = len(analyses)
         last = analyses[-1]
@@ -716,6 +741,7 @@ class LocalReasoner(Reasoner):
             c = max(cands, key=lambda c: c.shares[held])
             centre = c.centroids.get(held, c.grasp)
             state.last_pos = a.rel(centre)
+            state.seen_held = max(state.seen_held, times[i] if len(times) == n else prompt.timestamp)
             depth = a.rel(centre)[1]
             evidence.update({"hand": c.side, "share": round(c.shares[held], 3), "depth_sw": round(depth, 3),
                              "crop": i})
@@ -727,6 +753,15 @@ class LocalReasoner(Reasoner):
                 return placed
             evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
             return keep, 0.5, evidence
+        unseen = prompt.timestamp - state.seen_held
+        evidence["unseen_s"] = round(unseen, 2)
+        hands_seen = any(c.visibility >= HAND_VISIBILITY for c in last.contents)
+        if unseen >= HOLD_DECAY_S and hands_seen:
+            # Belief decays: one missed release must not freeze the person for good.
+            state.let_go[held] = prompt.timestamp
+            state.held = ""
+            evidence["reason"] = f"{held} not seen in a hand for {unseen:.1f} s: no longer held"
+            return Triplet.idle(), 0.3, evidence
         evidence["reason"] = f"{held} not seen in a hand; still held (world state)"
         return keep, 0.4, evidence
 

@@ -1,0 +1,70 @@
+"""Colour constancy for crops of a table scene: the table is the white reference.
+
+Hue and saturation, on which carma's colour models rest, change with the camera's white
+balance and with the light in the room. Every CARMA crop (person crops and the objects'
+reference crops alike) shows the table top, the largest bright, nearly neutral surface in
+view, so the illuminant is read off it (a white-patch estimate: the median colour of the
+brightest unclipped pixels) and divided out per channel (von Kries adaptation). Then the
+levels are stretched and a gamma brings the median to a fixed level, so brightness offset,
+gain and gamma do not matter either.
+
+Assumption and what happens when it fails: when the brightest pixels are not the table
+(no table in view, a lamp, a white wall), the gains are those of whatever is brightest,
+clamped to :data:`MAX_GAIN`; a crop that is one flat colour is returned unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Share of the crop's (unclipped) pixels, brightest first, that the white estimate reads.
+WHITE_SHARE = 0.15
+#: A channel at or above this value is clipped: its colour says nothing about the light.
+CLIPPED = 250
+#: Gains beyond this factor (or below its inverse) are not trusted.
+MAX_GAIN = 1.6
+#: Median level (0..1) after the stretch: the typical mid-level of a person-at-table crop.
+MEDIAN_LEVEL = 0.38
+
+
+def white_gains(image: np.ndarray) -> np.ndarray:
+    """Per-channel (B, G, R) gains that make the table in ``image`` neutral."""
+    f = image.reshape(-1, 3).astype(np.float32)
+    ok = f.max(axis=1) < CLIPPED
+    if ok.sum() < 20:
+        return np.ones(3, np.float32)
+    f = f[ok]
+    lum = f.mean(axis=1)
+    bright = f[lum >= np.quantile(lum, 1.0 - WHITE_SHARE)]
+    white = np.median(bright, axis=0)
+    if float(white.min()) < 20.0:
+        return np.ones(3, np.float32)  # nothing bright in view: no estimate
+    gains = float(white.mean()) / white
+    return np.clip(gains, 1.0 / MAX_GAIN, MAX_GAIN).astype(np.float32)
+
+
+def balance(image: np.ndarray) -> np.ndarray:
+    """``image`` with its white balance corrected so that the table is neutral."""
+    gains = white_gains(image)
+    if np.allclose(gains, 1.0, atol=0.01):
+        return image
+    return np.clip(image.astype(np.float32) * gains, 0, 255).astype(np.uint8)
+
+
+def normalise_lighting(image: np.ndarray, median_level: float | None = MEDIAN_LEVEL) -> np.ndarray:
+    """White balance, then levels and gamma: the darkest and brightest percent span the
+    full range and the median lands on ``median_level`` (``None``: stretch only)."""
+    import cv2
+
+    image = balance(image)
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
+    if hi - lo < 20:
+        return image
+    g = 1.0
+    if median_level:
+        med = float(np.median(np.clip((gray.astype(np.float32) - lo) / (hi - lo), 0, 1)))
+        g = float(np.clip(np.log(median_level) / np.log(min(max(med, 0.02), 0.98)), 0.4, 2.5))
+    x = np.arange(256, dtype=np.float32)
+    lut = np.clip(255.0 * np.clip((x - lo) / (hi - lo), 0, 1) ** g, 0, 255).astype(np.uint8)
+    return cv2.LUT(image, lut)
