@@ -24,6 +24,10 @@ def add_parser(sub: Any) -> None:
     tsr.add_argument("--json", action="store_true", help="print one JSON object")
     tsr.set_defaults(func=cmd_tsr)
 
+    from carma.cli.prompts import add_eval_parser  # ``eval prompts`` lives in its own module
+
+    add_eval_parser(ev_sub)
+
     for name, func, helptext in (
         ("events", cmd_events, "event precision/recall/F1 against ground_truth.json"),
         ("sequence", cmd_sequence, "sequence accuracy against ground_truth.json"),

@@ -1,0 +1,73 @@
+"""``carma eval prompts``: JSON keys, the table, and one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import pytest
+
+from carma.cli import cli
+
+pytestmark = pytest.mark.dataset
+
+
+def test_json_keys_and_counts(scene_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["eval", "prompts", str(scene_dir), "--config", "4", "--reasoner", "replay:runs/True-True-True", "--json"]
+    assert cli(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert {"prompts", "correct", "accuracy", "runs", "rows"} <= set(data)
+    assert (data["prompts"], data["correct"]) == (22, 10)
+    assert data["runs"]["True-True-True"] == {"answered": 22, "correct": 10}
+    assert data["accuracy"] == pytest.approx(10 / 22)
+    row = data["rows"][1]
+    assert {"t", "person", "truth", "answer", "correct", "runs"} <= set(row)
+    assert row["truth"] == [{"object": "object_2", "action": "pick_up", "robot_interaction": False}]
+    assert row["runs"]["True-True-True"]["answer"]["action"] == "place_down"
+
+
+def test_table_keeps_names_whole_when_piped(scene_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli(["eval", "prompts", str(scene_dir), "--config", "trigger", "--reasoner",
+                "replay:runs/False-True-False"]) == 0
+    out = capsys.readouterr().out
+    assert "place_down object_2 on object_5" in out
+    assert "trigger-label-full-gemini-2.5-flash-0" in out
+    assert "11/18 correct" in out
+
+
+@pytest.mark.parametrize(
+    ("breakage", "message"),
+    [
+        ("no-scene", "no such scene folder"),
+        ("no-config-folder", "no per-prompt ground truth"),
+        ("no-mosaics", "no prompt mosaics"),
+        ("unreadable", "not a readable image"),
+        ("few-tiles", "tiles, expected 5 objects"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(
+    scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], breakage: str, message: str
+) -> None:
+    scene = tmp_path / "scene"
+    folder = scene / "ground_truth" / "True-True-True"
+    if breakage != "no-scene":
+        shutil.copytree(scene_dir / "object_images", scene / "object_images")
+        shutil.copytree(scene_dir / "runs" / "True-True-True", scene / "runs" / "True-True-True")
+    if breakage in ("no-mosaics", "unreadable", "few-tiles"):
+        shutil.copytree(scene_dir / "ground_truth" / "True-True-True", folder, ignore=shutil.ignore_patterns("*.jpg"))
+    first = folder / "1742756707.7442882_id_67bc6c24b50c035c485bbf56.jpg"
+    if breakage == "unreadable":
+        first.write_bytes(b"not a jpeg")
+    if breakage == "few-tiles":
+        # the first mosaic cut after its third tile
+        image = cv2.imread(str(scene_dir / "ground_truth" / "True-True-True" / first.name))
+        cv2.imwrite(str(first), image[:, : 3 * 132])
+    assert cli(["eval", "prompts", str(scene), "--config", "4", "--reasoner", "replay:runs/True-True-True"]) == 2
+    err = capsys.readouterr().err
+    [line] = [ln for ln in err.splitlines() if ln.startswith("carma: error:")]
+    assert message in line
+    assert "Traceback" not in err
+    if breakage in ("unreadable", "few-tiles"):
+        assert first.name in line
