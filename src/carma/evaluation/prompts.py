@@ -301,6 +301,8 @@ class PromptRow:
     #: "answered", "no-change" (kept the previous answer) or "failed: …"
     outcome: str = "answered"
     confidence: float | None = None
+    #: The backend's own account of its answer (the ``local`` reasoner's measurements).
+    evidence: Mapping[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -311,6 +313,7 @@ class PromptRow:
             "correct": self.correct,
             "outcome": self.outcome,
             "confidence": self.confidence,
+            "evidence": dict(self.evidence),
             "runs": {name: r.to_json() for name, r in self.runs.items()},
         }
 
@@ -575,11 +578,11 @@ def _ask(
         kept = state.previous or Triplet.idle()
         return PromptRow(
             recorded.t, recorded.person, recorded.truth, kept, is_correct(kept, recorded.truth, match), runs,
-            "no-change", answer.confidence,
+            "no-change", answer.confidence, dict(answer.evidence or {}),
         )
     return PromptRow(
         recorded.t, recorded.person, recorded.truth, answer.triplet, is_correct(answer.triplet, recorded.truth, match),
-        runs, "answered", answer.confidence,
+        runs, "answered", answer.confidence, dict(answer.evidence or {}),
     )
 
 

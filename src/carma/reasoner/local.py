@@ -176,6 +176,8 @@ class _PersonState:
     #: Per object, when this person was judged to hold it no longer (not seen in a hand
     #: for HOLD_DECAY_S): a hold in the record from before then no longer counts.
     let_go: dict[str, float] = field(default_factory=dict)
+    #: The person's last placement, the state of the table it left until the next grasp.
+    last_place: Triplet | None = None
 
 
 def _grasp_point(hand: Hand) -> tuple[float, float]:
@@ -256,7 +258,7 @@ class LocalReasoner(Reasoner):
     def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
         """Learn each chromatic object's size relative to the person from a confident,
         un-occluded localisation (once per object; scenes differ in zoom and distance)."""
-        todo = [t.object_id for t in localizer.templates if t.chromatic and t.object_id not in self._calibration
+        todo = [t.object_id for t in localizer.templates if t.object_id not in self._calibration
                 and t.object_id != "robot_hand" and self._attempts.get(t.object_id, 0) < CALIBRATION_ATTEMPTS]
         if not todo or not obs.found:
             return
@@ -443,6 +445,15 @@ class LocalReasoner(Reasoner):
         return counts / counts.sum()
 
     # ------------------------------------------------------------------ support
+    def _larger(self, support: str, obj: str) -> bool:
+        """Is ``support`` large enough to carry ``obj``? Sizes measured in the scene (in
+        shoulder widths) decide; reference crops only when the scene has not shown both,
+        since references may be photographed at any zoom."""
+        a, b = self._calibration.get(support), self._calibration.get(obj)
+        if a is not None and b is not None:
+            return a[0] >= SUPPORT_AREA_RATIO * b[0]
+        return self._ref_colours[support][1] >= SUPPORT_AREA_RATIO * self._ref_colours[obj][1]
+
     def _support(self, analysis: CropAnalysis, centre: tuple[float, float], obj: str,
                  object_ids: Sequence[str], radius: float) -> tuple[str, float, dict[str, float]]:
         """Which larger known object (or the table, ``""``) is under ``centre``.
@@ -457,8 +468,7 @@ class LocalReasoner(Reasoner):
         localizer = self._localizer
         if obj not in colours or localizer is None:
             return "", 0.0, {}
-        supports = [o for o in object_ids if o != obj and o in colours
-                    and colours[o][1] >= SUPPORT_AREA_RATIO * colours[obj][1]]
+        supports = [o for o in object_ids if o != obj and o in colours and self._larger(o, obj)]
         if not supports:
             return "", 0.0, {}
         lab = analysis.lab
@@ -519,9 +529,11 @@ class LocalReasoner(Reasoner):
                 if state.held != triplet.object:
                     state.seen_held = prompt.timestamp
                 state.held, state.since = triplet.object, prompt.timestamp
+                state.last_place = None
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
+                state.last_place = triplet if triplet.action == Action.PLACE_DOWN.value else None
         evidence["crop_times"] = times
         robot = self._robot_near(analyses[-1]) if prompt.has_robot else None
         if robot is not None:
@@ -683,6 +695,12 @@ class LocalReasoner(Reasoner):
                 if best is None or score > best[0]:
                     best = (score, obj, side, ev)
         if best is None:
+            placed = state.last_place
+            if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
+                # Nothing new: the last placement still describes what this person did (the
+                # answer repeats, so nothing is written twice).
+                evidence["reason"] = f"no object moves with a hand; {placed.object} stays where it was put"
+                return placed, 0.5, evidence
             evidence["reason"] = "no object moves with a hand"
             return Triplet.idle(), 0.5, evidence
         score, obj, side, ev = best
