@@ -141,8 +141,19 @@ class Triplet:
         return replace(self, action=eval_action(self.action))
 
     def key(self) -> tuple[str, str, str, bool]:
-        """What scoring compares: (action class, object, on, robot_interaction)."""
-        return (eval_action(self.action), self.object, self.on, self.robot_interaction)
+        """What scoring compares: (action class, object, on, robot_interaction).
+
+        Only an ``on`` relation counts as ``on``: the dataset's definition compares the
+        ``on`` field, and the authors' evaluator reads an answer's ``in`` as no ``on`` (that
+        is how their published figures come out, e.g. trigger-label-gpt-5 0.556 over the 16
+        scenes; reading ``in`` as ``on`` would give 0.533).
+        """
+        return (eval_action(self.action), self.object, self.scored_on, self.robot_interaction)
+
+    @property
+    def scored_on(self) -> str:
+        """``on`` as scoring sees it: the second object of an ``on`` relation, else ``""``."""
+        return self.on if self.relation == "on" else ""
 
     def describe(self) -> str:
         """A short human-readable form, e.g. ``place_down object_2 on object_5``."""

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console, progress
+from carma.cli.common import console
 from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_scene
 from carma.datasets.paths import data_root
 from carma.errors import DatasetError
@@ -38,10 +38,34 @@ def add_parser(sub: Any) -> None:
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=func)
 
-    rep = sub.add_parser("report", help="paper-style tables for a scene or a whole data root")
-    rep.add_argument("target", nargs="?", help="a scene folder, a data root, or a scene name (default: the data root)")
+    rep = sub.add_parser(
+        "report",
+        help="the authors' tables: event F1 per task group and run family, TSR, for scenes or a data root",
+        description="Score every run folder (published, carma's own under SCENE/runs/, and --pred) against "
+        "the timelines: event F1 per task group and over all, per role, seconds per image; TSR where a "
+        "scene has the per-prompt ground truth.",
+    )
+    rep.add_argument(
+        "targets",
+        nargs="*",
+        metavar="DATA_ROOT|SCENE_DIR",
+        help="scene folders, data roots, or scene names (default: the data root)",
+    )
     rep.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
-    rep.add_argument("--tolerance", type=float, default=5.0, metavar="S")
+    rep.add_argument(
+        "--tolerance",
+        type=float,
+        action="append",
+        metavar="S",
+        help="time tolerance in seconds, repeatable (default: 5 and 1)",
+    )
+    rep.add_argument(
+        "--pred",
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="also score your own run: DIR holds one scene's results (carma run --out) or a sub-folder per scene",
+    )
     fmt = rep.add_mutually_exclusive_group()
     fmt.add_argument("--markdown", action="store_true", help="Markdown instead of a console table")
     fmt.add_argument("--latex", action="store_true", help="LaTeX tables")
@@ -126,35 +150,81 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_report(args: argparse.Namespace) -> int:
-    from carma.evaluation import events_table, roles_table, tsr_results, tsr_table
+def _report_scenes(args: argparse.Namespace) -> list[CarmaScene]:
+    paths: list[Path] = []
+    for target in args.targets or [None]:
+        if target is None:
+            root = data_root(args.data)
+        else:
+            root = Path(target) if Path(target).is_dir() else resolve_scene(target, args.data)
+        found = find_scenes(root)
+        if not found:
+            raise DatasetError(
+                f"{root}: no CARMA scene here (a scene folder holds person_actions/ or ground_truth.json)"
+            )
+        paths += [p for p in found if p not in paths]
+    return [CarmaScene.open(p, need_frames=False) for p in paths]
 
-    if args.target:
-        target = Path(args.target)
-        root = target if target.is_dir() else resolve_scene(args.target, args.data)
-    else:
-        root = data_root(args.data)
-    paths = find_scenes(root)
-    if not paths:
-        raise DatasetError(f"{root}: no CARMA scene here (a scene folder holds person_actions/)")
-    scenes = [CarmaScene.open(p, need_frames=False) for p in paths]
-    results = {}
-    with progress(transient=True) as bar:
-        task = bar.add_task("scoring", total=len(scenes), status="")
-        for scene in scenes:
-            results[scene.name] = tsr_results(scene)
-            bar.advance(task)
-    tables = [tsr_table(scenes, results), roles_table(scenes, results), events_table(scenes, args.tolerance)]
+
+def _pred_args(values: list[str], scenes: list[CarmaScene]) -> list[Any]:
+    from carma.evaluation.report import user_folders
+
+    refs = []
+    for value in values:
+        name, sep, folder = value.partition("=")
+        if not sep or not name or not folder:
+            raise DatasetError(f"--pred {value!r}: expected NAME=DIR")
+        refs += user_folders(name, Path(folder), scenes)
+    return refs
+
+
+def print_tables(tables: list[Any]) -> None:
+    """Tables on stdout: rich in a terminal, split into column blocks that fit its width (names
+    are never cut); plain aligned text when piped or redirected, every cell whole."""
+    if sys.stdout.isatty():
+        out = console()
+        for t in tables:
+            for block in t.split(out.width):
+                out.print(block.rich())
+            for note in t.notes:
+                out.print(note)
+        return
+    sys.stdout.write("\n\n".join(t.text() for t in tables) + "\n")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from carma.evaluation import roles_table, tsr_results, tsr_table
+    from carma.evaluation.report import score_dataset
+
+    scenes = _report_scenes(args)
+    extra = _pred_args(args.pred, scenes)
+    tolerances = args.tolerance or [5.0, 1.0]
+    tsr = {scene.name: tsr_results(scene) for scene in scenes}
+    tsr_scenes = [s for s in scenes if tsr[s.name]]
+    reports = score_dataset(scenes, tolerances, extra)
     if args.json:
-        _print_json([t.to_json() for t in tables])
-    elif args.latex:
+        first = reports[0].to_json()
+        _print_json(
+            {
+                **first,
+                "by_tolerance": {f"{r.tolerance:g}": r.to_json() for r in reports},
+                "tsr": {
+                    name: {cfg.value: r.to_json() for cfg, r in results.items()}
+                    for name, results in tsr.items()
+                    if results
+                },
+            }
+        )
+        return 0
+    tables = []
+    if tsr_scenes:
+        tables += [tsr_table(tsr_scenes, tsr), roles_table(tsr_scenes, tsr)]
+    for report in reports:
+        tables += [report.f1_table(), report.counts_table()]
+    if args.latex:
         sys.stdout.write("\n\n".join(t.latex() for t in tables) + "\n")
     elif args.markdown:
         sys.stdout.write("\n\n".join(t.markdown() for t in tables) + "\n")
     else:
-        out = console()
-        for t in tables:
-            out.print(t.rich())
-            for note in t.notes:
-                out.print(note)
+        print_tables(tables)
     return 0

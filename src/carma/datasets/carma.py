@@ -60,32 +60,106 @@ def read_json(path: Path) -> Any:
         raise DatasetError(f"{path}: malformed JSON (line {e.lineno}, column {e.colno}: {e.msg})") from e
 
 
-def read_triplet_entries(path: Path) -> list[tuple[str | None, Triplet]]:
-    """A triplet JSON file as ``(actor, triplet)`` pairs.
+#: Spellings of ``robot_interaction`` as a string that the real annotations use (``"True"``).
+_BOOL_STRINGS = {"true": True, "false": False}
 
-    The usual entry is a triplet (actor from the file name: ``None`` here). The authors'
-    whole-frame baseline runs (``<ts>_id_image_<k>.json``) nest entries by person instead:
-    ``[{"<person>": {triplet}}]``; those come back with the person as actor.
+#: At most this many per-file correction warnings per folder read; the rest are summed up in
+#: one line (a dense ground-truth folder of scene_033 has 133 files with the same quirk).
+_WARNINGS_PER_FOLDER = 3
+
+
+def correct_entry(entry: Any) -> tuple[Any, list[str]]:
+    """One triplet entry with the known annotation quirks of the dataset read as meant.
+
+    Returns the corrected entry and a short note per correction. The quirks (dataset README,
+    "Quirks of the real annotations"): an action padded with whitespace (``"\\tgrasp"``) is
+    the stripped action; ``robot_interaction`` written as the string ``"True"``/``"False"``
+    is that boolean; an empty action with no object states no event (idle); ``into`` is the
+    ``in`` relation. Anything else is left alone for :meth:`Triplet.from_dict` to judge, so
+    a real error still fails.
     """
+    if not isinstance(entry, Mapping):
+        return entry, []
+    fixed = dict(entry)
+    notes: list[str] = []
+    action = fixed.get("action")
+    if isinstance(action, str) and action != action.strip():
+        if action.strip():
+            fixed["action"] = action.strip()
+            notes.append(f"action {action!r} read as {action.strip()!r}")
+        else:
+            action = fixed["action"] = ""  # whitespace only: as empty (idle, or an error if it names an object)
+    if action == "" and not fixed.get("object") and not fixed.get("on") and not fixed.get("in"):
+        fixed["action"] = "idle"
+        notes.append("empty action read as idle")
+    robot = fixed.get("robot_interaction")
+    if isinstance(robot, str) and robot.strip().lower() in _BOOL_STRINGS:
+        fixed["robot_interaction"] = _BOOL_STRINGS[robot.strip().lower()]
+        notes.append(f"robot_interaction {robot!r} read as {str(fixed['robot_interaction']).lower()}")
+    if "into" in fixed and not fixed.get("in") and not fixed.get("on"):
+        fixed["in"] = fixed.pop("into")
+        notes.append("'into' read as 'in'")
+    return fixed, notes
+
+
+def _summarize(notes: list[str]) -> str:
+    """``a (2×), b``: each distinct correction once, with how many entries it applied to."""
+    counts: dict[str, int] = {}
+    for note in notes:
+        counts[note] = counts.get(note, 0) + 1
+    return "; ".join(f"{n} ({k} entries)" if k > 1 else n for n, k in counts.items())
+
+
+def _warn_corrected(path: Path, notes: list[str]) -> None:
+    logger.warning("%s: corrected %s", path, _summarize(notes))
+
+
+def _entry_triplet(entry: Any, where: str, notes: list[str]) -> Triplet:
+    fixed, corrected = correct_entry(entry)
+    try:
+        triplet = Triplet.from_dict(fixed)
+    except ValueError as e:
+        raise DatasetError(f"{where}: {e}") from e
+    notes.extend(corrected)
+    return triplet
+
+
+def _read_entries(path: Path) -> tuple[list[tuple[str | None, Triplet]], list[str]]:
+    """The entries of a triplet file and the quirk corrections made to read them."""
     data = read_json(path)
     if isinstance(data, dict):
         data = [data]
     if not isinstance(data, list):
         raise DatasetError(f"{path}: expected a list of triplets, got {type(data).__name__}")
     out: list[tuple[str | None, Triplet]] = []
-    try:
-        for entry in data:
-            if (
-                isinstance(entry, dict)
-                and "action" not in entry
-                and entry
-                and all(isinstance(v, dict) for v in entry.values())
-            ):
-                out.extend((str(person), Triplet.from_dict(v)) for person, v in entry.items())
-            else:
-                out.append((None, Triplet.from_dict(entry)))
-    except ValueError as e:
-        raise DatasetError(f"{path}: {e}") from e
+    notes: list[str] = []
+    for i, entry in enumerate(data):
+        if (
+            isinstance(entry, dict)
+            and "action" not in entry
+            and entry
+            and all(isinstance(v, dict) for v in entry.values())
+        ):
+            for person, value in entry.items():
+                out.append((str(person), _entry_triplet(value, f"{path}: entry {i} ({person})", notes)))
+        else:
+            out.append((None, _entry_triplet(entry, f"{path}: entry {i}", notes)))
+    return out, notes
+
+
+def read_triplet_entries(path: Path) -> list[tuple[str | None, Triplet]]:
+    """A triplet JSON file as ``(actor, triplet)`` pairs.
+
+    The usual entry is a triplet (actor from the file name: ``None`` here). The authors'
+    whole-frame baseline runs (``<ts>_id_image_<k>.json``) nest entries by person instead:
+    ``[{"<person>": {triplet}}]``; those come back with the person as actor. The dataset's
+    annotation quirks are read as meant (:func:`correct_entry`), with one warning for the
+    file saying what was corrected; any other malformed entry is a :class:`DatasetError`
+    naming the file and the entry.
+    """
+    out, notes = _read_entries(path)
+    if notes:
+        _warn_corrected(path, notes)
     return out
 
 
@@ -98,18 +172,27 @@ def read_result_folder(folder: Path) -> list[TimedTriplet]:
     """All ``<ts>_id_<person>.json`` files of a folder as time-ordered triplets.
 
     Several entries in one file become several triplets at the same time. Other files
-    (``processing_time.json``, ``run.json``, mosaics) are ignored.
+    (``processing_time.json``, ``run.json``, mosaics) are ignored. Files whose quirks were
+    corrected are named one warning each (the first few; then one line with how many more).
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such folder")
     out: list[TimedTriplet] = []
+    corrected = 0
     for path in sorted(folder.iterdir()):
         if path.suffix != ".json" or not _RESULT_NAME.match(path.name):
             continue
         t, person = parse_result_name(path.name)
-        for actor, triplet in read_triplet_entries(path):
+        entries, notes = _read_entries(path)
+        if notes:
+            corrected += 1
+            if corrected <= _WARNINGS_PER_FOLDER:
+                _warn_corrected(path, notes)
+        for actor, triplet in entries:
             out.append(TimedTriplet(t=t, actor=actor or person, triplet=triplet, meta={"file": path.name}))
+    if corrected > _WARNINGS_PER_FOLDER:
+        logger.warning("%s: %d more file(s) corrected the same ways", folder, corrected - _WARNINGS_PER_FOLDER)
     out.sort(key=lambda r: (r.t, r.actor))
     return out
 
@@ -228,11 +311,15 @@ class RunFolder:
 
 
 def read_timeline(path: Path) -> dict[str, list[TimedTriplet]]:
-    """``ground_truth.json``: ``{person: {ts: [triplet]}}`` → per person, time-ordered."""
+    """``ground_truth.json``: ``{person: {ts: [triplet]}}`` → per person, time-ordered.
+
+    Annotation quirks are corrected as in :func:`read_triplet_entries` (one warning for the file).
+    """
     data = read_json(path)
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: expected {{person: {{timestamp: [triplet]}}}}, got {type(data).__name__}")
     out: dict[str, list[TimedTriplet]] = {}
+    notes: list[str] = []
     for person, events in data.items():
         if not isinstance(events, dict):
             raise DatasetError(f"{path}: events of {person} must be an object of timestamp to triplets")
@@ -246,13 +333,14 @@ def read_timeline(path: Path) -> dict[str, list[TimedTriplet]]:
                 entries = [entries]
             if not isinstance(entries, list):
                 raise DatasetError(f"{path}: {person} at {ts}: expected a list of triplets")
-            for entry in entries:
-                try:
-                    rows.append(TimedTriplet(t=t, actor=_person_id(person, path), triplet=Triplet.from_dict(entry)))
-                except ValueError as e:
-                    raise DatasetError(f"{path}: {person} at {ts}: {e}") from e
+            for i, entry in enumerate(entries):
+                where = f"{path}: {person} at {ts}" + (f" entry {i}" if len(entries) > 1 else "")
+                triplet = _entry_triplet(entry, where, notes)
+                rows.append(TimedTriplet(t=t, actor=_person_id(person, path), triplet=triplet))
         rows.sort(key=lambda r: r.t)
         out[_person_id(person, path)] = rows
+    if notes:
+        _warn_corrected(path, notes)
     return out
 
 

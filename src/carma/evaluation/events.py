@@ -21,7 +21,7 @@ from carma.types import TimedTriplet, Triplet, eval_action
 ROLES: dict[str, Callable[[Triplet], Any]] = {
     "action": lambda t: eval_action(t.action),
     "object": lambda t: t.object,
-    "on": lambda t: t.on,
+    "on": lambda t: t.scored_on,
     "robot": lambda t: t.robot_interaction,
 }
 

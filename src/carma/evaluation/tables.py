@@ -68,14 +68,60 @@ class Table:
         return "\n".join(lines)
 
     def rich(self) -> Any:
+        """A rich table that never cuts a cell (use :meth:`split` first to fit a terminal)."""
         from rich.table import Table as RichTable
 
         table = RichTable(title=self.title)
-        for i, name in enumerate(self.header):
-            table.add_column(name, justify="left" if i == 0 else "right")
+        for i, (name, width) in enumerate(zip(self.header, self.widths(), strict=True)):
+            table.add_column(name, justify="left" if i == 0 else "right", no_wrap=True, min_width=width)
         for row in self.rows:
             table.add_row(*(self._cell(v) for v in row))
         return table
+
+    def widths(self) -> list[int]:
+        """Each column's width: its longest cell or header."""
+        cells = [self.header, *([self._cell(v) for v in row] for row in self.rows)]
+        return [max(len(str(r[i])) for r in cells) for i in range(len(self.header))]
+
+    def text(self) -> str:
+        """Plain aligned text, every cell whole (for pipes and files: no terminal to fit)."""
+        widths = self.widths()
+
+        def line(cells: Sequence[str]) -> str:
+            parts = [c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))]
+            return "  ".join(parts).rstrip()
+
+        lines = [self.title, line(self.header), line(["-" * w for w in widths])]
+        lines += [line([self._cell(v) for v in row]) for row in self.rows]
+        return "\n".join(lines + self.notes)
+
+    def split(self, width: int) -> list[Table]:
+        """Column blocks that each fit ``width`` characters as a rich table, every block
+        repeating the first (name) column; names are never cut, so a narrow terminal gets
+        more blocks rather than shorter names."""
+        widths = [w + 3 for w in self.widths()]  # rich: one space of padding each side + a border
+        blocks: list[list[int]] = [[]]
+        used = 1 + widths[0]
+        for i in range(1, len(widths)):
+            if blocks[-1] and used + widths[i] > width:
+                blocks.append([])
+                used = 1 + widths[0]
+            blocks[-1].append(i)
+            used += widths[i]
+        if len(blocks) == 1:
+            return [self]
+        out = []
+        for n, cols in enumerate(blocks, 1):
+            keep = [0, *cols]
+            out.append(
+                Table(
+                    f"{self.title} ({n}/{len(blocks)})",
+                    [self.header[i] for i in keep],
+                    [[row[i] for i in keep] for row in self.rows],
+                    self.notes if n == len(blocks) else [],
+                )
+            )
+        return out
 
     def to_json(self) -> dict[str, Any]:
         return {"title": self.title, "header": self.header, "rows": self.rows, "notes": self.notes}
