@@ -80,6 +80,9 @@ class RunConfig:
         base_url: OpenAI-compatible server for ``openai:`` backends.
         resume: continue a run whose ``out`` folder already exists.
         concurrency: reasoner calls in flight for different persons at one frame.
+        write_rule: what turns answers into events: ``grounded`` (Memory's world state decides,
+            :mod:`carma.memory.grounding`) or ``answer-changes`` (the paper's: an answer that
+            differs from the person's previous one and is not idle).
     """
 
     scene: Path
@@ -97,6 +100,7 @@ class RunConfig:
     concurrency: int = 4
     timeout_s: float = 60.0
     max_retries: int = 4
+    write_rule: str = "grounded"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -110,6 +114,9 @@ class RunConfig:
             raise ConfigError(f"concurrency must be >= 1, got {self.concurrency}")
         if self.resume and self.overwrite:
             raise ConfigError("resume and overwrite exclude each other")
+        from carma.memory.grounding import parse_write_rule  # not at import time: memory imports config
+
+        parse_write_rule(self.write_rule)
 
     @property
     def memory_url(self) -> str:

@@ -157,6 +157,7 @@ def test_own_runs_next_to_published_ones(scene_dir: Path, tmp_path: Path, capsys
     out = tmp_path / "mine"
     argv = ["run", str(scene_dir), "--config", "trigger-label-prev", "--reasoner"]
     argv += [f"replay:{scene_dir / 'runs' / 'trigger-label-gpt-4o-0'}", "--out", str(out), "--no-eval", "--json"]
+    argv += ["--write-rule", "answer-changes"]  # write the answers as the published run did
     assert cli(argv) == 0
     capsys.readouterr()
     assert cli(["report", str(scene_dir), "--pred", f"mine={out}", "--tolerance", "5", "--json"]) == 0

@@ -28,7 +28,8 @@ def _config(scene_dir: Path, cfg: Configuration, out: Path, **kw: object) -> Run
         configuration=cfg,
         reasoner=f"replay:{scene_dir / 'runs' / cfg.folder}",
         out=out,
-        **kw,  # type: ignore[arg-type]
+        # the paper's write rule: what the published runs wrote
+        **{"write_rule": "answer-changes", **kw},  # type: ignore[arg-type]
     )
 
 
@@ -113,6 +114,8 @@ def test_cli_run_prints_triplets_and_score(scene_dir: Path, tmp_path: Path, caps
             f"replay:{replay}",
             "--out",
             str(tmp_path / "o"),
+            "--write-rule",
+            "answer-changes",  # TSR scores the answers as the paper's rule writes them
             "--json",
         ]
     )

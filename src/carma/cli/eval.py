@@ -35,6 +35,9 @@ def add_parser(sub: Any) -> None:
         which.add_argument("--pred", type=Path, metavar="DIR", help="score one predictions folder")
         p.add_argument("--tolerance", type=float, default=5.0, metavar="S", help="time tolerance in seconds (5)")
         p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
+        p.add_argument(
+            "--grounded", action="store_true", help="also score the answers grounded in the world state (carma ground)"
+        )
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=func)
 
@@ -70,7 +73,15 @@ def add_parser(sub: Any) -> None:
     fmt.add_argument("--markdown", action="store_true", help="Markdown instead of a console table")
     fmt.add_argument("--latex", action="store_true", help="LaTeX tables")
     fmt.add_argument("--json", action="store_true", help="JSON")
+    rep.add_argument(
+        "--grounded", action="store_true", help="also score each run grounded in Memory's world state (carma ground)"
+    )
     rep.set_defaults(func=cmd_report)
+
+    # `carma ground` lives in its own module; registered here with the other scoring commands.
+    from carma.cli.ground import add_parser as add_ground
+
+    add_ground(sub)
 
 
 def _print_json(data: Any) -> None:
@@ -110,22 +121,30 @@ def _predictions(args: argparse.Namespace, scene: CarmaScene) -> list[list[Any]]
 
 def cmd_events(args: argparse.Namespace) -> int:
     from carma.evaluation import EventResult, flatten_timeline, score_events
+    from carma.memory.grounding import ground_scene
 
     total = EventResult(tolerance=args.tolerance)
+    grounded = EventResult(tolerance=args.tolerance)
     for scene in _scenes(args):
         gt = flatten_timeline(scene.timeline)
         for pred in _predictions(args, scene):
             total.add(score_events(gt, pred, args.tolerance))
+            if args.grounded:
+                grounded.add(score_events(gt, ground_scene(scene, pred), args.tolerance))
     data = total.to_json()
+    if args.grounded:
+        data["grounded"] = grounded.to_json()
     if args.json:
         _print_json(data)
         return 0
     out = console()
-    out.print(
-        f"events: precision {data['precision']:.3f}  recall {data['recall']:.3f}  F1 {data['f1']:.3f}  "
-        f"(tp {data['tp']}, fp {data['fp']}, fn {data['fn']}; {total.runs} folder(s), ±{args.tolerance:g} s)"
-    )
-    out.print("  F1 per role: " + "  ".join(f"{k} {v:.3f}" for k, v in data["per_role"].items()))
+    versions = [("events", data)] + ([("grounded", data["grounded"])] if args.grounded else [])
+    for label, d in versions:
+        out.print(
+            f"{label}: precision {d['precision']:.3f}  recall {d['recall']:.3f}  F1 {d['f1']:.3f}  "
+            f"(tp {d['tp']}, fp {d['fp']}, fn {d['fn']}; {total.runs} folder(s), ±{args.tolerance:g} s)"
+        )
+        out.print("  F1 per role: " + "  ".join(f"{k} {v:.3f}" for k, v in d["per_role"].items()))
     for m in total.matches:
         mark = f"matched at {m.pred.t:.2f} (Δ {m.dt:.2f} s)" if m.pred else "missed"
         out.print(f"  {m.gt.t:.2f} {m.gt.actor[:8]} {m.gt.triplet.describe():<32} {mark}")
@@ -201,7 +220,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     tolerances = args.tolerance or [5.0, 1.0]
     tsr = {scene.name: tsr_results(scene) for scene in scenes}
     tsr_scenes = [s for s in scenes if tsr[s.name]]
-    reports = score_dataset(scenes, tolerances, extra)
+    variants = None
+    if args.grounded:
+        from carma.memory.grounding import ground_scene
+
+        variants = {"grounded": ground_scene}
+    reports = score_dataset(scenes, tolerances, extra, variants)
     if args.json:
         first = reports[0].to_json()
         _print_json(

@@ -38,6 +38,12 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--detector", default="recorded", help="action detector: recorded (dataset labels) | pose")
     p.add_argument(
+        "--write-rule",
+        default="grounded",
+        help="what turns answers into events: grounded (Memory's world state decides; default) | "
+        "answer-changes (the paper's: an answer that differs from the previous one and is not idle)",
+    )
+    p.add_argument(
         "--base-url", help="OpenAI-compatible server for openai: backends (vLLM, Ollama, llama.cpp, LM Studio)"
     )
     p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
@@ -74,6 +80,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         concurrency=args.concurrency,
         timeout_s=args.timeout,
+        write_rule=args.write_rule,
         extra={"save_prompts": args.save_prompts, "objects": str(args.objects) if args.objects else None},
     )
     pipeline = Pipeline(config)
@@ -139,7 +146,8 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
         summary["events"] = {k: v for k, v in events.to_json().items() if k != "matches"}
         summary["sequence_accuracy"] = sequence_accuracy(gt, result.triplets).accuracy
     gt_dir = scene.root / "ground_truth" / config.configuration.folder
-    if gt_dir.is_dir() and result.triplets:
+    # TSR scores the answers themselves, file by file: only the paper's rule writes them as given.
+    if gt_dir.is_dir() and result.triplets and config.write_rule == "answer-changes":
         # TSR compares files by name with the published run's per-prompt annotation: it only
         # means something when this run wrote at (mostly) the same frames, as a replay does.
         tsr = task_success_rate(Path(config.out), gt_dir).to_json()

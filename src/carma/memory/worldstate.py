@@ -46,6 +46,11 @@ class WorldState:
     holders: dict[str, str] = field(default_factory=dict)
     supports: dict[str, str] = field(default_factory=dict)
     last_t: float | None = None
+    #: Per object: (time, actor, action) of the last timed triplet that set its holder or
+    #: support; grounding reads it to tell a fresh grasp from the release seen again.
+    moved: dict[str, tuple[float, str, Action]] = field(default_factory=dict)
+    #: Per actor: the last non-idle triplet it was recorded doing.
+    last: dict[str, Triplet] = field(default_factory=dict)
 
     def holder(self, object_id: str) -> str | None:
         return self.holders.get(object_id)
@@ -89,8 +94,12 @@ class WorldState:
             self.last_t = t if self.last_t is None else max(self.last_t, t)
         action = _action(triplet)
         obj = triplet.object
+        if action is not None and action is not Action.IDLE:
+            self.last[actor] = triplet
         if action is None or action in (Action.IDLE, Action.POUR) or not obj:
             return
+        if t is not None:
+            self.moved[obj] = (t, actor, action)
         if action in (Action.GRASP, Action.HOLD):
             self.holders[obj] = actor
             self.supports.pop(obj, None)
@@ -109,7 +118,7 @@ class WorldState:
             self.supports.pop(obj, None)
 
     def copy(self) -> WorldState:
-        return WorldState(dict(self.holders), dict(self.supports), self.last_t)
+        return WorldState(dict(self.holders), dict(self.supports), self.last_t, dict(self.moved), dict(self.last))
 
 
 def replay_world(triplets: Iterable[TimedTriplet]) -> WorldState:

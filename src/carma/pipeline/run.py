@@ -37,6 +37,8 @@ from carma import __version__
 from carma.config import RunConfig
 from carma.datasets.carma import CarmaScene, result_name
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
+from carma.memory.grounding import GROUNDED
+from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
@@ -46,6 +48,7 @@ logger = logging.getLogger(__name__)
 
 JOURNAL = "prompts.jsonl"
 RUN_FILE = "run.json"
+GROUNDING_FILE = "grounding.jsonl"
 
 
 @dataclass
@@ -55,7 +58,7 @@ class PromptRecord:
     t: float
     person: str
     frame: int
-    outcome: str  # written | unchanged | idle | no-change | failed
+    outcome: str  # written | unchanged | idle | rejected | no-change | failed
     latency_s: float = 0.0
     tokens_in: int = 0
     tokens_out: int = 0
@@ -122,7 +125,7 @@ def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
         raise ConfigError(f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite")
     if existing and config.overwrite:
         for p in out.iterdir():
-            if _is_result_file(p) or p.name in (JOURNAL, RUN_FILE):
+            if _is_result_file(p) or p.name in (JOURNAL, RUN_FILE, GROUNDING_FILE):
                 p.unlink()
             elif p.name == "prompts" and p.is_dir():
                 shutil.rmtree(p)
@@ -218,6 +221,12 @@ class Pipeline:
         # RGB-D input without reference crops: the Object Detector finds the objects at
         # start-up and again after every interaction (event-driven, paper section III).
         self.object_detector: Any = None
+        # The world state every answer is checked against (write rule "grounded"): one per
+        # scene, all persons, so a handover or a taken object is seen from both sides.
+        from carma.memory.grounding import Grounder
+
+        self.grounder = Grounder()
+        self.decisions: list[Any] = []
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -296,6 +305,9 @@ class Pipeline:
         self._import_scene(store)
         if self.raw and not self.gallery.images and is_rgbd(Path(config.scene)):
             self._detect_objects_at_start(store)
+        # The ids the prompts offer (found by the Object Detector for RGB-D input): grounding
+        # rejects an answer naming any other.
+        self.grounder.objects = frozenset([*self.gallery.ids, ROBOT_HAND])
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
         out = Path(config.out)
@@ -414,24 +426,37 @@ class Pipeline:
     ) -> str:
         if answer is None:
             return "no-change"
-        if answer == state.previous:
-            return "unchanged"
-        state.previous = answer
-        if answer.is_idle:
-            return "idle"
+        if self.config.write_rule == GROUNDED:
+            # The prompt's "previous triplet" stays the previous answer (the paper's prompt);
+            # what becomes an event is Memory's world state's decision.
+            state.previous = answer
+            decision = self.grounder.ground(frame.timestamp, view.person_id, answer)
+            self.decisions.append(decision)
+            if not decision.events:
+                return "idle" if answer.is_idle else "rejected"
+            events = list(decision.events)
+        else:
+            if answer == state.previous:
+                return "unchanged"
+            state.previous = answer
+            if answer.is_idle:
+                return "idle"
+            events = [answer]
         meta = {
             "configuration": self.config.configuration.value,
             "reasoner": self.config.reasoner,
             "prompt": record.key,
             "evidence": record.evidence or {},
         }
-        timed = TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=answer, meta=meta)
-        result.triplets.append(timed)
+        # An implied event (a missed grasp before a place_down) shares the answer's time and
+        # comes first, in the file as in Memory (which keeps the order of equal times).
+        timed = [TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=e, meta=meta) for e in events]
+        result.triplets.extend(timed)
         _atomic_write(
             Path(self.config.out) / result_name(frame.timestamp, view.person_id),
-            json.dumps([answer.to_dict()], indent=4),
+            json.dumps([e.to_dict() for e in events], indent=4),
         )
-        store.add_triplets(self.run_id, [timed])
+        store.add_triplets(self.run_id, timed)
         return "written"
 
     def _detect_objects_at_start(self, store: Any) -> None:
@@ -485,6 +510,9 @@ class Pipeline:
             "prompts": [p.to_json() for p in result.prompts],
         }
         _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
+        if self.config.write_rule == GROUNDED:
+            lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
+            _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
 
 
 def is_rgbd(path: Path) -> bool:
