@@ -4,7 +4,7 @@ Hue and saturation, on which carma's colour models rest, change with the camera'
 balance and with the light in the room. Every CARMA crop (person crops and the objects'
 reference crops alike) shows the table top, the largest bright, nearly neutral surface in
 view, so the illuminant is read off it (a white-patch estimate: the median colour of the
-brightest unclipped pixels) and divided out per channel (von Kries adaptation). Then the
+brightest pixels) and divided out per channel (von Kries adaptation). Then the
 levels are stretched and a gamma brings the median to a fixed level, so brightness offset,
 gain and gamma do not matter either.
 
@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Share of the crop's (unclipped) pixels, brightest first, that the white estimate reads.
+#: Share of the crop's pixels, brightest first, that the white estimate reads.
 WHITE_SHARE = 0.15
-#: A channel at or above this value is clipped: its colour says nothing about the light.
-CLIPPED = 250
 #: Gains beyond this factor (or below its inverse) are not trusted.
 MAX_GAIN = 1.6
 #: Median level (0..1) after the stretch: the typical mid-level of a person-at-table crop.
@@ -30,12 +28,9 @@ MEDIAN_LEVEL = 0.38
 def white_gains(image: np.ndarray) -> np.ndarray:
     """Per-channel (B, G, R) gains that make the table in ``image`` neutral."""
     f = image.reshape(-1, 3).astype(np.float32)
-    ok = f.max(axis=1) < CLIPPED
-    if ok.sum() < 20:
-        return np.ones(3, np.float32)
-    f = f[ok]
     lum = f.mean(axis=1)
     bright = f[lum >= np.quantile(lum, 1.0 - WHITE_SHARE)]
+    # Clipped pixels stay in: a table burnt out to white is white (their gains are 1).
     white = np.median(bright, axis=0)
     if float(white.min()) < 20.0:
         return np.ones(3, np.float32)  # nothing bright in view: no estimate
