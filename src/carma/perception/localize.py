@@ -186,7 +186,7 @@ class ObjectLocalizer:
         everything = sum(hists.values()) + bg_hist
         self._prob_tables: dict[str, np.ndarray] = {}
         for object_id, hist in hists.items():
-            smoothed = cv2.GaussianBlur(hist.astype(np.float32), (3, 3), 0).astype(np.float64)
+            smoothed = cv2.GaussianBlur(hist.astype(np.float32), (5, 5), 1.2).astype(np.float64)
             prob = smoothed / (smoothed + (everything - hist) + floor)
             self._prob_tables[object_id] = np.clip(prob, 0, 1).astype(np.float32)
         # Pyramid levels (image scale factors) and, per (object, scale), the level and the

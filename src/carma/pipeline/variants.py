@@ -44,9 +44,14 @@ def brightness(delta: int) -> Transform:
     return lambda im: np.clip(im.astype(np.int16) + delta, 0, 255).astype(np.uint8)
 
 
-def farther(factor: float) -> Transform:
-    """The camera ``1/factor`` times farther: shrink by ``factor``, pad back to size with
-    the edge colours (the crop box stays as large, the person in it gets smaller)."""
+def farther(factor: float, fill: str = "flat") -> Transform:
+    """The camera ``1/factor`` times farther: shrink by ``factor``, pad back to size (the crop
+    box stays as large, the person in it gets smaller).
+
+    A real camera would show more of the room there, which no transform knows; ``"flat"``
+    fills it with the median colour of the crop's border, ``"replicate"`` repeats the edge
+    pixels, which smears whatever the border cuts (a plate, a chair) into long streaks.
+    """
     import cv2
 
     def apply(im: np.ndarray) -> np.ndarray:
@@ -54,9 +59,12 @@ def farther(factor: float) -> Transform:
         size = (max(1, round(w * factor)), max(1, round(h * factor)))
         small = cv2.resize(im, size, interpolation=cv2.INTER_AREA)
         top, left = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
-        return cv2.copyMakeBorder(
-            small, top, h - small.shape[0] - top, left, w - small.shape[1] - left, cv2.BORDER_REPLICATE
-        )
+        bottom, right = h - small.shape[0] - top, w - small.shape[1] - left
+        if fill == "replicate":
+            return cv2.copyMakeBorder(small, top, bottom, left, right, cv2.BORDER_REPLICATE)
+        border = np.concatenate([small[0], small[-1], small[:, 0], small[:, -1]])
+        colour = tuple(float(c) for c in np.median(border, axis=0))
+        return cv2.copyMakeBorder(small, top, bottom, left, right, cv2.BORDER_CONSTANT, value=colour)
 
     return apply
 
@@ -145,6 +153,7 @@ VARIANTS: dict[str, Variant] = _variants(
     Variant("original"),
     Variant("half resolution", resolution(0.5)),
     Variant("2x farther", farther(0.5)),
+    Variant("2x farther, edges replicated", farther(0.5, "replicate")),
     Variant("0.8x farther", farther(0.8)),
     Variant("0.7x farther", farther(0.7)),
     Variant("warm white balance", _WARM),

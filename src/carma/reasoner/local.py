@@ -120,6 +120,8 @@ REST_BELOW_SHOULDERS = 0.5
 #: widths of one of the person's hands takes part in what the person does.
 ROBOT_SCORE = 0.6
 ROBOT_NEAR = 0.5
+#: A hand this close (shoulder widths) to where an object lay has reached it.
+REACH_DISTANCE = 0.4
 #: A held object not seen in any hand for this long (seconds) while the hands are in view is
 #: no longer held (its release was missed).
 HOLD_DECAY_S = 3.0
@@ -530,6 +532,7 @@ class LocalReasoner(Reasoner):
                     state.seen_held = prompt.timestamp
                 state.held, state.since = triplet.object, prompt.timestamp
                 state.last_place = None
+                state.rest.pop(triplet.object, None)  # it rests there no more
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
@@ -695,6 +698,12 @@ class LocalReasoner(Reasoner):
                 if best is None or score > best[0]:
                     best = (score, obj, side, ev)
         if best is None:
+            taken = self._left_rest(state, analyses, ids, world, prompt.person_id)
+            if taken is not None:
+                obj, ev = taken
+                evidence.update(ev)
+                evidence["reason"] = f"{obj} left its resting place under the {ev['hand']} hand"
+                return Triplet(action=Action.GRASP.value, object=obj), 0.6, evidence
             placed = state.last_place
             if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
                 # Nothing new: the last placement still describes what this person did (the
@@ -707,6 +716,46 @@ class LocalReasoner(Reasoner):
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
+
+    def _left_rest(self, state: _PersonState, analyses: Sequence[CropAnalysis], ids: Sequence[str], world: Any,
+                   actor: str) -> tuple[str, dict[str, Any]] | None:
+        """An object seen lying at its resting place earlier in the window, gone from there in
+        the last two crops and seen nowhere else, after a hand of this person reached it and
+        left again: taken.
+
+        Needs no view of the object in the hand, which a hand covers and a small or distant
+        crop blurs; objects lying on a table are easy to see."""
+        n = len(analyses)
+        if n < 3:
+            return None
+        for obj in ids:
+            rest = state.rest.get(obj)
+            if rest is None or (world is not None and world.holder(obj) not in (None, actor)):
+                continue
+            seen = [self._still_at_rest(state, a, obj) is not None for a in analyses]
+            if not any(seen[: n - 2]) or seen[-1] or seen[-2]:
+                continue
+            lying = False
+            for a in analyses[-2:]:
+                loc = a.locations.get(obj)
+                if loc is not None and loc.score >= ELSEWHERE_SCORE and all(
+                        np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) > ELSEWHERE_DISTANCE
+                        * a.hands.scale for c in a.contents):
+                    lying = True  # seen lying elsewhere, away from the hands
+            if lying:
+                continue
+            reach = [(float(np.hypot(a.rel(c.grasp)[0] - rest[0], a.rel(c.grasp)[1] - rest[1])), c.side)
+                     for a in analyses[n - 3:] for c in a.contents]
+            if not reach:
+                continue
+            dist, side = min(reach)
+            # The hand must have left the place again: a hand still there may only hide it.
+            gone = all(float(np.hypot(analyses[-1].rel(c.grasp)[0] - rest[0], analyses[-1].rel(c.grasp)[1] - rest[1]))
+                       > REACH_DISTANCE for c in analyses[-1].contents)
+            if dist <= REACH_DISTANCE and gone:
+                return obj, {"hand": side, "rest_sw": [round(v, 3) for v in rest], "reach_sw": round(dist, 3),
+                             "at_rest": seen}
+        return None
 
     def _object_radius(self, obj: str, analysis: CropAnalysis) -> float:
         """The object's expected radius in this crop's pixels (silhouette as a disc)."""
