@@ -4,7 +4,7 @@ Hue and saturation, on which carma's colour models rest, change with the camera'
 balance and with the light in the room. Every CARMA crop (person crops and the objects'
 reference crops alike) shows the table top, the largest bright, nearly neutral surface in
 view, so the illuminant is read off it (a white-patch estimate: the median colour of the
-brightest pixels) and divided out per channel (von Kries adaptation). Then the
+pixels nearly as bright as the brightest surface) and divided out per channel (von Kries adaptation). Then the
 levels are stretched and a gamma brings the median to a fixed level, so brightness offset,
 gain and gamma do not matter either.
 
@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Share of the crop's pixels, brightest first, that the white estimate reads.
-WHITE_SHARE = 0.15
+#: The brightest share of pixels that may be highlights rather than a surface, and how
+#: bright (relative to the rest) a pixel must be to count as the white surface.
+HIGHLIGHT_SHARE = 0.005
+WHITE_LEVEL = 0.85
 #: Gains beyond this factor (or below its inverse) are not trusted.
 MAX_GAIN = 1.6
 #: Median level (0..1) after the stretch: the typical mid-level of a person-at-table crop.
@@ -29,9 +31,10 @@ def white_gains(image: np.ndarray) -> np.ndarray:
     """Per-channel (B, G, R) gains that make the table in ``image`` neutral."""
     f = image.reshape(-1, 3).astype(np.float32)
     lum = f.mean(axis=1)
-    bright = f[lum >= np.quantile(lum, 1.0 - WHITE_SHARE)]
-    # Clipped pixels stay in: a table burnt out to white is white (their gains are 1).
-    white = np.median(bright, axis=0)
+    # The white patch: pixels nearly as bright as the brightest surface in view (a few
+    # highlights excluded). Clipped pixels stay in: a table burnt out to white is white.
+    top = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
+    white = np.median(f[lum >= WHITE_LEVEL * top], axis=0)
     if float(white.min()) < 20.0:
         return np.ones(3, np.float32)  # nothing bright in view: no estimate
     gains = float(white.mean()) / white

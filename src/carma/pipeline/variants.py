@@ -49,8 +49,9 @@ def farther(factor: float, fill: str = "flat") -> Transform:
     box stays as large, the person in it gets smaller).
 
     A real camera would show more of the room there, which no transform knows; ``"flat"``
-    fills it with the median colour of the crop's border, ``"replicate"`` repeats the edge
-    pixels, which smears whatever the border cuts (a plate, a chair) into long streaks.
+    fills it with a neutral grey as bright as the crop's border (a colourless backdrop
+    that looks like no object), ``"replicate"`` repeats the edge pixels, which smears
+    whatever the border cuts (a plate, a chair) into long streaks.
     """
     import cv2
 
@@ -62,8 +63,9 @@ def farther(factor: float, fill: str = "flat") -> Transform:
         bottom, right = h - small.shape[0] - top, w - small.shape[1] - left
         if fill == "replicate":
             return cv2.copyMakeBorder(small, top, bottom, left, right, cv2.BORDER_REPLICATE)
-        border = np.concatenate([small[0], small[-1], small[:, 0], small[:, -1]])
-        colour = tuple(float(c) for c in np.median(border, axis=0))
+        border = np.concatenate([small[0], small[-1], small[:, 0], small[:, -1]]).astype(np.float32)
+        grey = float(np.median(border.mean(axis=1)))
+        colour = (grey, grey, grey)
         return cv2.copyMakeBorder(small, top, bottom, left, right, cv2.BORDER_CONSTANT, value=colour)
 
     return apply

@@ -53,7 +53,7 @@ import numpy as np
 from carma.memory.worldstate import replay_world
 from carma.perception.colour import balance, normalise_lighting
 from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation, observation_from_keypoints
-from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
+from carma.perception.localize import DEFAULT_SCALES, H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.prompt import Prompt
 from carma.types import Action, Triplet, eval_action
@@ -66,10 +66,17 @@ HAND_RADIUS = 0.25
 #: must be in the disc, in its colour, for the object to be "in" the hand (a hand covers
 #: up to about half of an apple).
 IN_HAND_SHARE = 0.30
-#: A localisation this good calibrates an object's size in the scene (its scale).
-CALIBRATION_SCORE = 0.70
+#: Two localisations this good that agree on the scale calibrate an object's size in the
+#: scene (its scale).
+CALIBRATION_SCORE = 0.60
 #: Crops an object is looked for before the scene's typical scale is assumed for it.
-CALIBRATION_ATTEMPTS = 8
+CALIBRATION_ATTEMPTS = 12
+#: How far (factor) one object's scale may be from the scene's typical one: reference
+#: crops from one camera, cut a little differently.
+SCALE_SPREAD = 1.4
+#: Sizes (longer side, shoulder widths) of the things people handle at a table.
+MIN_OBJECT_SW = 0.1
+MAX_OBJECT_SW = 1.2
 #: An object localised this well farther than ELSEWHERE_DISTANCE from a hand is resting
 #: there, so the colour near that hand is something else (shadowed skin, another fruit).
 ELSEWHERE_SCORE = 0.65
@@ -204,6 +211,8 @@ class LocalReasoner(Reasoner):
         #: shoulder width in pixels when calibrated).
         self._calibration: dict[str, tuple[float, float, float]] = {}
         self._attempts: dict[str, int] = {}
+        #: Per object, the scales of confident localisations not yet confirmed by another.
+        self._candidates: dict[str, list[float]] = {}
         self._lock = threading.RLock()
 
     # ------------------------------------------------------------------ set-up
@@ -220,6 +229,7 @@ class LocalReasoner(Reasoner):
             self._cache.clear()
             self._calibration = {}
             self._attempts = {}
+            self._candidates = {}
             self._ref_colours = {}
             for t in self._localizer.templates:
                 lab = cv2.cvtColor(t.image, cv2.COLOR_BGR2LAB).astype(np.float32)
@@ -257,29 +267,50 @@ class LocalReasoner(Reasoner):
             return None
         return float(np.median([c[1] for c in self._calibration.values()]))
 
+    def _plausible_scales(self, template: Any, obs: HandObservation) -> list[float]:
+        """Reference scales at which ``template``'s object would measure 0.1-1.2 shoulder
+        widths across: the size of things handled at a table, relative to the person."""
+        fx0, fy0, fx1, fy1 = template.fg_box
+        side = float(max(fx1 - fx0, fy1 - fy0, 1))
+        lo, hi = MIN_OBJECT_SW * obs.scale / side, MAX_OBJECT_SW * obs.scale / side
+        return [sc for sc in DEFAULT_SCALES if lo <= sc <= hi] or [min(DEFAULT_SCALES, key=lambda v: abs(v - lo))]
+
     def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
-        """Learn each chromatic object's size relative to the person from a confident,
-        un-occluded localisation (once per object; scenes differ in zoom and distance)."""
-        todo = [t.object_id for t in localizer.templates if t.object_id not in self._calibration
+        """Learn each object's size relative to the person (scenes differ in zoom and
+        distance) from confident localisations on the table, below the shoulders, at a
+        physically plausible size; two crops must agree on it, so one chance match (a dark
+        chair leg for a black bowl) does not decide."""
+        todo = [t for t in localizer.templates if t.object_id not in self._calibration
                 and t.object_id != "robot_hand" and self._attempts.get(t.object_id, 0) < CALIBRATION_ATTEMPTS]
-        if not todo or not obs.found:
+        if not any(t.chromatic for t in localizer.templates if t.object_id in self._calibration):
+            # Colour and shape together are the surer match: coloured objects set the scene's
+            # scale, plain ones (matched by shape alone) are then looked for near it.
+            todo = [t for t in todo if t.chromatic] or todo
+        if not todo or not obs.found or obs.shoulders is None:
             return
-        for obj in todo:
+        for t in todo:
+            obj = t.object_id
             self._attempts[obj] = self._attempts.get(obj, 0) + 1
-        scales = None
-        if self._calibration:
-            # Same camera, same reference crops: the others are near the known scales.
-            known = [c[1] for c in self._calibration.values()]
-            scales = [min(known) / 1.35 * 1.16**k for k in range(int(np.log(1.35**2 * max(known) / min(known))
-                                                                     / np.log(1.16)) + 1)]
-        found = localizer.locate(crop, object_ids=todo, suppress=face, scales=scales)
-        for t in localizer.templates:
-            loc = found.get(t.object_id)
+            scales = self._plausible_scales(t, obs)
+            if self._calibration:
+                # Same camera, same reference crops: the others are near the known scales.
+                typical = float(np.median([c[1] for c in self._calibration.values()]))
+                near = [sc for sc in scales if abs(np.log(sc / typical)) <= np.log(SCALE_SPREAD)]
+                scales = near or scales
+            loc = localizer.locate(crop, object_ids=[obj], suppress=face, scales=scales).get(obj)
             if loc is None or loc.score < CALIBRATION_SCORE:
                 continue
-            area = float(t.mask.sum()) * loc.scale**2
-            self._calibration[t.object_id] = (area / obs.scale**2, loc.scale, obs.scale)
-            logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", t.object_id, loc.scale, area / obs.scale**2)
+            if (loc.centre[1] - obs.shoulders[1]) / obs.scale < REST_BELOW_SHOULDERS:
+                continue  # not on the table
+            seen = self._candidates.setdefault(obj, [])
+            agree = [v for v in seen if abs(np.log(v / loc.scale)) <= np.log(1.25)]
+            seen.append(loc.scale)
+            if not agree:
+                continue
+            scale = float(np.exp(np.mean(np.log([*agree, loc.scale]))))
+            area = float(t.mask.sum()) * scale**2
+            self._calibration[obj] = (area / obs.scale**2, scale, obs.scale)
+            logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", obj, scale, area / obs.scale**2)
 
     def analyse(self, crop: np.ndarray, prompt: Prompt) -> CropAnalysis:
         """Hands and hand contents of one crop (cached by pixel content)."""
