@@ -90,6 +90,9 @@ class HandObservation:
         )
 
 
+#: The shoulder width is at least this many times the nose's height above the shoulders.
+NECK_TO_SHOULDERS = 2.0
+
 #: Fallback person scale when no pose is found: shoulder width is about this part of a
 #: CARMA person crop's height (upper body plus workspace), measured on scene_009.
 FALLBACK_SCALE_OF_HEIGHT = 0.42
@@ -195,8 +198,10 @@ def observation_from_keypoints(kp: np.ndarray, image_size: tuple[int, int]) -> H
         )
     ls, rs = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2]
     width = float(np.hypot(*(ls - rs)))
-    # A side view shortens the shoulders; never let the scale fall below a sane share of
-    # the crop (a sitting person's shoulders are rarely under a fifth of its height).
-    scale = max(width, 0.2 * h, 1.0)
     mid = (ls + rs) / 2.0
+    # A side view shortens the shoulders; the head does not shorten with it (shoulder width
+    # is 2.5-4.4 times the nose's height above the shoulders' mid-point, scene_009). A floor
+    # from the body, not from the crop, so a person far away in a large crop stays small.
+    neck = float(np.hypot(*(kp[NOSE, :2] - mid)))
+    scale = max(width, NECK_TO_SHOULDERS * neck, 1.0)
     return HandObservation((w, h), tuple(hands), scale, (float(mid[0]), float(mid[1])), True, keypoints=kp)

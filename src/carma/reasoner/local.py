@@ -213,6 +213,7 @@ class LocalReasoner(Reasoner):
         self._attempts: dict[str, int] = {}
         #: Per object, the scales of confident localisations not yet confirmed by another.
         self._candidates: dict[str, list[float]] = {}
+        self._refs_keep_size = True
         self._lock = threading.RLock()
 
     # ------------------------------------------------------------------ set-up
@@ -230,6 +231,7 @@ class LocalReasoner(Reasoner):
             self._calibration = {}
             self._attempts = {}
             self._candidates = {}
+            self._refs_keep_size = len({img.array.shape[:2] for img in prompt.objects}) > 1
             self._ref_colours = {}
             for t in self._localizer.templates:
                 lab = cv2.cvtColor(t.image, cv2.COLOR_BGR2LAB).astype(np.float32)
@@ -482,10 +484,14 @@ class LocalReasoner(Reasoner):
         """Is ``support`` large enough to carry ``obj``? Sizes measured in the scene (in
         shoulder widths) decide; reference crops only when the scene has not shown both,
         since references may be photographed at any zoom."""
+        by_refs = self._ref_colours[support][1] >= SUPPORT_AREA_RATIO * self._ref_colours[obj][1]
         a, b = self._calibration.get(support), self._calibration.get(obj)
         if a is not None and b is not None:
-            return a[0] >= SUPPORT_AREA_RATIO * b[0]
-        return self._ref_colours[support][1] >= SUPPORT_AREA_RATIO * self._ref_colours[obj][1]
+            by_scene = a[0] >= SUPPORT_AREA_RATIO * b[0]
+            # Reference crops cut from the camera's frames keep the objects' relative sizes;
+            # crops all resized to one shape (prompt tiles, a user's photos) do not.
+            return by_scene and (by_refs or not self._refs_keep_size)
+        return by_refs or not self._refs_keep_size
 
     def _support(self, analysis: CropAnalysis, centre: tuple[float, float], obj: str,
                  object_ids: Sequence[str], radius: float) -> tuple[str, float, dict[str, float]]:
