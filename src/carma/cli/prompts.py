@@ -37,9 +37,9 @@ def add_eval_parser(ev_sub: Any) -> None:
     p.add_argument("--reasoner", default="local", metavar="BACKEND", help="local | openai:MODEL | gemini:MODEL | "
                    "replay:DIR (default local)")
     p.add_argument(
-        "--match", choices=("tsr", "events"), default="tsr",
-        help="action equality: tsr (the paper's TSR: pick_up=grasp, place=place_down; default) or events "
-        "(grasp/pick_up/hold all count as hold)",
+        "--match", choices=("events", "tsr"), default="events",
+        help="action equality: events (the authors' event classes: grasp/pick_up/hold all count as hold; "
+        "default) or tsr (the paper's TSR: pick_up=grasp, place=place_down, hold apart)",
     )
     p.add_argument("--base-url", help="OpenAI-compatible server for openai: backends")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")

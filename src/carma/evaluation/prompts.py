@@ -32,9 +32,11 @@ Scoring, per prompt:
 - an answer is **correct** when it equals at least one entry of the annotation list (an
   annotation may allow several readings); equal means same action, same ``object``, same
   ``on``. ``robot_interaction`` is not compared (the issue's definition; scene_009 has no robot).
-- action equality is the paper's TSR matching by default (``match="tsr"``): the word up to
-  the dataset's synonyms, pick_up = grasp, place = place_down, fill = pour, but grasp ≠ hold.
-  ``match="events"`` uses the event scoring's coarser classes (grasp/pick_up/hold all hold).
+- action equality is the authors' event classes by default (``match="events"``: grasp,
+  pick_up and hold all count as hold, place = place_down, fill = pour), since an annotation
+  says "pick_up" at one prompt and "hold" at the next for one and the same grasp.
+  ``match="tsr"`` is the paper's TSR matching: the dataset's synonyms (pick_up = grasp,
+  place = place_down, fill = pour), but grasp ≠ hold.
 - idle (also an empty annotation list) equals idle, whatever object it names.
 - a backend that answers "no change" (``triplet=None``: a replay of an unrecorded prompt)
   keeps its previous answer (idle before the first one), as the pipeline reads it; a
@@ -362,7 +364,7 @@ class PromptScore:
 
 
 def published_answers(
-    scene: CarmaScene, configuration: Configuration, prompts: Sequence[RecordedPrompt], match: Match = "tsr"
+    scene: CarmaScene, configuration: Configuration, prompts: Sequence[RecordedPrompt], match: Match = "events"
 ) -> dict[str, dict[tuple[float, str], RunAnswer]]:
     """Each published run's answers to the prompts, keyed by (t, person) (see module doc)."""
     others = {c.folder for c in Configuration} - {configuration.folder}
@@ -447,7 +449,7 @@ def score_prompts(
     configuration: Configuration | str | int,
     reasoner: Reasoner | str,
     *,
-    match: Match = "tsr",
+    match: Match = "events",
     image_width: int = 256,
     reasoner_options: Mapping[str, Any] | None = None,
     on_prompt: Callable[[PromptRow], None] | None = None,

@@ -1,0 +1,551 @@
+"""What the ``local`` reasoner measures in a person crop: a perception component.
+
+:class:`CropMeasurer` turns one person crop into a :class:`CropMeasurement`, with no
+decision in it:
+
+* **scale**: the person's pose (MediaPipe's bundled model) gives the shoulder width; the
+  crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so every size below means
+  the same at any camera resolution or distance (a person too small for the pose model is
+  looked for again in a crop enlarged twice);
+* **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
+  and gamma, for the crop and the reference crops alike;
+* **object scale**: each object's size relative to the person is learnt from confident
+  localisations on the table (below the shoulders, 0.1-1.2 shoulder widths across), two
+  crops agreeing; coloured objects set the scene's scale, plain ones are looked for near
+  it, one never seen clearly is assumed at the scene's typical scale;
+* **hand contents**: per hand, the share of each object's expected area found in a disc at
+  the grasp point in that object's colour (the person's own skin colour, sampled from the
+  face, taken out), then the whole appearance in a window at the hand decides which one;
+* **object locations**: where each coloured object (and the robot's hand) is;
+* **support**: which larger object (or the table) is under a point, from the colours of a
+  ring around it.
+
+Lengths are in shoulder widths, colour shares in [0, 1]. Assumptions: a person seen from
+the front at a table, the table top the brightest surface in view, reference crops taken
+with the same camera (when they are all one size, as prompt tiles are, their sizes are
+not compared). When the pose is not found the crop is measured at a fallback scale and
+reports ``hands.found = False``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from carma.errors import PerceptionError
+from carma.perception.colour import balance, normalise_lighting
+from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation, observation_from_keypoints
+from carma.perception.localize import DEFAULT_SCALES, H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
+
+logger = logging.getLogger(__name__)
+
+#: Radius of the disc around a hand's grasp point that is searched for a held object.
+HAND_RADIUS = 0.25
+
+#: Share of the object's expected visible area (its silhouette at the scene's scale) that
+#: must be in the disc, in its colour, for the object to be "in" the hand (a hand covers
+#: up to about half of an apple).
+IN_HAND_SHARE = 0.30
+
+#: Two localisations this good that agree on the scale calibrate an object's size in the
+#: scene (its scale).
+CALIBRATION_SCORE = 0.60
+
+#: Crops an object is looked for before the scene's typical scale is assumed for it.
+CALIBRATION_ATTEMPTS = 12
+
+#: How far (factor) one object's scale may be from the scene's typical one: reference
+#: crops from one camera, cut a little differently.
+SCALE_SPREAD = 1.4
+
+#: Sizes (longer side, shoulder widths) of the things people handle at a table.
+MIN_OBJECT_SW = 0.1
+MAX_OBJECT_SW = 1.2
+
+#: An object localised this well farther than ELSEWHERE_DISTANCE from a hand is resting
+#: there, so the colour near that hand is something else (shadowed skin, another fruit).
+ELSEWHERE_SCORE = 0.65
+ELSEWHERE_DISTANCE = 0.6
+
+#: Share of the ring around a placed object that must have a support's colour.
+SUPPORT_SHARE = 0.30
+
+#: A support must be at least this much larger (silhouette area) than the placed object.
+SUPPORT_AREA_RATIO = 2.0
+
+#: Ring around a placed object whose colours tell its support (in object radii).
+RING_INNER = 1.5
+RING_OUTER = 3.0
+
+#: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
+TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
+
+#: The disc in which an object's position is measured, in grasp-disc radii.
+CENTROID_RADIUS = 2.0
+
+#: An object with fewer in-hand pixels than this share of the most present one is not held.
+DOMINANT_SHARE = 0.5
+
+#: Half-size (shoulder widths) of the window around a hand in which a candidate object's
+#: whole appearance is matched, and the match score it needs to count as held.
+LOCAL_WINDOW = 0.5
+LOCAL_SCORE = 0.35
+
+#: ... and how far (shoulder widths) from the grasp point that match may be.
+LOCAL_OFFSET = 0.35
+
+#: Radius (shoulder widths) around the nose where no object is looked for: skin and hair
+#: have the colours of fruit.
+FACE_RADIUS = 0.7
+
+#: Objects rest on the table: a resting place is at least this far below the shoulders.
+REST_BELOW_SHOULDERS = 0.5
+
+#: The robot's hand (caption ``robot_hand``) localised this well within ROBOT_NEAR shoulder
+#: widths of one of the person's hands takes part in what the person does.
+ROBOT_SCORE = 0.6
+ROBOT_NEAR = 0.5
+
+#: Shoulder width (pixels) every crop is resampled to before it is measured, and the most it
+#: is enlarged or shrunk for that.
+CANONICAL_SCALE = 120.0
+MAX_RESAMPLE = 4.0
+
+#: Minimum pose visibility of a hand that is reasoned about.
+HAND_VISIBILITY = 0.25
+
+
+@dataclass(frozen=True)
+class HandContent:
+    """What one hand holds in one crop: per object, the share of its expected area found in
+    the grasp disc in its colour, and where (centroid, pixels) those pixels are."""
+
+    side: str
+    grasp: tuple[float, float]  # pixels
+    shares: dict[str, float]
+    visibility: float
+    centroids: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: Appearance match score of each candidate object right at the hand.
+    matches: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CropMeasurement:
+    """Everything measured in one person crop (pixels of the canonical crop)."""
+
+    hands: HandObservation
+    contents: tuple[HandContent, ...]
+    locations: dict[str, ObjectLocation]
+    hsv: np.ndarray = field(repr=False)
+    lab: np.ndarray = field(repr=False)
+
+    def rel(self, point: tuple[float, float]) -> tuple[float, float]:
+        """``point`` in shoulder widths from the shoulders' mid-point (y grows downwards)."""
+        sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
+        return ((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale)
+
+
+def grasp_point(hand: Hand) -> tuple[float, float]:
+    """Where a held object sits: just beyond the palm, towards the fingers."""
+    px, py = hand.palm
+    wx, wy = hand.wrist
+    return (px + 0.6 * (px - wx), py + 0.6 * (py - wy))
+
+
+class CropMeasurer:
+    """Measures person crops against one set of reference crops (see the module docstring)."""
+
+    def __init__(self, hands: HandDetector | None = None) -> None:
+        self.hands = hands or HandDetector()
+        self._localizer: ObjectLocalizer | None = None
+        self._localizer_key = ""
+        self._ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
+        self._cache: OrderedDict[str, CropMeasurement] = OrderedDict()
+        #: Per object: (silhouette area in shoulder widths squared, scale vs reference,
+        #: shoulder width in pixels when calibrated).
+        self._calibration: dict[str, tuple[float, float, float]] = {}
+        self._attempts: dict[str, int] = {}
+        #: Per object, the scales of confident localisations not yet confirmed by another.
+        self._candidates: dict[str, list[float]] = {}
+        self._refs_keep_size = True
+        self._lock = threading.RLock()
+
+    @property
+    def localizer(self) -> ObjectLocalizer | None:
+        return self._localizer
+
+    def close(self) -> None:
+        self.hands.close()
+
+    def set_references(self, references: Sequence[tuple[str, np.ndarray]]) -> ObjectLocalizer:
+        """Use these reference crops (id, BGR image) from now on; a new set resets what was
+        learnt about the scene (its scale, the cache)."""
+        import cv2
+
+        # References are white-balanced like the crops, so both speak of the same colours
+        # whatever the camera's balance.
+        key = hashlib.blake2b(
+            b"".join(np.ascontiguousarray(a).tobytes() + str(a.shape).encode() + i.encode() for i, a in references),
+            digest_size=16,
+        ).hexdigest()
+        if self._localizer is None or key != self._localizer_key:
+            self._localizer = ObjectLocalizer([(i, balance(a)) for i, a in references])
+            self._localizer_key = key
+            self._cache.clear()
+            self._calibration = {}
+            self._attempts = {}
+            self._candidates = {}
+            self._refs_keep_size = len({a.shape[:2] for _, a in references}) > 1
+            self._ref_colours = {}
+            for t in self._localizer.templates:
+                lab = cv2.cvtColor(t.image, cv2.COLOR_BGR2LAB).astype(np.float32)
+                fg = lab[t.mask > 0]
+                border = np.concatenate([lab[:3].reshape(-1, 3), lab[-3:].reshape(-1, 3)])
+                table_l = float(np.percentile(border[:, 0], 90))
+                # Mean colour with lightness relative to the table's (lighting-invariant).
+                colour = np.array([np.median(fg[:, 0]) / max(table_l, 1.0), np.median(fg[:, 1]), np.median(fg[:, 2])])
+                self._ref_colours[t.object_id] = (colour, float(t.mask.sum()), table_l)
+        return self._localizer
+
+    def expected_area(self, obj: str, obs: HandObservation) -> float | None:
+        """The object's silhouette area in pixels of a crop with person scale ``obs.scale``."""
+        cal = self._calibration.get(obj)
+        if cal is not None:
+            return cal[0] * obs.scale**2  # area in shoulder widths squared -> pixels
+        if not self._calibration or self._localizer is None:
+            return None
+        # Not seen clearly yet: assume the scene's typical scale (one camera, one set of
+        # reference crops) and this object's own reference silhouette.
+        ref = next((t for t in self._localizer.templates if t.object_id == obj), None)
+        if ref is None:
+            return None
+        scale_px = float(np.median([c[2] for c in self._calibration.values()]))
+        ref_scale = float(np.median([c[1] for c in self._calibration.values()]))
+        return float(ref.mask.sum()) * ref_scale**2 * (obs.scale / scale_px) ** 2
+
+    def object_scale(self, obj: str) -> float | None:
+        """The object's scale relative to its reference crop in this scene (or the typical one)."""
+        cal = self._calibration.get(obj)
+        if cal is not None:
+            return cal[1]
+        if not self._calibration:
+            return None
+        return float(np.median([c[1] for c in self._calibration.values()]))
+
+    def _plausible_scales(self, template: Any, obs: HandObservation) -> list[float]:
+        """Reference scales at which ``template``'s object would measure 0.1-1.2 shoulder
+        widths across: the size of things handled at a table, relative to the person."""
+        fx0, fy0, fx1, fy1 = template.fg_box
+        side = float(max(fx1 - fx0, fy1 - fy0, 1))
+        lo, hi = MIN_OBJECT_SW * obs.scale / side, MAX_OBJECT_SW * obs.scale / side
+        return [sc for sc in DEFAULT_SCALES if lo <= sc <= hi] or [min(DEFAULT_SCALES, key=lambda v: abs(v - lo))]
+
+    def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
+        """Learn each object's size relative to the person (scenes differ in zoom and
+        distance) from confident localisations on the table, below the shoulders, at a
+        physically plausible size; two crops must agree on it, so one chance match (a dark
+        chair leg for a black bowl) does not decide."""
+        todo = [
+            t
+            for t in localizer.templates
+            if t.object_id not in self._calibration
+            and t.object_id != "robot_hand"
+            and self._attempts.get(t.object_id, 0) < CALIBRATION_ATTEMPTS
+        ]
+        if not any(t.chromatic for t in localizer.templates if t.object_id in self._calibration):
+            # Colour and shape together are the surer match: coloured objects set the scene's
+            # scale, plain ones (matched by shape alone) are then looked for near it.
+            todo = [t for t in todo if t.chromatic] or todo
+        if not todo or not obs.found or obs.shoulders is None:
+            return
+        for t in todo:
+            obj = t.object_id
+            self._attempts[obj] = self._attempts.get(obj, 0) + 1
+            scales = self._plausible_scales(t, obs)
+            if self._calibration:
+                # Same camera, same reference crops: the others are near the known scales.
+                typical = float(np.median([c[1] for c in self._calibration.values()]))
+                near = [sc for sc in scales if abs(np.log(sc / typical)) <= np.log(SCALE_SPREAD)]
+                scales = near or scales
+            loc = localizer.locate(crop, object_ids=[obj], suppress=face, scales=scales).get(obj)
+            if loc is None or loc.score < CALIBRATION_SCORE:
+                continue
+            if (loc.centre[1] - obs.shoulders[1]) / obs.scale < REST_BELOW_SHOULDERS:
+                continue  # not on the table
+            seen = self._candidates.setdefault(obj, [])
+            agree = [v for v in seen if abs(np.log(v / loc.scale)) <= np.log(1.25)]
+            seen.append(loc.scale)
+            if not agree:
+                continue
+            scale = float(np.exp(np.mean(np.log([*agree, loc.scale]))))
+            area = float(t.mask.sum()) * scale**2
+            self._calibration[obj] = (area / obs.scale**2, scale, obs.scale)
+            logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", obj, scale, area / obs.scale**2)
+
+    def measure(self, crop: np.ndarray) -> CropMeasurement:
+        """Hands, hand contents and object locations in one person crop (cached by pixel
+        content: a crop is in up to four prompts)."""
+        import cv2
+
+        localizer = self._localizer
+        if localizer is None:
+            raise PerceptionError("set_references() before measure()")
+        key = hashlib.blake2b(np.ascontiguousarray(crop).data, digest_size=16).hexdigest() + str(crop.shape)
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                return hit
+        crop, obs = self._canonical(crop)
+        crop = normalise_lighting(crop)
+        hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
+        lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
+        h, w = crop.shape[:2]
+        face = np.zeros((h, w), np.uint8)
+        if obs.found and obs.keypoints is not None:
+            nx, ny = obs.keypoints[NOSE, :2]
+            cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
+        with self._lock:
+            self._calibrate(crop, obs, localizer, face)
+        # Localise every fruit-like (chromatic) object at its known scale; one never seen
+        # clearly enough to calibrate is searched at the scene's typical scale once the
+        # calibration attempts are used up.
+        locations: dict[str, ObjectLocation] = {}
+        for t in localizer.templates:
+            obj = t.object_id
+            if not t.chromatic or obj == "robot_hand":
+                continue
+            if obj not in self._calibration and self._attempts.get(obj, 0) < CALIBRATION_ATTEMPTS:
+                continue
+            sc = self.object_scale(obj)
+            if sc is None:
+                continue
+            locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16), suppress=face))
+        if "robot_hand" in localizer.object_ids:
+            locations.update(localizer.locate(crop, object_ids=["robot_hand"], suppress=face))
+        bins = localizer.bins(hsv)
+        skin_hist = self._skin_histogram(bins, hsv, obs)
+        contents: list[HandContent] = []
+        yy, xx = np.mgrid[0:h, 0:w]
+        for hand in obs.hands:
+            if hand.visibility < HAND_VISIBILITY:
+                continue
+            g = grasp_point(hand)
+            r = HAND_RADIUS * obs.scale
+            # The object's position is measured in a disc twice as large, so that an object
+            # only partly inside the grasp disc does not seem to move with the hand.
+            r2 = CENTROID_RADIUS * r
+            x0, x1 = max(0, int(g[0] - r2)), min(w, int(g[0] + r2) + 1)
+            y0, y1 = max(0, int(g[1] - r2)), min(h, int(g[1] + r2) + 1)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            d2 = (xx[y0:y1, x0:x1] - g[0]) ** 2 + (yy[y0:y1, x0:x1] - g[1]) ** 2
+            disc, wide = d2 <= r * r, d2 <= r2 * r2
+            disc_area = float(np.pi * r * r)
+            shares: dict[str, float] = {}
+            counts: dict[str, float] = {}
+            centroids: dict[str, tuple[float, float]] = {}
+            sub = hsv[y0:y1, x0:x1]
+            sub_bins = bins[y0:y1, x0:x1]
+            for t in localizer.templates:
+                if t.object_id == "robot_hand" or not t.chromatic:
+                    continue  # hue says nothing about black, white or grey things
+                prob = localizer.backproject(sub, t.object_id)
+                colour = prob > 0.5
+                if skin_hist is not None:
+                    # Skin has the hue of apples and oranges: drop pixels whose colour is
+                    # more typical of this person's face than of the object.
+                    obj_hist = localizer.histogram(t.object_id).reshape(-1)
+                    colour &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                hit = colour & disc
+                count = float(hit.sum())
+                expected = self.expected_area(t.object_id, obs)
+                share = min(1.0, count / expected) if expected else count / disc_area * 4.0
+                loc = locations.get(t.object_id)
+                if (
+                    loc is not None
+                    and loc.score >= ELSEWHERE_SCORE
+                    and np.hypot(loc.centre[0] - g[0], loc.centre[1] - g[1]) > ELSEWHERE_DISTANCE * obs.scale
+                ):
+                    share = 0.0  # the object is seen resting elsewhere
+                shares[t.object_id] = share
+                counts[t.object_id] = count
+                around = colour & wide
+                if around.any():
+                    ys, xs = np.nonzero(around)
+                    centroids[t.object_id] = (float(xs.mean() + x0), float(ys.mean() + y0))
+            # Colour alone mistakes skin for a dark red apple, and a shadowed orange has some
+            # of its colour too: the whole appearance (shape, colour, and no such colour
+            # around it) right at the hand decides, and one hand holds one thing.
+            matches: dict[str, float] = {}
+            candidates = [o for o, v in shares.items() if v >= IN_HAND_SHARE]
+            if candidates:
+                rr = int(LOCAL_WINDOW * obs.scale)
+                wx0, wx1 = max(0, int(g[0]) - rr), min(w, int(g[0]) + rr + 1)
+                wy0, wy1 = max(0, int(g[1]) - rr), min(h, int(g[1]) + rr + 1)
+                window = crop[wy0:wy1, wx0:wx1]
+                for o in candidates:
+                    known = self.object_scale(o)
+                    if window.shape[0] < 8 or window.shape[1] < 8 or known is None:
+                        continue
+                    found = localizer.locate(window, object_ids=[o], scales=(known / 1.16, known, known * 1.16)).get(o)
+                    if found is not None:
+                        # The match must be at the hand, not a neighbour lying next to it.
+                        off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
+                        matches[o] = found.score if off <= LOCAL_OFFSET else 0.0
+                if matches:
+                    best = max(matches, key=lambda o: matches[o])
+                    for o in candidates:
+                        if o != best or matches[best] < LOCAL_SCORE:
+                            shares[o] = 0.0
+                else:
+                    most = max(counts[o] for o in candidates)
+                    for o in candidates:
+                        if counts[o] < DOMINANT_SHARE * most:
+                            shares[o] = 0.0
+            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
+        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab)
+        with self._lock:
+            self._cache[key] = result
+            if len(self._cache) > 64:
+                self._cache.popitem(last=False)
+        return result
+
+    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation]:
+        """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
+        wide, with its pose: every pixel count below then means the same whatever the camera's
+        resolution or distance. A person too small for the pose model is looked for again in
+        a crop enlarged twice."""
+        import cv2
+
+        obs = self.hands.detect(crop)
+        if not obs.found and max(crop.shape[:2]) < 2 * CANONICAL_SCALE * 2.5:
+            big = cv2.resize(crop, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+            obs2 = self.hands.detect(big)
+            if obs2.found:
+                crop, obs = big, obs2
+        if not obs.found or obs.keypoints is None:
+            return crop, obs
+        f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
+        if abs(np.log(f)) < np.log(1.2):
+            return crop, obs
+        h, w = crop.shape[:2]
+        size = (max(8, round(w * f)), max(8, round(h * f)))
+        resized = cv2.resize(crop, size, interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
+        kp = np.array(obs.keypoints, dtype=np.float64, copy=True)
+        kp[:, 0] *= size[0] / w
+        kp[:, 1] *= size[1] / h
+        return resized, observation_from_keypoints(kp, size)
+
+    @staticmethod
+    def _skin_histogram(bins: np.ndarray, hsv: np.ndarray, obs: HandObservation) -> np.ndarray | None:
+        """This person's skin colour (normalised hue/sat histogram) sampled from the face."""
+        import cv2
+
+        if not obs.found or obs.keypoints is None:
+            return None
+        nx, ny = obs.keypoints[NOSE, :2]
+        face = np.zeros(hsv.shape[:2], np.uint8)
+        cv2.circle(face, (int(nx), int(ny)), max(2, int(0.18 * obs.scale)), (1,), -1)
+        sel = (face > 0) & (hsv[..., 1] >= MIN_SATURATION)
+        if sel.sum() < 10:
+            return None
+        counts = np.bincount(bins[sel], minlength=H_BINS * S_BINS).astype(np.float64)
+        return counts / counts.sum()
+
+    def larger(self, support: str, obj: str) -> bool:
+        """Is ``support`` large enough to carry ``obj``? Sizes measured in the scene (in
+        shoulder widths) decide; reference crops only when the scene has not shown both,
+        since references may be photographed at any zoom."""
+        by_refs = self._ref_colours[support][1] >= SUPPORT_AREA_RATIO * self._ref_colours[obj][1]
+        a, b = self._calibration.get(support), self._calibration.get(obj)
+        if a is not None and b is not None:
+            by_scene = a[0] >= SUPPORT_AREA_RATIO * b[0]
+            # Reference crops cut from the camera's frames keep the objects' relative sizes;
+            # crops all resized to one shape (prompt tiles, a user's photos) do not.
+            return by_scene and (by_refs or not self._refs_keep_size)
+        return by_refs or not self._refs_keep_size
+
+    def support(
+        self, analysis: CropMeasurement, centre: tuple[float, float], obj: str, object_ids: Sequence[str], radius: float
+    ) -> tuple[str, float, dict[str, float]]:
+        """Which larger known object (or the table, ``""``) is under ``centre``.
+
+        Looks at a ring just below the object (outside it and its shadow): a chromatic
+        support (a light blue plate) claims the pixels of its colour model; an achromatic
+        one (a black bowl) the unsaturated pixels of its lightness relative to the table's
+        (so brightness changes do not matter). The support with the largest share wins
+        when the share is large enough.
+        """
+        colours = self._ref_colours
+        localizer = self._localizer
+        if obj not in colours or localizer is None:
+            return "", 0.0, {}
+        supports = [o for o in object_ids if o != obj and o in colours and self.larger(o, obj)]
+        if not supports:
+            return "", 0.0, {}
+        lab = analysis.lab
+        h, w = lab.shape[:2]
+        scale = analysis.hands.scale
+        # A ring just outside the object (radius ``radius``): what it stands on or in.
+        r_in = max(RING_INNER * radius, 0.05 * scale)
+        r_out = max(r_in + 2.0, RING_OUTER * radius)
+        yy, xx = np.mgrid[0:h, 0:w]
+        d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
+        ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1])
+        total = int(ring.sum())
+        if total < 10:
+            return "", 0.0, {}
+        lower = lab[int(h * 0.5) :, :, 0]
+        table_l = float(np.percentile(lower, 95)) if lower.size else 255.0
+        pix = lab[ring].astype(np.float32)
+        feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
+        # The table, lit or in shadow (neutral grey at any lightness a shadow gives), and
+        # every support's own colour; each ring pixel goes to the nearest. Chroma counts
+        # more than lightness: lighting changes lightness, hardly chroma.
+        protos: list[tuple[str, np.ndarray]] = [("", np.array([v, 128.0, 128.0])) for v in TABLE_LIGHTNESS]
+        for o in [*supports, obj]:
+            c = colours[o][0]
+            protos.append((o, np.array([c[0] * 100.0, c[1], c[2]])))
+        weights = np.array([0.25, 1.0, 1.0], np.float32)
+        dist = np.stack([(((feats - ref) ** 2) * weights).sum(axis=1) for _, ref in protos], axis=1)
+        label = dist.argmin(axis=1)
+        # Pixels of the object itself (its dark side, its rim) say nothing about the support.
+        own = label == len(protos) - 1
+        counted = max(1, int((~own).sum()))
+        shares: dict[str, float] = {o: 0.0 for o in supports}
+        for i, (name, _) in enumerate(protos[:-1]):
+            if name:
+                shares[name] += float((label == i).sum()) / counted
+        best = max(supports, key=lambda o: shares[o])
+        shares[""] = max(0.0, 1.0 - sum(shares.values()))
+        if shares[best] >= SUPPORT_SHARE:
+            return best, shares[best], shares
+        return "", shares[""], shares
+
+    @staticmethod
+    def robot_near(a: CropMeasurement) -> float | None:
+        """Distance (shoulder widths) from the robot's hand, when it is clearly seen, to the
+        person's nearest visible hand; ``None`` when it is not seen."""
+        loc = a.locations.get("robot_hand")
+        if loc is None or loc.score < ROBOT_SCORE or not a.contents:
+            return None
+        return float(
+            min(np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents) / a.hands.scale
+        )
+
+    def object_radius(self, obj: str, analysis: CropMeasurement) -> float:
+        """The object's expected radius in this crop's pixels (silhouette as a disc)."""
+        area = self.expected_area(obj, analysis.hands)
+        if not area:
+            return 0.15 * analysis.hands.scale
+        return float(np.sqrt(area / np.pi))
+
+
+__all__ = ["CropMeasurement", "CropMeasurer", "HandContent", "grasp_point"]
