@@ -41,7 +41,19 @@ import numpy as np
 
 from carma.errors import PerceptionError
 from carma.perception.colour import balance, normalise_lighting
-from carma.perception.hands import NOSE, Hand, HandDetector, HandObservation, observation_from_keypoints
+from carma.perception.hands import (
+    L_ELBOW,
+    L_INDEX,
+    L_WRIST,
+    NOSE,
+    R_ELBOW,
+    R_INDEX,
+    R_WRIST,
+    Hand,
+    HandDetector,
+    HandObservation,
+    observation_from_keypoints,
+)
 from carma.perception.localize import DEFAULT_SCALES, H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
 
 logger = logging.getLogger(__name__)
@@ -80,12 +92,14 @@ SUPPORT_SHARE = 0.30
 #: A support must be at least this much larger (silhouette area) than the placed object.
 SUPPORT_AREA_RATIO = 2.0
 
+#: Width (shoulder widths) of a forearm, left out of the ring that tells a support.
+ARM_WIDTH = 0.22
 #: Ring around a placed object whose colours tell its support (in object radii).
 RING_INNER = 1.5
 RING_OUTER = 3.0
 
 #: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
-TABLE_LIGHTNESS = (100.0, 80.0, 60.0)
+TABLE_LIGHTNESS = (100.0, 80.0, 60.0, 45.0)
 
 #: The disc in which an object's position is measured, in grasp-disc radii.
 CENTROID_RADIUS = 2.0
@@ -498,7 +512,7 @@ class CropMeasurer:
         r_out = max(r_in + 2.0, RING_OUTER * radius)
         yy, xx = np.mgrid[0:h, 0:w]
         d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
-        ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1])
+        ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1]) & ~self._arms(analysis)
         total = int(ring.sum())
         if total < 10:
             return "", 0.0, {}
@@ -539,6 +553,24 @@ class CropMeasurer:
         return float(
             min(np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents) / a.hands.scale
         )
+
+    @staticmethod
+    def _arms(analysis: CropMeasurement) -> np.ndarray:
+        """The person's forearms and hands (elbow to fingers, :data:`ARM_WIDTH` wide): a dark
+        sleeve next to a held fruit is not a black bowl under it."""
+        import cv2
+
+        h, w = analysis.lab.shape[:2]
+        mask = np.zeros((h, w), np.uint8)
+        kp = analysis.hands.keypoints
+        if kp is None:
+            return mask.astype(bool)
+        width = max(2, int(ARM_WIDTH * analysis.hands.scale))
+        for elbow, wrist, index in ((L_ELBOW, L_WRIST, L_INDEX), (R_ELBOW, R_WRIST, R_INDEX)):
+            pts = [(int(kp[k, 0]), int(kp[k, 1])) for k in (elbow, wrist, index)]
+            cv2.line(mask, pts[0], pts[1], (1,), width)
+            cv2.line(mask, pts[1], pts[2], (1,), width)
+        return mask.astype(bool)
 
     def object_radius(self, obj: str, analysis: CropMeasurement) -> float:
         """The object's expected radius in this crop's pixels (silhouette as a disc)."""

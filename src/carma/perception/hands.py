@@ -30,6 +30,7 @@ logger = logging.getLogger(__name__)
 NOSE, L_SHOULDER, R_SHOULDER = 0, 11, 12
 L_WRIST, R_WRIST, L_PINKY, R_PINKY, L_INDEX, R_INDEX, L_THUMB, R_THUMB = 15, 16, 17, 18, 19, 20, 21, 22
 L_HIP, R_HIP = 23, 24
+L_ELBOW, R_ELBOW = 13, 14
 
 #: Below this pose visibility a hand is reported but flagged as unsure (hidden or out of view).
 MIN_VISIBILITY = 0.3
