@@ -13,6 +13,7 @@ from carma.perception.hands import (
     L_PINKY,
     L_SHOULDER,
     L_WRIST,
+    NOSE,
     R_INDEX,
     R_PINKY,
     R_SHOULDER,
@@ -22,9 +23,12 @@ from carma.perception.hands import (
 )
 
 
-def _keypoints(shoulder_width: float, left_palm: tuple[float, float], vis: float = 0.9) -> np.ndarray:
+def _keypoints(
+    shoulder_width: float, left_palm: tuple[float, float], vis: float = 0.9, neck: float = 40.0
+) -> np.ndarray:
     kp = np.zeros((33, 3))
     kp[:, 2] = vis
+    kp[NOSE, :2] = (100, 50 - neck)
     kp[L_SHOULDER, :2] = (100 + shoulder_width / 2, 50)
     kp[R_SHOULDER, :2] = (100 - shoulder_width / 2, 50)
     for i, dx in ((L_WRIST, -3), (L_INDEX, 0), (L_PINKY, 3)):
@@ -35,15 +39,17 @@ def _keypoints(shoulder_width: float, left_palm: tuple[float, float], vis: float
 
 
 @pytest.mark.parametrize(
-    ("shoulder_width", "height", "expected_scale"),
+    ("shoulder_width", "neck", "height", "expected_scale"),
     [
-        (120.0, 300, 120.0),  # normal frontal view: the shoulder width is the unit
-        (20.0, 300, 60.0),  # side view shortens the shoulders: floor at a fifth of the crop height
-        (0.0, 3, 1.0),  # degenerate: never below one pixel
+        (120.0, 40.0, 300, 120.0),  # normal frontal view: the shoulder width is the unit
+        (20.0, 40.0, 300, 80.0),  # side view shortens the shoulders: floor at twice the nose's height
+        (20.0, 40.0, 3000, 80.0),  # ... from the body, not the crop: a far person in a big crop stays small
+        (0.0, 0.0, 3, 1.0),  # degenerate: never below one pixel
     ],
 )
-def test_scale_is_shoulder_width_with_floor(shoulder_width: float, height: int, expected_scale: float) -> None:
-    obs = observation_from_keypoints(_keypoints(shoulder_width, (160, 200)), (200, height))
+def test_scale_is_shoulder_width_with_floor(shoulder_width: float, neck: float, height: int,
+                                            expected_scale: float) -> None:
+    obs = observation_from_keypoints(_keypoints(shoulder_width, (160, 200), neck=neck), (200, height))
     assert obs.scale == pytest.approx(expected_scale)
     assert obs.found
 

@@ -17,18 +17,17 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import Transform, VariantPipeline, brightness, farther, gamma, mirror
+from carma.pipeline.variants import VARIANTS, Variant, VariantPipeline
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
 from carma.types import PersonView, TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset
-def _run(scene_dir: Path, out: Path, detector: str = "recorded", transform: Transform | None = None,
-         references: bool = False) -> list[TimedTriplet]:
+def _run(scene_dir: Path, out: Path, detector: str = "recorded", variant: Variant | None = None) -> list[TimedTriplet]:
     config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out,
                        detector=detector, concurrency=1)
-    pipeline = VariantPipeline(config, transform, references)
+    pipeline = VariantPipeline(config, variant)
     try:
         return list(pipeline.run().triplets)
     finally:
@@ -39,18 +38,25 @@ def _f1(scene_dir: Path, pred: list[TimedTriplet]) -> float:
     return score_events(flatten_timeline(CarmaScene.open(scene_dir).timeline), pred).counts.f1
 
 
+@pytest.fixture(scope="module")
+def original_f1(scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> float:
+    return _f1(scene_dir, _run(scene_dir, tmp_path_factory.mktemp("original") / "run"))
+
+
 def test_factory_builds_local() -> None:
     assert isinstance(get_reasoner("local"), LocalReasoner)
 
 
 @pytest.mark.slow
-def test_trigger_config_beats_published_gpt4o_and_is_deterministic(scene_dir: Path, tmp_path: Path) -> None:
+def test_trigger_config_beats_published_gpt4o_and_is_deterministic(
+    scene_dir: Path, tmp_path: Path, original_f1: float
+) -> None:
     first = _run(scene_dir, tmp_path / "a")
     second = _run(scene_dir, tmp_path / "b")
     assert [(r.t, r.triplet) for r in first] == [(r.t, r.triplet) for r in second]
     # Published CARMA with GPT-4o on this scene: 0.588. The best reachable here is 5/6
     # (the annotated "orange on the red apple" contradicts the images; not tuned to).
-    assert _f1(scene_dir, first) >= 0.59
+    assert _f1(scene_dir, first) == original_f1 >= 0.80
     gt = flatten_timeline(CarmaScene.open(scene_dir).timeline)
     assert sequence_accuracy(gt, first).accuracy >= 0.5
     # Every written triplet explains itself.
@@ -61,25 +67,27 @@ def test_trigger_config_beats_published_gpt4o_and_is_deterministic(scene_dir: Pa
 
 @pytest.mark.slow
 def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path) -> None:
-    assert _f1(scene_dir, _run(scene_dir, tmp_path / "pose", detector="pose")) >= 0.59
+    assert _f1(scene_dir, _run(scene_dir, tmp_path / "pose", detector="pose")) >= 0.80
+
+
+#: Variants under which the reasoner is known to lose more than 0.1 of F1 (measured, see
+#: benchmarks/results/local.md); strict, so a fix shows up as an unexpected pass.
+KNOWN_WEAK = {
+    "2x farther, edges replicated": "streaks from edge replication and objects of ~10 px confuse the support",
+    "2x farther + warm + noise 8": "objects of ~10 px under noise: the held apple's colour is lost",
+    "0.7x farther + gamma 1.4 + jpeg 25": "JPEG 25 smears a small held apple's colour into the hand's",
+}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("transform", "references", "min_f1"),
-    [
-        pytest.param(mirror, True, 0.59, id="mirrored crops and references"),
-        pytest.param(gamma(0.6), False, 0.59, id="brighter (gamma 0.6)"),
-        pytest.param(brightness(35), False, 0.59, id="brightness +35"),
-        pytest.param(farther(0.7), False, 0.59, id="camera 1/0.7 farther"),
-        pytest.param(gamma(1.6), False, 0.59, id="darker (gamma 1.6)"),
-        pytest.param(brightness(-35), False, 0.59, id="brightness -35"),
-    ],
+    "name",
+    [pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_WEAK[n], strict=True)) if n in KNOWN_WEAK else n
+     for n in VARIANTS if n != "original"],
 )
-def test_robust_to_mirror_lighting_and_distance(
-    scene_dir: Path, tmp_path: Path, transform: Transform, references: bool, min_f1: float
-) -> None:
-    assert _f1(scene_dir, _run(scene_dir, tmp_path / "v", transform=transform, references=references)) >= min_f1
+def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, original_f1: float, name: str) -> None:
+    """The same recording as another camera or room would give it: within 0.1 of the F1."""
+    assert _f1(scene_dir, _run(scene_dir, tmp_path / "v", variant=VARIANTS[name])) >= original_f1 - 0.1
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:
@@ -153,8 +161,8 @@ def _gripper() -> np.ndarray:
 def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
     scene_dir: Path, paste: bool, expected: bool
 ) -> None:
+    from carma.perception.crops import grasp_point
     from carma.perception.hands import HandDetector
-    from carma.reasoner.local import _grasp_point
 
     scene = CarmaScene.open(scene_dir)
     frames = [ref.load() for ref in scene.frames[21:26]]  # 1742756708.56..709.61: apple taken
@@ -166,7 +174,7 @@ def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
         if paste:
             hand = detector.detect(crop).hand("right")
             assert hand is not None
-            gx, gy = (int(v) for v in _grasp_point(hand))
+            gx, gy = (int(v) for v in grasp_point(hand))
             x, y = max(0, gx - 24), min(crop.shape[0] - 48, gy + 22)  # just below the hand
             crop[y : y + 48, x : x + 48] = gripper[: crop.shape[0] - y, : crop.shape[1] - x]
         crops.append(crop)
@@ -181,3 +189,24 @@ def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
     assert answer.triplet.object != "robot_hand"
     assert answer.triplet.action == "grasp" and answer.triplet.object == "object_2", answer.evidence
     assert answer.triplet.robot_interaction is expected, answer.evidence
+
+
+def test_a_held_object_not_seen_for_a_while_is_let_go(scene_dir: Path) -> None:
+    """The record says the person holds a (purple) cup that is nowhere in view and the hands
+    are empty: belief decays instead of freezing the person for good."""
+    scene = CarmaScene.open(scene_dir)
+    cup = np.full((80, 80, 3), 235, np.uint8)
+    cup[15:65, 20:60] = (160, 40, 120)
+    objects = [*((o.id, o.image) for o in scene.objects), ("object_9", cup)]
+    window = [p for p in _prompts(scene_dir, objects, stop=1742756724.0) if p.timestamp >= 1742756711.5]
+    assert window[-1].timestamp - window[0].timestamp > 3.5
+    person = window[0].person_id
+    held = (TimedTriplet(t=1742756711.0, actor=person, triplet=Triplet("grasp", "object_9")),)
+    reasoner = LocalReasoner()
+    answers = [reasoner.answer(dataclasses.replace(p, context={**p.context, "history": held})) for p in window]
+    assert answers[0].triplet == Triplet("grasp", "object_9")  # too early to doubt the record
+    let_go = next(i for i, a in enumerate(answers) if "no longer held" in a.evidence.get("reason", ""))
+    assert window[let_go].timestamp - window[0].timestamp >= 3.0
+    assert answers[let_go].triplet is not None and answers[let_go].triplet.is_idle
+    assert answers[let_go].confidence is not None and answers[let_go].confidence < 0.5
+    assert all(a.triplet is not None and a.triplet.object != "object_9" for a in answers[let_go:])

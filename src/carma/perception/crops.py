@@ -3,10 +3,9 @@
 :class:`CropMeasurer` turns one person crop into a :class:`CropMeasurement`, with no
 decision in it:
 
-* **scale**: the person's pose (MediaPipe's bundled model) gives the shoulder width; the
-  crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so every size below means
-  the same at any camera resolution or distance (a person too small for the pose model is
-  looked for again in a crop enlarged twice);
+* **scale**: the person's pose (:class:`~carma.perception.hands.HandDetector`) gives the
+  shoulder width; the crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so
+  every size below means the same at any camera resolution or distance;
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
   and gamma, for the crop and the reference crops alike;
 * **object scale**: each object's size relative to the person is learnt from confident
@@ -434,16 +433,10 @@ class CropMeasurer:
     def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
         wide, with its pose: every pixel count below then means the same whatever the camera's
-        resolution or distance. A person too small for the pose model is looked for again in
-        a crop enlarged twice."""
+        resolution or distance."""
         import cv2
 
         obs = self.hands.detect(crop)
-        if not obs.found and max(crop.shape[:2]) < 2 * CANONICAL_SCALE * 2.5:
-            big = cv2.resize(crop, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
-            obs2 = self.hands.detect(big)
-            if obs2.found:
-                crop, obs = big, obs2
         if not obs.found or obs.keypoints is None:
             return crop, obs
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))

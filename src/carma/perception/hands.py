@@ -91,6 +91,11 @@ class HandObservation:
         )
 
 
+#: Crops smaller than this (pixels, longer side) without a pose are searched again, enlarged,
+#: whole and in their middle part (this share of width and height).
+SMALL_CROP = 600
+MIDDLE_SHARE = 0.6
+
 #: The shoulder width is at least this many times the nose's height above the shoulders.
 NECK_TO_SHOULDERS = 2.0
 
@@ -144,15 +149,34 @@ class HandDetector:
         return result
 
     def _detect(self, crop: np.ndarray) -> HandObservation:
+        """The pose in ``crop``; a person too small for the pose model (a far camera, a low
+        resolution) is looked for again in the crop enlarged twice, then in its middle part
+        (trackers centre their crops on the person) enlarged, keypoints mapped back."""
         import cv2
 
         h, w = crop.shape[:2]
-        rgb = cv2.cvtColor(crop, cv2.COLOR_BGR2RGB)
-        out = self._graph().process(rgb)
-        if not out.pose_landmarks:
+        kp = self._keypoints(crop)
+        if kp is None and max(h, w) < SMALL_CROP:
+            for share in (1.0, MIDDLE_SHARE):
+                x0, y0 = round(w * (1 - share) / 2), round(h * (1 - share) / 2)
+                part = cv2.resize(crop[y0 : h - y0, x0 : w - x0], None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+                kp = self._keypoints(part)
+                if kp is not None:
+                    kp[:, 0] = kp[:, 0] / 2.0 + x0
+                    kp[:, 1] = kp[:, 1] / 2.0 + y0
+                    break
+        if kp is None:
             return HandObservation((w, h), scale=FALLBACK_SCALE_OF_HEIGHT * h)
-        kp = np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in out.pose_landmarks.landmark], dtype=np.float64)
         return observation_from_keypoints(kp, (w, h))
+
+    def _keypoints(self, image: np.ndarray) -> np.ndarray | None:
+        import cv2
+
+        h, w = image.shape[:2]
+        out = self._graph().process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+        if not out.pose_landmarks:
+            return None
+        return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in out.pose_landmarks.landmark], dtype=np.float64)
 
     def close(self) -> None:
         if self._pose is not None:

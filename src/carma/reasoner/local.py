@@ -1,39 +1,50 @@
 """The offline ``local`` reasoner: the VLM's question answered from what carma measures.
 
-No network, no key, no learned weights beyond MediaPipe's bundled pose model. Per prompt
-it looks at the four person crops (oldest first) and answers from
+No network, no key, no learned weights beyond MediaPipe's bundled pose model. Per prompt it
+measures the four person crops (oldest first) with
+:class:`~carma.perception.crops.CropMeasurer` (scale from the person's shoulders, colour
+constancy from the table, hand contents, object locations, supports) and decides with a few
+physical rules, per person:
 
-* **hands** (:mod:`carma.perception.hands`): a grasp point per hand and the shoulder width,
-  the unit of every distance below (so thresholds hold at any camera distance);
-* **lighting**: each crop's levels are stretched and its gamma brought to the typical
-  mid-level of a person-at-a-table crop before any colour is judged;
-* **what is in each hand**: the share of a disc around the grasp point whose colour is
-  typical of each known object (the discriminative colour model of
-  :mod:`carma.perception.localize`), with the person's own skin colour (sampled from the
-  face) taken out, since skin has the hue of apples and oranges; then the whole
-  appearance (:class:`~carma.perception.localize.ObjectLocalizer` in a window at the hand)
-  decides which one object the hand holds;
-* **where objects rest**: each fruit's size in the scene is calibrated from a clear view
-  (so any camera distance works) and where it lies, away from the hands, is remembered;
-  an object still seen lying there, or seen lying elsewhere, is not in a hand;
-* **motion**: an object that stays in a hand while it travels (relative to the
-  shoulders) or is lifted off the table has left its resting place with the hand: a grasp;
-* **support**: when a held object comes down to table height and the pixels just around it
-  have the colour of a larger known object (plate, bowl) rather than of the table, it was
-  placed on/in that object; a held object seen lying away from the hands near where it
-  was last held was put down there;
-* **robot**: where the scene has a ``robot_hand`` reference, the robot's hand seen next
-  to the person's hand sets ``robot_interaction``;
+* **grasp**: an object that stays in one hand while the hand travels (relative to the
+  shoulders) or lifts it off the table, and that is no longer seen lying where it lay; or
+  an object seen lying at its resting place, gone from there once a hand reached it and
+  left again, and seen nowhere else;
+* **place_down**: a held object that comes down to table height with a larger known object
+  (plate, bowl) around it, or that is seen lying away from the hands near where it was last
+  held; the support is the larger object whose colour surrounds it, else the table;
+* **hold**: a held object stays held (the answer repeats its grasp) while it is seen in a
+  hand; belief decays: not seen in any hand for :data:`HOLD_DECAY_S` while the hands are in
+  view, it is no longer held (one missed release does not freeze the person);
+* after a placement, the answer repeats it until the next grasp (nothing is written twice);
+* **robot**: where the scene has a ``robot_hand`` reference, the robot's hand seen next to
+  the person's hand sets ``robot_interaction``;
 * **world state** (:func:`carma.memory.replay_world` over ``prompt.context["history"]``): an
-  object can only be placed by the person who holds it, and a held object stays held
-  (the answer repeats the grasp) until it is seen placed or handed over.
+  object another person holds is not grasped; the record of what was written wins over
+  the reasoner's own memory.
 
 Every answer carries ``confidence`` and ``evidence`` (hand, distances in shoulder widths,
-colour shares, motion); when nothing is decided the answer is ``idle`` with the reason.
-Object ids come only from ``prompt.object_ids``.
+colour shares, motion, the reason); when nothing is decided the answer is ``idle`` with
+the reason. Object ids come only from ``prompt.object_ids``; the same crops give the same
+answers (deterministic).
 
-The numbers below were chosen on the first half of scene_009 (before 1742756716) and are
-physical: lengths in shoulder widths, colour shares in [0, 1].
+What it assumes about a scene, and what happens when an assumption fails:
+
+* people seen from the front, upper body and hands in the crop: without a pose the crop
+  gives no hands, and the person is idle for that crop;
+* a table whose top is the brightest surface in view (the white reference for colour):
+  otherwise colours are corrected by whatever is brightest, within bounded gains;
+* reference crops of the objects from the same camera: their relative sizes tell which
+  object can carry which (when all references have one size, as prompt tiles do, only the
+  sizes measured in the scene count), and one scene scale serves every object;
+* the objects differ in colour or shape from each other and from skin; two objects of the
+  same colour and size cannot be told apart;
+* one object per hand; handover and pour are never answered (there is no rule for them
+  yet, so they are never guessed); a person's grasp is judged from that person's crops only.
+
+The numbers below are physical (lengths in shoulder widths, times in seconds) and were
+checked on scene_009 under the changes of :data:`carma.pipeline.variants.VARIANTS` (other
+resolution, distance, white balance, lighting, compression, noise, blur, mirror).
 """
 
 from __future__ import annotations

@@ -1,0 +1,63 @@
+"""The crop measurement of the local reasoner on real scene_009 crops."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from carma.datasets import CarmaScene
+from carma.errors import PerceptionError
+from carma.perception.crops import CANONICAL_SCALE, CropMeasurer
+from carma.pipeline.variants import farther, resolution
+
+pytestmark = pytest.mark.dataset
+
+
+def _crop(scene_dir: Path, t: float) -> np.ndarray:
+    scene = CarmaScene.open(scene_dir)
+    ref = min(scene.frames, key=lambda f: abs(f.timestamp - t))
+    return ref.load().persons[0].crop
+
+
+def test_measure_needs_references() -> None:
+    with pytest.raises(PerceptionError, match="set_references"):
+        CropMeasurer().measure(np.zeros((50, 50, 3), np.uint8))
+
+
+@pytest.mark.parametrize("change", [resolution(0.5), farther(0.5), resolution(1.6)], ids=["half", "2x far", "1.6x"])
+def test_every_crop_is_measured_at_the_persons_scale(scene_dir: Path, change) -> None:  # type: ignore[no-untyped-def]
+    """Resolution and distance do not change the person's size in the measured crop, nor
+    where the hands are relative to the shoulders."""
+    scene = CarmaScene.open(scene_dir)
+    crop = _crop(scene_dir, 1742756709.35)  # the right hand on the yellow apple
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    a, b = m.measure(crop), m.measure(change(crop))
+    assert a.hands.found and b.hands.found
+    for x in (a, b):
+        assert abs(x.hands.scale - CANONICAL_SCALE) <= 0.2 * CANONICAL_SCALE
+    for ha in a.contents:
+        hb = next(h for h in b.contents if h.side == ha.side)
+        pa, pb = a.rel(ha.grasp), b.rel(hb.grasp)
+        assert np.hypot(pa[0] - pb[0], pa[1] - pb[1]) < 0.3, (ha.side, pa, pb)  # pose noise on a small person
+
+
+def test_a_warmer_camera_finds_the_same_hand_contents(scene_dir: Path) -> None:
+    from carma.pipeline.variants import white_balance
+
+    scene = CarmaScene.open(scene_dir)
+    crop = _crop(scene_dir, 1742756709.35)
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    for t in np.linspace(1742756700.0, 1742756709.0, 10):  # let it learn the scene's scale
+        m.measure(_crop(scene_dir, float(t)))
+    plain = m.measure(crop)
+    warm = m.measure(white_balance(0.8, 1.0, 1.15)(crop))
+
+    def held(x):  # type: ignore[no-untyped-def]
+        right = next(c for c in x.contents if c.side == "right")
+        return max(right.shares, key=lambda o: right.shares[o])
+
+    assert held(plain) == held(warm) == "object_2"
