@@ -41,7 +41,7 @@ def test_distance_keeps_the_size_and_shrinks_the_content() -> None:
     out = farther(0.5)(im)
     assert out.shape == im.shape
     # The block is now half as wide, in the middle; the border is a flat, neutral grey.
-    ys, xs = np.nonzero((out[..., 2] > 180) & (out[..., 0] < 60))
+    _, xs = np.nonzero((out[..., 2] > 180) & (out[..., 0] < 60))
     assert 19 <= xs.max() - xs.min() + 1 <= 21
     assert abs((xs.min() + xs.max()) / 2 - 60) <= 2
     assert np.ptp(out[0, 0]) == 0 and np.array_equal(out[0, 0], out[-1, -1])
