@@ -19,13 +19,17 @@ def test_json_keys_and_counts(scene_dir: Path, capsys: pytest.CaptureFixture[str
     assert cli(argv) == 0
     data = json.loads(capsys.readouterr().out)
     assert {"prompts", "correct", "accuracy", "runs", "rows"} <= set(data)
-    assert (data["prompts"], data["correct"]) == (22, 10)
-    assert data["runs"]["True-True-True"] == {"answered": 22, "correct": 10}
-    assert data["accuracy"] == pytest.approx(10 / 22)
+    # The authors' event classes by default (grasp = pick_up = hold): GPT-4o's 11 of 22.
+    assert (data["prompts"], data["correct"]) == (22, 11)
+    assert data["runs"]["True-True-True"] == {"answered": 22, "correct": 11}
+    assert data["accuracy"] == pytest.approx(11 / 22)
     row = data["rows"][1]
     assert {"t", "person", "truth", "answer", "correct", "runs"} <= set(row)
     assert row["truth"] == [{"object": "object_2", "action": "pick_up", "robot_interaction": False}]
     assert row["runs"]["True-True-True"]["answer"]["action"] == "place_down"
+    # The paper's TSR matching keeps grasp and hold apart: one fewer (1742756725.61).
+    assert cli([*argv, "--match", "tsr"]) == 0
+    assert json.loads(capsys.readouterr().out)["correct"] == 10
 
 
 def test_table_keeps_names_whole_when_piped(scene_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:

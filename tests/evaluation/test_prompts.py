@@ -199,7 +199,7 @@ def test_prompts_are_built_as_the_pipeline_builds_them(scene_dir: Path, folder: 
     ("False-False-True", 9), ("False-True-True", 9), ("False-True-False", 11), ("True-True-True", 10),
 ])
 def test_replaying_a_published_run_reproduces_its_own_count(scene_dir: Path, folder: str, correct: int) -> None:
-    score = score_prompts(scene_dir, folder, f"replay:runs/{folder}")
+    score = score_prompts(scene_dir, folder, f"replay:runs/{folder}", match="tsr")  # TSR matching
     own = score.runs[folder]
     assert (score.correct, own.correct, own.answered) == (correct, correct, score.prompts)
     assert all(r.outcome == "answered" for r in score.rows)
