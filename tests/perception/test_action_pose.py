@@ -9,7 +9,7 @@ import pytest
 
 from carma.perception.action import get_detector
 from carma.perception.action_pose import PoseActionDetector
-from carma.perception.hands import L_INDEX, L_PINKY, L_SHOULDER, L_WRIST, R_SHOULDER, R_WRIST
+from carma.perception.hands import L_INDEX, L_PINKY, L_SHOULDER, L_WRIST, NOSE, R_SHOULDER, R_WRIST
 from carma.types import PersonView
 
 CROP = np.zeros((300, 300, 3), np.uint8)
@@ -21,6 +21,7 @@ def _view(t: float, hand: tuple[float, float], person: str = "p") -> PersonView:
     kp[:, 2] = 0.9
     kp[L_SHOULDER, :2] = (200, 50)
     kp[R_SHOULDER, :2] = (100, 50)
+    kp[NOSE, :2] = (150, 15)  # the head above the shoulders
     kp[R_WRIST, :2] = (90, 200)
     for i in (L_WRIST, L_INDEX, L_PINKY):
         kp[i, :2] = hand

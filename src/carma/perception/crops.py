@@ -53,7 +53,7 @@ from carma.perception.hands import (
     HandObservation,
     observation_from_keypoints,
 )
-from carma.perception.localize import DEFAULT_SCALES, H_BINS, MIN_SATURATION, S_BINS, ObjectLocalizer, ObjectLocation
+from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
 
 logger = logging.getLogger(__name__)
 
@@ -209,7 +209,7 @@ class CropMeasurer:
             digest_size=16,
         ).hexdigest()
         if self._localizer is None or key != self._localizer_key:
-            self._localizer = ObjectLocalizer([(i, balance(a)) for i, a in references])
+            self._localizer = ObjectLocalizer([(i, balance(a)) for i, a in references], scales=WIDE_SCALES)
             self._localizer_key = key
             self._cache.clear()
             self._calibration = {}
@@ -258,7 +258,7 @@ class CropMeasurer:
         fx0, fy0, fx1, fy1 = template.fg_box
         side = float(max(fx1 - fx0, fy1 - fy0, 1))
         lo, hi = MIN_OBJECT_SW * obs.scale / side, MAX_OBJECT_SW * obs.scale / side
-        return [sc for sc in DEFAULT_SCALES if lo <= sc <= hi] or [min(DEFAULT_SCALES, key=lambda v: abs(v - lo))]
+        return [sc for sc in WIDE_SCALES if lo <= sc <= hi] or [min(WIDE_SCALES, key=lambda v: abs(v - lo))]
 
     def _calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
         """Learn each object's size relative to the person (scenes differ in zoom and
@@ -340,8 +340,10 @@ class CropMeasurer:
             if sc is None:
                 continue
             locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16), suppress=face))
-        if "robot_hand" in localizer.object_ids:
-            locations.update(localizer.locate(crop, object_ids=["robot_hand"], suppress=face))
+        robot = next((t for t in localizer.templates if t.object_id == "robot_hand"), None)
+        if robot is not None:
+            scales = self._plausible_scales(robot, obs)
+            locations.update(localizer.locate(crop, object_ids=["robot_hand"], suppress=face, scales=scales))
         bins = localizer.bins(hsv)
         skin_hist = self._skin_histogram(bins, hsv, obs)
         contents: list[HandContent] = []

@@ -227,6 +227,6 @@ def observation_from_keypoints(kp: np.ndarray, image_size: tuple[int, int]) -> H
     # A side view shortens the shoulders; the head does not shorten with it (shoulder width
     # is 2.5-4.4 times the nose's height above the shoulders' mid-point, scene_009). A floor
     # from the body, not from the crop, so a person far away in a large crop stays small.
-    neck = float(np.hypot(*(kp[NOSE, :2] - mid)))
+    neck = float(np.hypot(*(kp[NOSE, :2] - mid))) if kp[NOSE, 2] >= MIN_VISIBILITY else 0.0
     scale = max(width, NECK_TO_SHOULDERS * neck, 1.0)
     return HandObservation((w, h), tuple(hands), scale, (float(mid[0]), float(mid[1])), True, keypoints=kp)

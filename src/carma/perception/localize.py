@@ -40,7 +40,11 @@ logger = logging.getLogger(__name__)
 #: Scale factors of the reference crop that are searched.
 #: The reference crops may come from a different resolution than the person crops (in
 #: scene_009 objects appear at about 0.45 of their reference size), hence a wide range.
-DEFAULT_SCALES: tuple[float, ...] = tuple(round(0.1 * 1.16**k, 3) for k in range(19))  # 0.1 .. 1.45
+DEFAULT_SCALES: tuple[float, ...] = tuple(round(0.25 * 1.16**k, 3) for k in range(13))  # 0.25 .. 1.48
+#: A wider range for callers that narrow it themselves (the local reasoner's crop measurement
+#: searches only sizes plausible for the person's scale): a camera twice as far, or half
+#: the resolution, puts scene_009's objects at about 0.22 of their reference size.
+WIDE_SCALES: tuple[float, ...] = tuple(round(0.1 * 1.16**k, 3) for k in range(19))  # 0.1 .. 1.45
 #: The working resolution: images and templates are shrunk so that the longer side of a
 #: reference crop is about this many pixels (detail finer than that carries no identity).
 TEMPLATE_SIDE = 28
