@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import re
+import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -26,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from carma.config import Configuration
-from carma.datasets.safe_pickle import load_pickle
+from carma.datasets.safe_pickle import MAX_DEPTH, load_pickle, read_regular_file
 from carma.errors import DatasetError
 from carma.types import DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
 
@@ -35,12 +38,69 @@ logger = logging.getLogger(__name__)
 _RESULT_NAME = re.compile(r"^(?P<ts>\d+(?:\.\d+)?)_id_(?P<person>[^/\\]+)\.(?P<ext>json|pkl|jpg)$")
 
 
+#: Plausible timestamps (seconds since 1970): after the epoch, before the year 5138.
+MAX_TIMESTAMP = 1e11
+
+#: Longest person id (it becomes part of file names).
+MAX_ID_LENGTH = 128
+
+#: Default cap on one image's pixels (a crop in a pickle, a reference crop); the environment
+#: variable ``CARMA_MAX_PIXELS`` sets another.
+MAX_PIXELS = 25_000_000
+PIXELS_ENV_VAR = "CARMA_MAX_PIXELS"
+
+
+def max_pixels() -> int:
+    """The pixel cap of one image: ``$CARMA_MAX_PIXELS`` or :data:`MAX_PIXELS`."""
+    value = os.environ.get(PIXELS_ENV_VAR)
+    if not value:
+        return MAX_PIXELS
+    try:
+        cap = int(value)
+    except ValueError:
+        cap = 0
+    if cap < 1:
+        from carma.errors import ConfigError
+
+        raise ConfigError(f"{PIXELS_ENV_VAR}={value!r}: expected a positive number of pixels")
+    return cap
+
+
+def check_timestamp(t: float, where: object) -> float:
+    """``t`` if it is a finite, plausible time in seconds (0 <= t < 1e11); else a :class:`DatasetError`."""
+    if not (math.isfinite(t) and 0 <= t < MAX_TIMESTAMP):
+        raise DatasetError(f"{where}: implausible timestamp {t!r:.40} (expected seconds, 0 <= t < {MAX_TIMESTAMP:.0e})")
+    return t
+
+
+def check_person_id(person: str, where: object) -> str:
+    """``person`` if it can be part of a file name; else a :class:`DatasetError` naming it."""
+    problem = None
+    if not person:
+        problem = "is empty"
+    elif len(person) > MAX_ID_LENGTH:
+        problem = f"is longer than {MAX_ID_LENGTH} characters"
+    elif any(c in person for c in "/\\\0") or person in (".", "..") or ".." in person:
+        problem = "contains a path separator, NUL or '..'"
+    elif any(ord(c) < 32 or ord(c) == 127 for c in person):
+        problem = "contains a control character"
+    else:
+        try:
+            person.encode("utf-8")
+        except UnicodeEncodeError:
+            problem = "is not valid Unicode (a lone surrogate)"
+    if problem:
+        shown = person.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
+        raise DatasetError(f"{where}: person id {shown[:40]!r} {problem}")
+    return person
+
+
 def parse_result_name(name: str) -> tuple[float, str]:
     """``1742756710.40_id_67bc….json`` → ``(1742756710.40, "67bc…")``."""
     match = _RESULT_NAME.match(name)
     if not match:
         raise DatasetError(f"{name}: not a '<timestamp>_id_<person>' file name")
-    return float(match["ts"]), match["person"]
+    return check_timestamp(float(match["ts"]), name), check_person_id(match["person"], name)
 
 
 def result_name(t: float, person: str, ext: str = "json") -> str:
@@ -51,13 +111,38 @@ def result_name(t: float, person: str, ext: str = "json") -> str:
 def read_json(path: Path) -> Any:
     """Read a JSON file; a missing or malformed file is a one-line :class:`DatasetError`."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as e:
-        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
+        text = read_regular_file(Path(path)).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetError(f"{path}: not UTF-8 text (byte {e.start})") from e
+    return loads_json(text, path)
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def json_depth(text: str) -> int:
+    """The deepest nesting of arrays and objects in JSON ``text``; a linear scan, no recursion."""
+    depth = deepest = 0
+    for match in _JSON_BRACKET.finditer(_JSON_STRING.sub("", text)):
+        if match.group() in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
+def loads_json(text: str, source: object, max_depth: int = MAX_DEPTH) -> Any:
+    """``json.loads`` with its nesting bounded first; every failure a one-line :class:`DatasetError`."""
+    if json_depth(text) > max_depth:
+        raise DatasetError(f"{source}: JSON nested deeper than {max_depth} levels")
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}: malformed JSON (line {e.lineno}, column {e.colno}: {e.msg})") from e
+        raise DatasetError(f"{source}: malformed JSON (line {e.lineno}, column {e.colno}: {e.msg})") from e
+    except (RecursionError, ValueError) as e:  # ValueError: an integer of more than 4300 digits
+        raise DatasetError(f"{source}: malformed JSON ({type(e).__name__}: {str(e)[:80]})") from e
 
 
 #: Spellings of ``robot_interaction`` as a string that the real annotations use (``"True"``).
@@ -199,8 +284,8 @@ def read_result_folder(folder: Path) -> list[TimedTriplet]:
 
 def _person_id(key: object, source: Path) -> str:
     if not isinstance(key, str) or not key:
-        raise DatasetError(f"{source}: person key must be a non-empty string, got {key!r}")
-    return key[3:] if key.startswith("id_") else key
+        raise DatasetError(f"{source}: person key must be a non-empty string, got {type(key).__name__}")
+    return check_person_id(key[3:] if key.startswith("id_") else key, source)
 
 
 def _message(raw: object, source: Path) -> DetectorMessage:
@@ -213,10 +298,19 @@ def _message(raw: object, source: Path) -> DetectorMessage:
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         shape = getattr(image, "shape", type(image).__name__)
         raise DatasetError(f"{source}: message image must be uint8 HxWx3, got {shape}")
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise DatasetError(f"{source}: empty message image ({image.shape[0]}x{image.shape[1]})")
+    cap = max_pixels()
+    if image.shape[0] * image.shape[1] > cap:
+        raise DatasetError(
+            f"{source}: message image of {image.shape[1]}x{image.shape[0]} pixels is over the cap of {cap} "
+            f"(set {PIXELS_ENV_VAR} to allow more)"
+        )
     try:
         ts = float(raw["timestamp"])
-    except (TypeError, ValueError) as e:
-        raise DatasetError(f"{source}: bad message timestamp {raw['timestamp']!r}") from e
+    except (TypeError, ValueError, OverflowError) as e:
+        raise DatasetError(f"{source}: bad message timestamp {type(raw['timestamp']).__name__}") from e
+    check_timestamp(ts, source)
     return DetectorMessage(timestamp=ts, action=str(raw["action"]), trigger=bool(raw["trigger"]), image=image)
 
 
@@ -233,8 +327,14 @@ class FrameRef:
         if not isinstance(data, Mapping):
             raise DatasetError(f"{self.path}: expected a dict of person id to messages, got {type(data).__name__}")
         persons: list[PersonView] = []
+        seen: dict[str, object] = {}
         for key, raw_messages in data.items():
             person = _person_id(key, self.path)
+            if person in seen:
+                raise DatasetError(
+                    f"{self.path}: person keys {seen[person]!r} and {key!r} name the same person {person}"
+                )
+            seen[person] = key
             if not isinstance(raw_messages, list) or not raw_messages:
                 raise DatasetError(f"{self.path}: person {person} has no message list")
             messages = tuple(_message(m, self.path) for m in raw_messages)
@@ -269,14 +369,54 @@ def read_image(path: Path) -> np.ndarray:
     """Decode an image file to BGR uint8; an unreadable file is a :class:`DatasetError`."""
     import cv2
 
-    try:
-        buf = np.frombuffer(Path(path).read_bytes(), dtype=np.uint8)
-    except OSError as e:
-        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
+    data = read_regular_file(Path(path))
+    size = image_size(data)
+    if size is None:
+        raise DatasetError(f"{path}: not a readable image (only PNG and JPEG are read)")
+    cap = max_pixels()
+    if size[0] * size[1] > cap:
+        raise DatasetError(
+            f"{path}: image of {size[0]}x{size[1]} pixels is over the cap of {cap} (set {PIXELS_ENV_VAR} to allow more)"
+        )
+    buf = np.frombuffer(data, dtype=np.uint8)
     image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if image is None:
         raise DatasetError(f"{path}: not a readable image")
     return image
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG's or JPEG's header, without decoding; ``None`` for
+    anything else (or a header that does not say)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        width, height = struct.unpack(">II", data[16:24])
+        return width, height
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+            return width, height
+        if marker == 0xDA or length < 2:  # image data before any frame header
+            return None
+        i += 2 + length
+    return None
 
 
 @dataclass(frozen=True)
@@ -326,9 +466,9 @@ def read_timeline(path: Path) -> dict[str, list[TimedTriplet]]:
         rows: list[TimedTriplet] = []
         for ts, entries in events.items():
             try:
-                t = float(ts)
-            except ValueError as e:
-                raise DatasetError(f"{path}: bad timestamp {ts!r} for {person}") from e
+                t = check_timestamp(float(ts), f"{path}: {person}")
+            except (ValueError, OverflowError) as e:
+                raise DatasetError(f"{path}: bad timestamp {ts[:40]!r} for {person}") from e
             if isinstance(entries, dict):
                 entries = [entries]
             if not isinstance(entries, list):

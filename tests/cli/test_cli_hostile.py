@@ -1,0 +1,160 @@
+"""``carma run`` on hostile scenes (issue 15), in a subprocess: a segfault, a hang or a
+traceback fails the test; the answer is one ``carma: error:`` line and exit code 2."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fakes.hostile import Reduce, _reconstruct, png_header
+
+SRC = Path(__file__).resolve().parents[2] / "src"
+T0 = 1742756710.0
+
+
+def _frame(t: float, person: str = "p1", image: object = None, key: str | None = None) -> bytes:
+    if image is None:
+        image = np.random.default_rng(int(t * 10) % 1000).integers(0, 255, (120, 90, 3), dtype=np.uint8)
+    message = {"action": "idle", "image": image, "timestamp": t, "trigger": False}
+    return pickle.dumps({key or f"id_{person}": [message]}, protocol=4)
+
+
+def _scene(root: Path, frames: int = 6) -> Path:
+    import cv2
+
+    scene = root / "scene"
+    (scene / "person_actions").mkdir(parents=True)
+    (scene / "object_images").mkdir()
+    for i in range(frames):
+        t = T0 + 0.2 * i
+        (scene / "person_actions" / f"{t!r}_id_p1.pkl").write_bytes(_frame(t))
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(scene / "object_images" / "object_1.png"), rng.integers(0, 255, (40, 40, 3), dtype=np.uint8))
+    return scene
+
+
+def _run(scene: Path, out: Path, *extra: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    return subprocess.run(
+        [sys.executable, "-m", "carma", "run", str(scene), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def _put(scene: Path, name: str, data: bytes) -> None:
+    (scene / "person_actions" / name).write_bytes(data)
+
+
+def _huge_array(scene: Path) -> None:
+    _put(
+        scene,
+        f"{T0 + 0.3!r}_id_p1.pkl",
+        _frame(T0 + 0.3, image=Reduce(_reconstruct, (np.ndarray, (20000, 20000, 3), b"B"))),
+    )
+
+
+def _bytearray(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", pickle.dumps({"id_p1": Reduce(bytearray, (4_000_000_000,))}))
+
+
+def _object_dtype(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, image=np.array([[[1, "a", None]]], dtype=object)))
+
+
+def _deep_key(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", b"\x80\x04}" + b")" + b"\x85" * 200_000 + b"N" + b"s.")
+
+
+def _fifo(scene: Path) -> None:
+    os.mkfifo(scene / "person_actions" / f"{T0 + 0.3!r}_id_p1.pkl")
+
+
+def _empty_crop(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, image=np.zeros((0, 0, 3), np.uint8)))
+
+
+def _far_future(scene: Path) -> None:
+    _put(scene, "1" + "0" * 240 + "_id_p1.pkl", _frame(T0 + 0.3))
+
+
+def _huge_png(scene: Path) -> None:
+    (scene / "object_images" / "object_2.png").write_bytes(png_header(70_000, 70_000))
+
+
+def _deep_ground_truth(scene: Path) -> None:
+    (scene / "ground_truth.json").write_text("[" * 100_000 + "]" * 100_000)
+
+
+def _traversal_key(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, key="x/../../../tmp/PWNED"))
+
+
+def _merged_keys(scene: Path) -> None:
+    image = np.zeros((20, 20, 3), np.uint8)
+    message = {"action": "idle", "image": image, "timestamp": T0 + 0.3, "trigger": False}
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", pickle.dumps({"id_p1": [message], "p1": [message]}))
+
+
+def _surrogate_key(scene: Path) -> None:
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, key="id_\ud800"))
+
+
+CASES: dict[str, tuple[Callable[[Path], None], str]] = {
+    "20000x20000 array from 200 bytes": (_huge_array, "cannot fill"),
+    "bytearray(4e9)": (_bytearray, "cannot fill"),
+    "object-dtype array": (_object_dtype, "object dtype"),
+    "tuple key nested 200000 deep": (_deep_key, "nested deeper than 100"),
+    "FIFO named .pkl": (_fifo, "not a regular file"),
+    "0x0 crop": (_empty_crop, "empty message image"),
+    "t = 1e240 in a file name": (_far_future, "implausible timestamp"),
+    "PNG header of 70000x70000": (_huge_png, "over the cap"),
+    "ground_truth.json nested 100000 deep": (_deep_ground_truth, "nested deeper than 100"),
+    "person id with ../": (_traversal_key, "path separator"),
+    "id_X beside X": (_merged_keys, "name the same person p1"),
+    "lone surrogate person id": (_surrogate_key, "lone surrogate"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_hostile_scene_is_one_line_exit_2(tmp_path: Path, case: str) -> None:
+    make, message = CASES[case]
+    scene = _scene(tmp_path)
+    make(scene)
+    out = tmp_path / "out"
+    proc = _run(scene, out, *(() if case.startswith("ground_truth") else ("--no-eval",)), timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("carma: error:")]
+    assert len(errors) == 1 and message in errors[0], proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    assert not Path("/tmp/PWNED").exists() and not (tmp_path / "tmp").exists()
+
+
+def test_clean_tiny_scene_runs(tmp_path: Path) -> None:
+    scene = _scene(tmp_path)
+    proc = _run(scene, tmp_path / "out", "--no-eval", "--json")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert '"frames": 6' in proc.stdout
+
+
+def test_pixel_cap_is_configurable(tmp_path: Path) -> None:
+    scene = _scene(tmp_path)
+    env_cap = {"CARMA_MAX_PIXELS": "1000"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "carma", "run", str(scene), "--out", str(tmp_path / "out"), "--no-eval"],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        env={**os.environ, "PYTHONPATH": str(SRC), **env_cap},
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "over the cap of 1000 (set CARMA_MAX_PIXELS to allow more)" in proc.stderr
