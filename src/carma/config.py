@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -130,17 +131,48 @@ class RunConfig:
         data["configuration_number"] = self.configuration.number
         data["configuration_folder"] = self.configuration.folder
         data["memory"] = redact_url(self.memory_url)
+        data["base_url"] = redact_url(self.base_url) if self.base_url else None
         return data
 
     def dumps(self) -> str:
         return json.dumps(self.to_json(), indent=2)
 
 
+#: Query parameters whose values are secrets (``?api_key=…``, ``&token=…``).
+_SECRET_QUERY = re.compile(
+    r"(?i)([?&;](?:[a-z0-9_\-]*(?:key|token|secret|password|passwd|pwd|signature|sig|auth)[a-z0-9_\-]*)=)[^&;#]*"
+)
+
+
 def redact_url(url: str) -> str:
-    """Hide a password in a database URL before it is logged or written."""
-    if "://" not in url or "@" not in url:
-        return url
-    scheme, rest = url.split("://", 1)
-    creds, host = rest.rsplit("@", 1)
-    user = creds.split(":", 1)[0]
-    return f"{scheme}://{user}:***@{host}" if ":" in creds else url
+    """Hide the secrets of a URL before it is logged or written: a password (``user:***@``),
+    a token given as the user of an ``http(s)`` URL (``***@``), and query values of
+    parameters named like secrets (``?api_key=***``)."""
+    if "://" in url:
+        scheme, rest = url.split("://", 1)
+        authority, sep, path = rest.partition("/")
+        if "@" in authority:
+            creds, host = authority.rsplit("@", 1)
+            user, has_password, _ = creds.partition(":")
+            if has_password:
+                authority = f"{user}:***@{host}"
+            elif scheme.lower() in ("http", "https"):
+                authority = f"***@{host}"
+        url = f"{scheme}://{authority}{sep}{path}"
+    return _SECRET_QUERY.sub(lambda m: m.group(1) + "***", url)
+
+
+def url_secrets(url: str) -> tuple[str, ...]:
+    """The secret parts of a URL (password, token user, secret query values), to redact
+    wherever they might be echoed."""
+    found: list[str] = []
+    if "://" in url:
+        authority = url.split("://", 1)[1].partition("/")[0]
+        if "@" in authority:
+            creds = authority.rsplit("@", 1)[0]
+            user, has_password, password = creds.partition(":")
+            found.append(password if has_password else user)
+    for match in _SECRET_QUERY.finditer(url):
+        value = url[match.end(1) : match.end()]
+        found.append(value)
+    return tuple(s for s in found if len(s) >= 4)

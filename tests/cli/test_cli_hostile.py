@@ -5,50 +5,13 @@ from __future__ import annotations
 
 import os
 import pickle
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fakes.hostile import Reduce, _reconstruct, png_header
-
-SRC = Path(__file__).resolve().parents[2] / "src"
-T0 = 1742756710.0
-
-
-def _frame(t: float, person: str = "p1", image: object = None, key: str | None = None) -> bytes:
-    if image is None:
-        image = np.random.default_rng(int(t * 10) % 1000).integers(0, 255, (120, 90, 3), dtype=np.uint8)
-    message = {"action": "idle", "image": image, "timestamp": t, "trigger": False}
-    return pickle.dumps({key or f"id_{person}": [message]}, protocol=4)
-
-
-def _scene(root: Path, frames: int = 6) -> Path:
-    import cv2
-
-    scene = root / "scene"
-    (scene / "person_actions").mkdir(parents=True)
-    (scene / "object_images").mkdir()
-    for i in range(frames):
-        t = T0 + 0.2 * i
-        (scene / "person_actions" / f"{t!r}_id_p1.pkl").write_bytes(_frame(t))
-    rng = np.random.default_rng(0)
-    cv2.imwrite(str(scene / "object_images" / "object_1.png"), rng.integers(0, 255, (40, 40, 3), dtype=np.uint8))
-    return scene
-
-
-def _run(scene: Path, out: Path, *extra: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(SRC)}
-    return subprocess.run(
-        [sys.executable, "-m", "carma", "run", str(scene), "--out", str(out), *extra],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
+from fakes.hostile import T0, Reduce, _reconstruct, frame_pickle, make_scene, png_header, run_cli
 
 
 def _put(scene: Path, name: str, data: bytes) -> None:
@@ -59,7 +22,7 @@ def _huge_array(scene: Path) -> None:
     _put(
         scene,
         f"{T0 + 0.3!r}_id_p1.pkl",
-        _frame(T0 + 0.3, image=Reduce(_reconstruct, (np.ndarray, (20000, 20000, 3), b"B"))),
+        frame_pickle(T0 + 0.3, image=Reduce(_reconstruct, (np.ndarray, (20000, 20000, 3), b"B"))),
     )
 
 
@@ -68,7 +31,7 @@ def _bytearray(scene: Path) -> None:
 
 
 def _object_dtype(scene: Path) -> None:
-    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, image=np.array([[[1, "a", None]]], dtype=object)))
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", frame_pickle(T0 + 0.3, image=np.array([[[1, "a", None]]], dtype=object)))
 
 
 def _deep_key(scene: Path) -> None:
@@ -80,11 +43,11 @@ def _fifo(scene: Path) -> None:
 
 
 def _empty_crop(scene: Path) -> None:
-    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, image=np.zeros((0, 0, 3), np.uint8)))
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", frame_pickle(T0 + 0.3, image=np.zeros((0, 0, 3), np.uint8)))
 
 
 def _far_future(scene: Path) -> None:
-    _put(scene, "1" + "0" * 240 + "_id_p1.pkl", _frame(T0 + 0.3))
+    _put(scene, "1" + "0" * 240 + "_id_p1.pkl", frame_pickle(T0 + 0.3))
 
 
 def _huge_png(scene: Path) -> None:
@@ -96,7 +59,7 @@ def _deep_ground_truth(scene: Path) -> None:
 
 
 def _traversal_key(scene: Path) -> None:
-    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, key="x/../../../tmp/PWNED"))
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", frame_pickle(T0 + 0.3, key="x/../../../tmp/PWNED"))
 
 
 def _merged_keys(scene: Path) -> None:
@@ -106,7 +69,7 @@ def _merged_keys(scene: Path) -> None:
 
 
 def _surrogate_key(scene: Path) -> None:
-    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", _frame(T0 + 0.3, key="id_\ud800"))
+    _put(scene, f"{T0 + 0.3!r}_id_p1.pkl", frame_pickle(T0 + 0.3, key="id_\ud800"))
 
 
 CASES: dict[str, tuple[Callable[[Path], None], str]] = {
@@ -128,10 +91,10 @@ CASES: dict[str, tuple[Callable[[Path], None], str]] = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_hostile_scene_is_one_line_exit_2(tmp_path: Path, case: str) -> None:
     make, message = CASES[case]
-    scene = _scene(tmp_path)
+    scene = make_scene(tmp_path)
     make(scene)
     out = tmp_path / "out"
-    proc = _run(scene, out, *(() if case.startswith("ground_truth") else ("--no-eval",)), timeout=60)
+    proc = run_cli(scene, out, *(() if case.startswith("ground_truth") else ("--no-eval",)), timeout=60)
     assert proc.returncode == 2, proc.stderr[-2000:]
     errors = [line for line in proc.stderr.splitlines() if line.startswith("carma: error:")]
     assert len(errors) == 1 and message in errors[0], proc.stderr[-2000:]
@@ -140,21 +103,14 @@ def test_hostile_scene_is_one_line_exit_2(tmp_path: Path, case: str) -> None:
 
 
 def test_clean_tiny_scene_runs(tmp_path: Path) -> None:
-    scene = _scene(tmp_path)
-    proc = _run(scene, tmp_path / "out", "--no-eval", "--json")
+    scene = make_scene(tmp_path)
+    proc = run_cli(scene, tmp_path / "out", "--no-eval", "--json")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert '"frames": 6' in proc.stdout
 
 
 def test_pixel_cap_is_configurable(tmp_path: Path) -> None:
-    scene = _scene(tmp_path)
-    env_cap = {"CARMA_MAX_PIXELS": "1000"}
-    proc = subprocess.run(
-        [sys.executable, "-m", "carma", "run", str(scene), "--out", str(tmp_path / "out"), "--no-eval"],
-        capture_output=True,
-        text=True,
-        timeout=90,
-        env={**os.environ, "PYTHONPATH": str(SRC), **env_cap},
-    )
+    scene = make_scene(tmp_path)
+    proc = run_cli(scene, tmp_path / "out", "--no-eval", env={"CARMA_MAX_PIXELS": "1000"})
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "over the cap of 1000 (set CARMA_MAX_PIXELS to allow more)" in proc.stderr

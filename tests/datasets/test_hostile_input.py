@@ -237,3 +237,12 @@ def test_odd_json_is_a_one_line_error(tmp_path: Path, content: bytes, message: s
 def test_unsafe_pickle_keeps_its_class() -> None:
     with pytest.raises(UnsafePickleError):
         loads_restricted(pickle.dumps(Path("/etc")))
+
+
+@pytest.mark.parametrize("person", ["x/../../tmp/PWNED", "a\0b", "..", "p" * 200])
+def test_result_names_refuse_ids_that_leave_the_folder(person: str) -> None:
+    from carma.datasets import result_name
+
+    with pytest.raises(DatasetError, match="person id"):
+        result_name(1742756710.5, person)
+    assert result_name(1742756710.5, "67bc") == "1742756710.5_id_67bc.json"

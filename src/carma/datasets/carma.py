@@ -95,17 +95,21 @@ def check_person_id(person: str, where: object) -> str:
     return person
 
 
+def result_name(t: float, person: str, ext: str = "json") -> str:
+    """The dataset's file name for a result of ``person`` at ``t`` (``repr`` keeps all digits).
+
+    A person id that cannot be part of a file name (``/``, ``..``, NUL, …) is a
+    :class:`DatasetError`: nothing is ever written outside the folder it is joined to.
+    """
+    return f"{check_timestamp(t, 'result time')!r}_id_{check_person_id(person, 'result file')}.{ext}"
+
+
 def parse_result_name(name: str) -> tuple[float, str]:
     """``1742756710.40_id_67bc….json`` → ``(1742756710.40, "67bc…")``."""
     match = _RESULT_NAME.match(name)
     if not match:
         raise DatasetError(f"{name}: not a '<timestamp>_id_<person>' file name")
     return check_timestamp(float(match["ts"]), name), check_person_id(match["person"], name)
-
-
-def result_name(t: float, person: str, ext: str = "json") -> str:
-    """The dataset's file name for a result of ``person`` at ``t`` (``repr`` keeps all digits)."""
-    return f"{t!r}_id_{person}.{ext}"
 
 
 def read_json(path: Path) -> Any:

@@ -279,9 +279,14 @@ class Pipeline:
         try:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
-            return None, f"invalid answer: {e}"
+            return None, self._redact(f"invalid answer: {e}")
         except ReasonerError as e:
-            return None, f"reasoner failed: {e}"
+            return None, self._redact(f"reasoner failed: {e}")
+
+    def _redact(self, text: str) -> str:
+        from carma.reasoner.transport import redact
+
+        return redact(text, getattr(self.reasoner, "secrets", ()))
 
     def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
         """Process every frame; returns the written triplets and the prompt records."""

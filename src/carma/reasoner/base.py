@@ -12,7 +12,7 @@ import logging
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from carma.errors import ConfigError, VLMResponseError
@@ -63,6 +63,16 @@ class Reasoner(ABC):
     #: The spec string that selected this backend (``openai:gpt-4o``); shown in run.json.
     spec: str = ""
 
+    #: Secrets this backend holds (API key, URL credentials): redacted from every answer,
+    #: error and log line before anything stores or shows them (:meth:`redact`).
+    secrets: tuple[str, ...] = ()
+
+    def redact(self, text: str) -> str:
+        """``text`` without this backend's secrets (and anything shaped like a key)."""
+        from carma.reasoner.transport import redact
+
+        return redact(text, self.secrets)
+
     @abstractmethod
     def answer(self, prompt: Prompt) -> ReasonerAnswer:
         """Answer one prompt.
@@ -103,6 +113,10 @@ class TextReasoner(Reasoner):
         last_error: VLMResponseError | None = None
         for attempt in range(self.invalid_retries + 1):
             completion = self.complete(prompt, attempt)
+            if completion.text:
+                # A server may echo the key in the answer: gone before parsing, so no
+                # error, log line, cache entry or run record can carry it on.
+                completion = replace(completion, text=self.redact(completion.text))
             tokens_in += completion.tokens_in
             tokens_out += completion.tokens_out
             attempts += completion.attempts

@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
-from carma.config import redact_url
+from carma.config import redact_url, url_secrets
 from carma.errors import ConfigError
 from carma.reasoner.base import Completion, ReasonerAnswer, TextReasoner, register_backend
 from carma.reasoner.cache import ResponseCache
@@ -161,7 +161,8 @@ class OpenAIBackend(TextReasoner):
         self.max_tokens = max_tokens
         self.cache = ResponseCache(cache_dir) if cache_dir is not None else None
         policy = retry_policy or RetryPolicy(max_retries=max_retries)
-        self._secrets = (key,) if key != PLACEHOLDER_KEY else ()
+        self._secrets = ((key,) if key != PLACEHOLDER_KEY else ()) + url_secrets(self.base_url)
+        self.secrets = self._secrets
         self.transport = Transport(policy, sleep=sleep, clock=clock, secrets=self._secrets)
         self._format = response_format
         self._lock = threading.Lock()

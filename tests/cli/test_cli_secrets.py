@@ -1,0 +1,112 @@
+"""A secret never reaches disk or the terminal (issue 15): a server on loopback that echoes
+the API key in every field it controls, and URLs carrying credentials."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from carma.config import Configuration, RunConfig, redact_url, url_secrets
+from fakes.hostile import make_scene, run_cli
+from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Reply
+
+
+def _files_holding(root: Path, secret: str) -> list[str]:
+    return [str(p) for p in root.rglob("*") if p.is_file() and secret.encode() in p.read_bytes()]
+
+
+def test_a_key_echoed_by_the_server_is_never_stored_or_shown(tmp_path: Path) -> None:
+    scene = make_scene(tmp_path)
+    out = tmp_path / "out"
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.script(
+            Fail(500, message=f"internal error for key {FAKE_KEY}"),  # an error body (retried)
+            Reply(json.dumps({"action": "grasp", "object": FAKE_KEY})),  # the key as the object id
+            Reply(json.dumps({"action": FAKE_KEY, "object": "object_1"})),  # ... as the action
+            Reply(f"I am {FAKE_KEY} and cannot say"),  # ... in prose
+        )
+        proc = run_cli(
+            scene,
+            out,
+            "--reasoner",
+            f"openai:{MODEL}",
+            "--base-url",
+            server.base_url,
+            "--no-eval",
+            "--json",
+            env={"OPENAI_API_KEY": FAKE_KEY},
+            verbose=True,
+        )
+        assert not server.problems, server.problems
+        assert len(server.requests) == 4
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = json.loads((out / "run.json").read_text())
+    assert run["counts"]["failed"] == 1 and "still invalid" in run["prompts"][0]["error"]
+    assert "unknown object '***'" in proc.stderr  # the key was there, redacted
+    assert FAKE_KEY not in proc.stdout and FAKE_KEY not in proc.stderr
+    assert _files_holding(out, FAKE_KEY) == []
+    assert _files_holding(out, "sk-carma-FAKE") == []
+
+
+def test_a_valid_answer_carrying_the_key_is_stored_redacted(tmp_path: Path) -> None:
+    scene = make_scene(tmp_path)
+    out = tmp_path / "out"
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.script(Reply(json.dumps({"action": "grasp", "object": "object_1", "note": FAKE_KEY})))
+        proc = run_cli(
+            scene,
+            out,
+            "--reasoner",
+            f"openai:{MODEL}",
+            "--base-url",
+            server.base_url,
+            "--no-eval",
+            env={"OPENAI_API_KEY": FAKE_KEY},
+            verbose=True,
+        )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = json.loads((out / "run.json").read_text())
+    assert run["prompts"][0]["outcome"] == "written"
+    assert FAKE_KEY not in proc.stdout + proc.stderr
+    assert _files_holding(out, FAKE_KEY) == []
+
+
+@pytest.mark.parametrize(
+    ("url", "redacted", "secrets"),
+    [
+        ("http://user:hunter2pw@127.0.0.1:8000/v1", "http://user:***@127.0.0.1:8000/v1", ("hunter2pw",)),
+        ("https://tok3nvalue@example.org/v1", "https://***@example.org/v1", ("tok3nvalue",)),
+        ("http://h:1/v1?api_key=s3cr3tval&x=1", "http://h:1/v1?api_key=***&x=1", ("s3cr3tval",)),
+        ("http://h/v1?x=1&access_token=abcdef#f", "http://h/v1?x=1&access_token=***#f", ("abcdef",)),
+        ("postgresql://carma:pw99@db/carma", "postgresql://carma:***@db/carma", ("pw99",)),
+        ("http://127.0.0.1:8000/v1", "http://127.0.0.1:8000/v1", ()),  # nothing to hide
+    ],
+)
+def test_url_credentials_are_redacted(url: str, redacted: str, secrets: tuple[str, ...]) -> None:
+    assert redact_url(url) == redacted
+    assert url_secrets(url) == secrets
+
+
+def test_base_url_is_stored_redacted(tmp_path: Path) -> None:
+    config = RunConfig(
+        scene=tmp_path,
+        configuration=Configuration.TRIGGER,
+        reasoner=f"openai:{MODEL}",
+        out=tmp_path / "out",
+        base_url="http://user:hunter2pw@127.0.0.1:8000/v1?api_key=s3cr3tval",
+    )
+    text = config.dumps()
+    assert "hunter2pw" not in text and "s3cr3tval" not in text
+    assert json.loads(text)["base_url"] == "http://user:***@127.0.0.1:8000/v1?api_key=***"
+
+
+def test_url_credentials_are_redacted_from_answers(monkeypatch: pytest.MonkeyPatch) -> None:
+    from carma.reasoner import get_reasoner
+
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    backend = get_reasoner(f"openai:{MODEL}", base_url="http://user:hunter2pw@127.0.0.1:9/v1")
+    assert "hunter2pw" in backend.secrets
+    assert backend.redact('{"object": "hunter2pw"}') == '{"object": "***"}'
+    assert "hunter2pw" not in repr(backend)
