@@ -4,6 +4,7 @@ the API key in every field it controls, and URLs carrying credentials."""
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,12 @@ def _files_holding(root: Path, secret: str) -> list[str]:
     return [str(p) for p in root.rglob("*") if p.is_file() and secret.encode() in p.read_bytes()]
 
 
+def _run_openai(scene: Path, out: Path, server: FakeOpenAIServer, *extra: str) -> subprocess.CompletedProcess[str]:
+    """``carma -vv run`` with the openai backend against ``server``, the key in the environment."""
+    args = ("--reasoner", f"openai:{MODEL}", "--base-url", server.base_url, "--no-eval", *extra)
+    return run_cli(scene, out, *args, env={"OPENAI_API_KEY": FAKE_KEY}, verbose=True)
+
+
 def test_a_key_echoed_by_the_server_is_never_stored_or_shown(tmp_path: Path) -> None:
     scene = make_scene(tmp_path)
     out = tmp_path / "out"
@@ -27,18 +34,7 @@ def test_a_key_echoed_by_the_server_is_never_stored_or_shown(tmp_path: Path) -> 
             Reply(json.dumps({"action": FAKE_KEY, "object": "object_1"})),  # ... as the action
             Reply(f"I am {FAKE_KEY} and cannot say"),  # ... in prose
         )
-        proc = run_cli(
-            scene,
-            out,
-            "--reasoner",
-            f"openai:{MODEL}",
-            "--base-url",
-            server.base_url,
-            "--no-eval",
-            "--json",
-            env={"OPENAI_API_KEY": FAKE_KEY},
-            verbose=True,
-        )
+        proc = _run_openai(scene, out, server, "--json")
         assert not server.problems, server.problems
         assert len(server.requests) == 4
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -55,17 +51,7 @@ def test_a_valid_answer_carrying_the_key_is_stored_redacted(tmp_path: Path) -> N
     out = tmp_path / "out"
     with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
         server.script(Reply(json.dumps({"action": "grasp", "object": "object_1", "note": FAKE_KEY})))
-        proc = run_cli(
-            scene,
-            out,
-            "--reasoner",
-            f"openai:{MODEL}",
-            "--base-url",
-            server.base_url,
-            "--no-eval",
-            env={"OPENAI_API_KEY": FAKE_KEY},
-            verbose=True,
-        )
+        proc = _run_openai(scene, out, server)
     assert proc.returncode == 0, proc.stderr[-3000:]
     run = json.loads((out / "run.json").read_text())
     assert run["prompts"][0]["outcome"] == "written"
