@@ -87,7 +87,19 @@ class Drop:
     """Close the connection without answering (a connection error for the client)."""
 
 
-Scripted = Reply | Fail | Stall | Raw | Drop
+@dataclass(frozen=True)
+class Drip:
+    """A valid completion (``then``, or a valid answer) sent ``chunk`` bytes every
+    ``interval`` seconds: each read is quick, the whole body slow. ``pad`` spaces are added
+    to the JSON body (a huge answer without a huge script)."""
+
+    interval: float = 0.2
+    chunk: int = 1
+    then: Reply | None = None
+    pad: int = 0
+
+
+Scripted = Reply | Fail | Stall | Raw | Drop | Drip
 
 
 @dataclass
@@ -371,6 +383,22 @@ class FakeOpenAIServer:
             return
         if isinstance(scripted, Raw):
             self._send_bytes(handler, scripted.status, scripted.body.encode(), scripted.content_type, {})
+            return
+        if isinstance(scripted, Drip):
+            reply = scripted.then or Reply(valid_answer(record))
+            data = json.dumps(self.completion(record.model or "", reply)).encode() + b" " * scripted.pad
+            try:
+                handler.send_response(200)
+                handler.send_header("Content-Type", "application/json")
+                handler.send_header("Content-Length", str(len(data)))
+                handler.end_headers()
+                for i in range(0, len(data), scripted.chunk):
+                    handler.wfile.write(data[i : i + scripted.chunk])
+                    handler.wfile.flush()
+                    if scripted.interval and self._release.wait(scripted.interval):
+                        return
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                pass
             return
         if isinstance(scripted, Fail):
             body = scripted.body if scripted.body is not None else {

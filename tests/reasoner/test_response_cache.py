@@ -128,9 +128,9 @@ def test_failed_calls_cache_nothing(server: FakeOpenAIServer, openai_key: str, t
 def test_stale_invalid_entry_is_replaced(server: FakeOpenAIServer, openai_key: str, tmp_path: Path) -> None:
     # An entry written by hand (or by an older carma) that no longer validates.
     prompt = make_prompt()
-    ResponseCache(tmp_path).put(SPEC, MODEL, prompt, INVALID)
+    ResponseCache(tmp_path).put(SPEC, MODEL, prompt, INVALID, endpoint=server.base_url)
     with get_reasoner(SPEC, base_url=server.base_url, cache_dir=tmp_path) as reasoner:
         answer = reasoner.answer(prompt)
     assert not answer.cached and len(server.requests) == 1
-    entry = ResponseCache(tmp_path).get(SPEC, MODEL, prompt)
+    entry = ResponseCache(tmp_path).get(SPEC, MODEL, prompt, server.base_url)
     assert entry is not None and entry.text == answer.raw

@@ -9,7 +9,10 @@ contract::
     {"spec": "openai:gpt-4o", "model": "gpt-4o", "person": "1", "t": 1712345678.123,
      "text": "<raw answer>", "tokens_in": 1234, "tokens_out": 21, "created": "2026-…Z"}
 
-with ``key = sha256(spec + model + prompt.content_key())`` (plain concatenation, UTF-8).
+with ``key = sha256(spec + model + prompt.content_key())`` (plain concatenation, UTF-8), or,
+for a backend that names its endpoint (base URL, credentials redacted), ``sha256(spec + model
++ "\n" + endpoint + "\n" + prompt.content_key())``: the same model name on another server is
+another model. The entry records the ``endpoint`` it came from.
 Only answers that parsed are stored (the backends call :meth:`ResponseCache.put` after
 validation), so a hit never needs a network round trip. Writes are atomic (a temporary
 file in the same folder, then ``os.replace``): concurrent writers of one key, or a run
@@ -34,9 +37,10 @@ from carma.reasoner.prompt import Prompt
 logger = logging.getLogger(__name__)
 
 
-def cache_key(spec: str, model: str, prompt: Prompt) -> str:
-    """The entry's key: sha256 of spec, model and everything the model sees."""
-    return hashlib.sha256((spec + model + prompt.content_key()).encode("utf-8")).hexdigest()
+def cache_key(spec: str, model: str, prompt: Prompt, endpoint: str = "") -> str:
+    """The entry's key: sha256 of spec, model, endpoint and everything the model sees."""
+    where = f"\n{endpoint}\n" if endpoint else ""
+    return hashlib.sha256((spec + model + where + prompt.content_key()).encode("utf-8")).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,7 @@ class CacheEntry:
     tokens_in: int = 0
     tokens_out: int = 0
     created: str = ""
+    endpoint: str = ""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -62,6 +67,7 @@ class CacheEntry:
             "tokens_in": self.tokens_in,
             "tokens_out": self.tokens_out,
             "created": self.created,
+            **({"endpoint": self.endpoint} if self.endpoint else {}),
         }
 
     @classmethod
@@ -84,6 +90,7 @@ class CacheEntry:
             tokens_in=int(data.get("tokens_in") or 0),
             tokens_out=int(data.get("tokens_out") or 0),
             created=str(data.get("created", "")),
+            endpoint=str(data.get("endpoint", "")),
         )
 
 
@@ -101,9 +108,9 @@ class ResponseCache:
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.json"
 
-    def get(self, spec: str, model: str, prompt: Prompt) -> CacheEntry | None:
+    def get(self, spec: str, model: str, prompt: Prompt, endpoint: str = "") -> CacheEntry | None:
         """The stored answer for this prompt, or ``None`` (missing or unreadable: a miss)."""
-        path = self.path(cache_key(spec, model, prompt))
+        path = self.path(cache_key(spec, model, prompt, endpoint))
         try:
             raw = path.read_text(encoding="utf-8")
         except FileNotFoundError:
@@ -113,11 +120,21 @@ class ResponseCache:
             return None
         try:
             return CacheEntry.from_json(json.loads(raw))
-        except ValueError as e:  # JSONDecodeError is a ValueError
+        except (ValueError, TypeError, RecursionError) as e:  # JSONDecodeError is a ValueError
             logger.warning("cache: ignoring corrupt entry %s (%s)", path, e)
             return None
 
-    def put(self, spec: str, model: str, prompt: Prompt, text: str, *, tokens_in: int = 0, tokens_out: int = 0) -> Path:
+    def put(
+        self,
+        spec: str,
+        model: str,
+        prompt: Prompt,
+        text: str,
+        *,
+        tokens_in: int = 0,
+        tokens_out: int = 0,
+        endpoint: str = "",
+    ) -> Path:
         """Store an answer atomically and return its file."""
         entry = CacheEntry(
             spec=spec,
@@ -128,8 +145,9 @@ class ResponseCache:
             tokens_in=tokens_in,
             tokens_out=tokens_out,
             created=datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
+            endpoint=endpoint,
         )
-        path = self.path(cache_key(spec, model, prompt))
+        path = self.path(cache_key(spec, model, prompt, endpoint))
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem[:16]}.", suffix=".tmp", dir=path.parent)
         try:

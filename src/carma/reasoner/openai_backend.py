@@ -47,6 +47,7 @@ from carma.reasoner.transport import (
     RetryPolicy,
     Transport,
     TransportError,
+    bounded_http_client,
     check_request_allowed,
     redact,
 )
@@ -55,6 +56,9 @@ logger = logging.getLogger(__name__)
 
 #: ``response_format`` levels, most to least structured.
 RESPONSE_FORMATS = ("json_schema", "json_object", "none")
+
+#: Largest response body accepted (a chat completion with one answer is ~1 kB).
+MAX_RESPONSE_BYTES = 1_000_000
 
 #: Sent as the key to servers that want none (most local servers ignore it).
 PLACEHOLDER_KEY = "not-needed"
@@ -97,7 +101,7 @@ class OpenAIBackend(TextReasoner):
         base_url: an OpenAI-compatible server (``http://127.0.0.1:8000/v1``); with it the
             key is optional. Default: ``OPENAI_BASE_URL`` or OpenAI's API.
         api_key_env: environment variable(s) holding the key, first non-empty wins.
-        timeout_s: per-request timeout (connect and read).
+        timeout_s: per-request deadline: connect, headers and the whole body.
         max_retries: transport retries after the first attempt (429, 5xx, timeouts).
         temperature: sampling temperature; ``None`` leaves it to the server (models that
             accept only their default).
@@ -105,6 +109,7 @@ class OpenAIBackend(TextReasoner):
         cache_dir: folder of the response cache; ``None`` disables it.
         response_format: the first structured-output level to try (see module docs).
         invalid_retries: re-asks when an answer does not validate.
+        max_response_bytes: larger response bodies are refused unread (not retried).
         retry_policy: backoff parameters (overrides ``max_retries`` when given).
         sleep, clock: injectable time, for tests.
     """
@@ -127,6 +132,7 @@ class OpenAIBackend(TextReasoner):
         cache_dir: str | os.PathLike[str] | None = None,
         response_format: str = "json_schema",
         invalid_retries: int = 2,
+        max_response_bytes: int = MAX_RESPONSE_BYTES,
         retry_policy: RetryPolicy | None = None,
         sleep: Callable[[float], None] = time.sleep,
         clock: Callable[[], float] = time.monotonic,
@@ -156,7 +162,12 @@ class OpenAIBackend(TextReasoner):
                     f"(or give base_url for a local OpenAI-compatible server)"
                 )
             key = PLACEHOLDER_KEY
+        #: Where answers come from, as the cache records it (credentials redacted).
+        self.endpoint = redact_url(self.base_url)
         self.timeout_s = float(timeout_s)
+        if max_response_bytes < 1:
+            raise ConfigError(f"max_response_bytes must be >= 1, got {max_response_bytes}")
+        self.max_response_bytes = int(max_response_bytes)
         self.temperature = temperature
         self.max_tokens = max_tokens
         self.cache = ResponseCache(cache_dir) if cache_dir is not None else None
@@ -176,7 +187,12 @@ class OpenAIBackend(TextReasoner):
     def _make_client(self, key: str) -> Any:
         import openai
 
-        client = openai.OpenAI(api_key=key, base_url=self.base_url, timeout=self.timeout_s, max_retries=0)
+        http = bounded_http_client(
+            self.timeout_s, self.max_response_bytes, timeout=self.timeout_s, follow_redirects=True
+        )
+        client = openai.OpenAI(
+            api_key=key, base_url=self.base_url, timeout=self.timeout_s, max_retries=0, http_client=http
+        )
         # Touch the lazily built resources once here, so threads never race to build them.
         _ = client.chat.completions
         return client
@@ -224,7 +240,13 @@ class OpenAIBackend(TextReasoner):
         if self.cache is not None:
             try:
                 self.cache.put(
-                    self.spec, self.model, prompt, result.raw, tokens_in=result.tokens_in, tokens_out=result.tokens_out
+                    self.spec,
+                    self.model,
+                    prompt,
+                    result.raw,
+                    tokens_in=result.tokens_in,
+                    tokens_out=result.tokens_out,
+                    endpoint=self.endpoint,
                 )
             except OSError as e:  # a full disk must not fail the run: the answer is good
                 logger.warning("%s: cannot write the response cache (%s)", self.spec, e.strerror or e)
@@ -233,7 +255,7 @@ class OpenAIBackend(TextReasoner):
     def complete(self, prompt: Prompt, attempt: int) -> Completion:
         """One answer text: the cached one on the first try if there is one, else a request."""
         if attempt == 0 and self.cache is not None:
-            entry = self.cache.get(self.spec, self.model, prompt)
+            entry = self.cache.get(self.spec, self.model, prompt, self.endpoint)
             if entry is not None:
                 logger.debug("%s: cache hit for %s at %.3f", self.spec, prompt.person_id, prompt.timestamp)
                 return Completion(text=entry.text, cached=True, attempts=0, model=self.model)
@@ -332,6 +354,7 @@ _OPTION_TYPES: dict[str, Callable[[Any], Any]] = {
     "cache_dir": Path,
     "response_format": str,
     "invalid_retries": int,
+    "max_response_bytes": int,
     "retry_policy": lambda v: v,
     "sleep": lambda v: v,
     "clock": lambda v: v,

@@ -51,22 +51,56 @@ class Answer(BaseModel):
         return value
 
 
+#: Answers longer than this are refused before any parsing (a valid one is ~100 characters).
+MAX_ANSWER_CHARS = 100_000
+
+
+def _object_spans(text: str) -> list[tuple[int, int]]:
+    """``(start, end)`` of every balanced ``{…}`` in ``text``, by start; one linear pass.
+
+    Braces inside JSON strings do not count (strings are only tracked inside braces, so
+    an apostrophe in the prose around the JSON cannot derail the scan).
+    """
+    spans: list[tuple[int, int]] = []
+    opened: list[int] = []
+    in_string = escaped = False
+    for i, char in enumerate(text):
+        if in_string:
+            if escaped:
+                escaped = False
+            elif char == "\\":
+                escaped = True
+            elif char == '"':
+                in_string = False
+        elif char == "{":
+            opened.append(i)
+        elif char == "}" and opened:
+            spans.append((opened.pop(), i + 1))
+        elif char == '"' and opened:
+            in_string = True
+    spans.sort()
+    return spans
+
+
 def _first_json_object(text: str) -> Any:
+    """The first ``{…}`` of ``text`` (a fenced block's first) that is JSON; linear in the
+    text's length: each candidate span is parsed at most once and the parsing done in all
+    is bounded by a few times the length."""
     fenced = _FENCE.search(text)
     candidates = [fenced.group(1)] if fenced else []
     candidates.append(text)
-    decoder = json.JSONDecoder()
+    budget = 4 * len(text) + 1000
     for candidate in candidates:
-        for start, char in enumerate(candidate):
-            if char != "{":
-                continue
+        for start, end in _object_spans(candidate):
+            if budget <= 0:
+                break
+            budget -= end - start
             try:
-                value, _ = decoder.raw_decode(candidate, start)
+                return json.loads(candidate[start:end])
             except (ValueError, RecursionError):
                 # ValueError, not only JSONDecodeError: an integer of more than 4300 digits
                 # raises a plain ValueError (Python's int max_str_digits guard).
                 continue
-            return value
     try:
         return json.loads(text)
     except (json.JSONDecodeError, RecursionError, ValueError):
@@ -86,6 +120,10 @@ def parse_answer(text: str | None, known_objects: Collection[str], *, robot_know
     """
     if text is None or not str(text).strip():
         raise VLMResponseError("empty answer", body=text or "")
+    if len(text) > MAX_ANSWER_CHARS:
+        raise VLMResponseError(
+            f"answer of {len(text)} characters is over the limit of {MAX_ANSWER_CHARS}", body=text[:2000]
+        )
     data = _first_json_object(str(text))
     if isinstance(data, list) and len(data) == 1:
         data = data[0]

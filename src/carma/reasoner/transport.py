@@ -22,6 +22,7 @@ HTTP server without really sleeping.
 
 from __future__ import annotations
 
+import contextlib
 import email.utils
 import ipaddress
 import logging
@@ -32,7 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import Any, TypeVar
 from urllib.parse import urlsplit
 
 from carma.errors import ConfigError, ReasonerError
@@ -63,6 +64,10 @@ class TransportError(ReasonerError):
         self.status = status
         self.attempts = attempts
         self.retriable = retriable
+
+
+class ResponseTooLarge(Exception):
+    """A response body over the backend's size limit (read no further, not retried)."""
 
 
 class BadResponse(Exception):
@@ -221,10 +226,12 @@ def classify_openai_error(exc: BaseException, *, now: float | None = None) -> Fa
 
     if isinstance(exc, BadResponse):
         return Failure(True, one_line(str(exc)))
+    cause = exc.__cause__ or exc.__context__
+    if isinstance(exc, ResponseTooLarge) or isinstance(cause, ResponseTooLarge):
+        return Failure(False, one_line(str(exc if isinstance(exc, ResponseTooLarge) else cause)))
     if isinstance(exc, openai.APITimeoutError):
         return Failure(True, "request timed out")
     if isinstance(exc, openai.APIConnectionError):
-        cause = exc.__cause__ or exc.__context__
         detail = f" ({type(cause).__name__})" if cause is not None else ""
         return Failure(True, f"connection error{detail}")
     if isinstance(exc, openai.APIStatusError):
@@ -237,6 +244,54 @@ def classify_openai_error(exc: BaseException, *, now: float | None = None) -> Fa
         # A 2xx whose body is not a chat completion: a proxy's error page or a broken server.
         return Failure(True, "response is not a chat completion", getattr(exc, "status_code", None))
     return None
+
+
+def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
+    """An ``httpx.Client`` whose every request has a total deadline of ``total_s`` (connect,
+    headers and the whole body: a server that drips its answer byte by byte times out like
+    one that stalls) and whose response bodies over ``max_bytes`` are refused
+    (:class:`ResponseTooLarge`) without reading further."""
+    import httpx
+
+    class _Body(httpx.SyncByteStream):
+        def __init__(self, inner: Any, deadline: float) -> None:
+            self._inner, self._deadline = inner, deadline
+
+        def __iter__(self) -> Any:
+            size = 0
+            for chunk in self._inner:
+                size += len(chunk)
+                if size > max_bytes:
+                    raise ResponseTooLarge(f"response body over the limit of {max_bytes} bytes")
+                if time.monotonic() > self._deadline:
+                    raise httpx.ReadTimeout(f"response not complete within the {total_s:g} s deadline")
+                yield chunk
+
+        def close(self) -> None:
+            self._inner.close()
+
+    class _Deadline(httpx.HTTPTransport):
+        def handle_request(self, request: httpx.Request) -> httpx.Response:
+            deadline = time.monotonic() + total_s
+            response = super().handle_request(request)
+            length = response.headers.get("content-length", "")
+            if length.isdigit() and int(length) > max_bytes:
+                response.close()
+                raise ResponseTooLarge(f"response body of {length} bytes is over the limit of {max_bytes}")
+            return httpx.Response(
+                status_code=response.status_code,
+                headers=response.headers,
+                stream=_Body(response.stream, deadline),
+                extensions=response.extensions,
+            )
+
+    class _Client(httpx.Client):
+        # Like the SDK's own default client: a backend never closed still frees its sockets.
+        def __del__(self) -> None:
+            with contextlib.suppress(Exception):  # interpreter shutdown
+                self.close()
+
+    return _Client(transport=_Deadline(), **kwargs)
 
 
 class Transport:

@@ -1,0 +1,119 @@
+"""The VLM path against a hostile or just different server (issue 15): a total request
+deadline, a size limit on answers, linear answer parsing, and a cache keyed by endpoint."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from carma.errors import VLMResponseError
+from carma.reasoner import get_reasoner
+from carma.reasoner.parse import MAX_ANSWER_CHARS, parse_answer
+from carma.reasoner.transport import TransportError
+from fakes.clock import Sleeps
+from fakes.openai_server import FAKE_KEY, MODEL, Drip, FakeOpenAIServer, Reply
+from fakes.prompts import make_prompt
+
+SPEC = f"openai:{MODEL}"
+
+
+@pytest.fixture
+def openai_key(monkeypatch: pytest.MonkeyPatch) -> str:
+    monkeypatch.setenv("OPENAI_API_KEY", FAKE_KEY)
+    return FAKE_KEY
+
+
+def test_a_drip_fed_answer_cannot_outlast_the_timeout(openai_key: str) -> None:
+    # one byte every 0.1 s: each read is quick, the ~400-byte body would take 40 s
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Drip(interval=0.1, chunk=1)
+        reasoner = get_reasoner(SPEC, base_url=server.base_url, timeout_s=1.0, max_retries=1, sleep=Sleeps())
+        start = time.monotonic()
+        with pytest.raises(TransportError, match="timed out") as err:
+            reasoner.answer(make_prompt())
+        elapsed = time.monotonic() - start
+        reasoner.close()
+    assert err.value.attempts == 2
+    assert elapsed < 2 * (1.0 + 1.0) + 1.0  # two attempts, each at most deadline + one read
+
+
+def test_a_drip_within_the_deadline_is_an_answer(openai_key: str) -> None:
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Drip(interval=0.001, chunk=64)
+        with get_reasoner(SPEC, base_url=server.base_url, timeout_s=5.0) as reasoner:
+            assert reasoner.answer(make_prompt()).triplet.object == "object_1"
+
+
+def test_an_answer_over_the_size_limit_is_refused_and_not_retried(openai_key: str, tmp_path: Path) -> None:
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Drip(interval=0, chunk=65536, pad=5_000_000)  # a 5 MB body
+        with (
+            get_reasoner(
+                SPEC, base_url=server.base_url, max_response_bytes=100_000, cache_dir=tmp_path, sleep=Sleeps()
+            ) as reasoner,
+            pytest.raises(TransportError, match="over the limit of 100000") as err,
+        ):
+            reasoner.answer(make_prompt())
+        assert len(server.requests) == 1 and err.value.attempts == 1
+    assert list(tmp_path.rglob("*.json")) == []  # nothing cached
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "{" * (MAX_ANSWER_CHARS - 10),  # every brace a failed start: was quadratic
+        '{"a": "' + "x" * (MAX_ANSWER_CHARS - 10),  # an unclosed string
+        "{}" * (MAX_ANSWER_CHARS // 2 - 5),  # many empty objects
+        '{"x": 1} ' * (MAX_ANSWER_CHARS // 10),  # many wrong objects
+    ],
+    ids=["open-braces", "open-string", "empty-objects", "wrong-objects"],
+)
+def test_answer_parsing_is_linear(text: str) -> None:
+    start = time.process_time()
+    with pytest.raises(VLMResponseError):
+        parse_answer(text, ["object_1"])
+    assert time.process_time() - start < 1.0
+
+
+def test_a_huge_answer_is_refused_before_parsing() -> None:
+    start = time.process_time()
+    with pytest.raises(VLMResponseError, match="over the limit"):
+        parse_answer("{" * 3_600_000, ["object_1"])
+    assert time.process_time() - start < 0.5
+
+
+@pytest.mark.parametrize(
+    ("text", "obj"),
+    [
+        ('Sure! {"action": "grasp", "object": "object_1"} done', "object_1"),
+        ('{not json} then {"action": "grasp", "object": "object_2"}', "object_2"),
+        ('{ "note": "a } in a string", "action": "grasp", "object": "object_1"}', "object_1"),
+        ('{ prose {"action": "grasp", "object": "object_2"} }', "object_2"),  # the inner object
+        ('it\'s ```json\n{"action": "grasp", "object": "object_1"}\n```', "object_1"),
+    ],
+)
+def test_answers_in_prose_still_parse(text: str, obj: str) -> None:
+    assert parse_answer(text, ["object_1", "object_2"]).object == obj
+
+
+def test_the_cache_is_keyed_by_endpoint(openai_key: str, tmp_path: Path) -> None:
+    prompt = make_prompt()
+    # both servers up at once, so they cannot share a port
+    with (
+        FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as one,
+        FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as two,
+    ):
+        urls = sorted([one.base_url, two.base_url])
+        for server, obj in ((one, "object_1"), (two, "object_2")):
+            server.default = lambda req, obj=obj: Reply(json.dumps({"action": "grasp", "object": obj}))
+            with get_reasoner(SPEC, base_url=server.base_url, cache_dir=tmp_path) as reasoner:
+                first = reasoner.answer(prompt)
+                again = reasoner.answer(prompt)
+            assert len(server.requests) == 1  # the second ask of this server is a hit
+            assert not first.cached and first.triplet.object == obj
+            assert again.cached and again.triplet.object == obj
+    entries = [json.loads(p.read_text()) for p in tmp_path.rglob("*.json")]
+    assert sorted(e["endpoint"] for e in entries) == urls
