@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import ConfigError
+from carma.files import write_private
 from carma.memory.worldstate import ROBOT_HAND, WorldState, _action
 from carma.types import Action, TimedTriplet, Triplet
 
@@ -271,9 +272,9 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
         if decision.events:
             files.setdefault((decision.t, decision.actor), []).extend(e.to_dict() for e in decision.events)
     for (t, actor), entries in files.items():
-        (out / result_name(t, actor)).write_text(json.dumps(entries, indent=4), encoding="utf-8")
+        write_private(out / result_name(t, actor), json.dumps(entries, indent=4))
     lines = [json.dumps(d.to_json()) for d in result.changed]
-    (out / "grounding.jsonl").write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    write_private(out / "grounding.jsonl", "".join(line + "\n" for line in lines))
     if (run_dir / "processing_time.json").exists():
         shutil.copy(run_dir / "processing_time.json", out / "processing_time.json")
     return result

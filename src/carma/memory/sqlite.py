@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import MemoryStoreError
+from carma.files import create_private
 from carma.memory.sql import Dialect, SqlStore, _one_line
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ class SqliteStore(SqlStore):
                 if not create:
                     raise MemoryStoreError(f"{self.path}: no such memory file")
                 file.parent.mkdir(parents=True, exist_ok=True)
+                create_private(file)  # person crops: mode 0600, and so its -wal/-shm files
             elif file.is_dir():
                 raise MemoryStoreError(f"{self.path}: is a folder, not a memory file")
         try:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shutil
 import time
 from collections import deque
@@ -37,6 +36,7 @@ from carma import __version__
 from carma.config import RunConfig
 from carma.datasets.carma import CarmaScene, result_name
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
+from carma.files import open_private_append, write_private
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
@@ -161,9 +161,7 @@ def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_private(path, text)
 
 
 def run_id_for(config: RunConfig) -> str:
@@ -318,7 +316,7 @@ class Pipeline:
         out = Path(config.out)
         t0 = time.perf_counter()
         reasoner_time = 0.0
-        journal_file = (out / JOURNAL).open("a", encoding="utf-8")
+        journal_file = open_private_append(out / JOURNAL)
         pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-reasoner")
         try:
             for frame in self.frames():
@@ -498,7 +496,9 @@ class Pipeline:
 
         folder = Path(self.config.out) / "prompts"
         folder.mkdir(exist_ok=True)
-        cv2.imwrite(str(folder / result_name(prompt.timestamp, prompt.person_id, "jpg")), prompt.mosaic())
+        ok, buf = cv2.imencode(".jpg", prompt.mosaic())
+        if ok:
+            write_private(folder / result_name(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
 
     def _write_run_file(self, result: RunResult, started: float) -> None:
         data = {
