@@ -117,3 +117,22 @@ def test_the_cache_is_keyed_by_endpoint(openai_key: str, tmp_path: Path) -> None
             assert again.cached and again.triplet.object == obj
     entries = [json.loads(p.read_text()) for p in tmp_path.rglob("*.json")]
     assert sorted(e["endpoint"] for e in entries) == urls
+
+
+def test_replay_skips_malformed_cache_entries(tmp_path: Path) -> None:
+    prompt = make_prompt()
+    good = {
+        "spec": SPEC,
+        "person": prompt.person_id,
+        "t": prompt.timestamp,
+        "text": '{"action": "grasp", "object": "object_1"}',
+    }
+    (tmp_path / "aa").mkdir()
+    (tmp_path / "aa" / "good.json").write_text(json.dumps(good))
+    (tmp_path / "aa" / "t-abc.json").write_text(json.dumps({**good, "t": "abc"}))
+    (tmp_path / "aa" / "t-inf.json").write_text(json.dumps({**good, "t": 1e999}).replace("Infinity", "1e999"))
+    (tmp_path / "aa" / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    (tmp_path / "aa" / "bytes.json").write_bytes(b'{"t": "\xff"}')
+    reasoner = get_reasoner(f"replay:{tmp_path}")
+    answer = reasoner.answer(prompt)
+    assert answer.triplet is not None and answer.triplet.object == "object_1"

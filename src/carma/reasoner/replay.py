@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from carma.datasets.carma import read_result_folder
 from carma.datasets.paths import data_root
 from carma.errors import ConfigError, DatasetError, VLMResponseError
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.cache import CacheEntry
 from carma.reasoner.parse import parse_answer
 from carma.reasoner.prompt import Prompt
 from carma.types import Triplet
@@ -66,12 +68,20 @@ class ReplayReasoner(Reasoner):
     def _cache_entry(path: Path) -> tuple[str, float, str] | None:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
+        except (OSError, ValueError, RecursionError):  # JSONDecodeError, UnicodeDecodeError are ValueErrors
             logger.warning("replay: skipping unreadable cache file %s", path)
             return None
         if not isinstance(data, dict) or not {"person", "t", "text"} <= set(data):
             return None
-        return str(data["person"]), float(data["t"]), str(data["text"])
+        try:
+            entry = CacheEntry.from_json(data)
+        except (ValueError, TypeError) as e:
+            logger.warning("replay: skipping malformed cache file %s (%s)", path, e)
+            return None
+        if not math.isfinite(entry.t):
+            logger.warning("replay: skipping cache file %s (timestamp %r)", path, entry.t)
+            return None
+        return entry.person, entry.t, entry.text
 
     def lookup(self, person: str, t: float) -> str | None:
         for recorded_t, text in self._answers.get(person, []):
