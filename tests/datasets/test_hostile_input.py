@@ -246,3 +246,14 @@ def test_result_names_refuse_ids_that_leave_the_folder(person: str) -> None:
     with pytest.raises(DatasetError, match="person id"):
         result_name(1742756710.5, person)
     assert result_name(1742756710.5, "67bc") == "1742756710.5_id_67bc.json"
+
+
+@pytest.mark.parametrize("name", ["../../../elsewhere", "a/b", "..", ""])
+def test_run_names_stay_under_runs(tmp_path: Path, name: str) -> None:
+    from carma.datasets import CarmaScene
+
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "s" / "runs" / "a" / "b").mkdir(parents=True)
+    scene = CarmaScene(root=tmp_path / "s", frames=[], objects=[])
+    with pytest.raises(DatasetError, match="directly under"):
+        scene.run(name)

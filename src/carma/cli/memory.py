@@ -78,7 +78,10 @@ def _print_json(data: Any) -> None:
 def _when(t: float | None) -> str:
     if t is None:
         return "-"
-    return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    try:
+        return datetime.fromtimestamp(t, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    except (OverflowError, OSError, ValueError):  # a hostile or corrupt Memory: t = 1e300, nan
+        return f"{t!r} (not a date)"
 
 
 def _triplet_table(title: str, triplets: list[TimedTriplet]) -> Any:

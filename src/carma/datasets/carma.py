@@ -641,6 +641,8 @@ class CarmaScene:
         return [RunFolder(p.name, p) for p in sorted(base.iterdir()) if p.is_dir() and p.name.startswith(prefix)]
 
     def run(self, name: str) -> RunFolder:
+        if not name or any(c in name for c in "/\\\0") or name in (".", ".."):
+            raise DatasetError(f"{name!r}: a run name is a folder directly under {self.root / 'runs'}")
         path = self.root / "runs" / name
         if not path.is_dir():
             raise DatasetError(f"{path}: no such run")

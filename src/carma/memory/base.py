@@ -25,8 +25,22 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from carma.config import redact_url
-from carma.errors import MemoryStoreError
+from carma.errors import DatasetError, MemoryStoreError
 from carma.types import TimedTriplet, Triplet
+
+
+def stored_json(text: str, what: str) -> dict[str, Any]:
+    """A JSON object stored in Memory (meta, evidence, counts); a corrupt or hostile value
+    (malformed, nested too deep, not an object) is a one-line :class:`MemoryStoreError`."""
+    from carma.datasets.carma import loads_json
+
+    try:
+        value = loads_json(text, f"stored {what}")
+    except DatasetError as e:
+        raise MemoryStoreError(f"memory: {e}") from e
+    if not isinstance(value, dict):
+        raise MemoryStoreError(f"memory: stored {what} is a JSON {type(value).__name__}, not an object")
+    return value
 
 #: The schema version this code writes. A store of a newer version is refused.
 SCHEMA_VERSION = 2
@@ -272,7 +286,7 @@ def make_triplet(
     meta_json: str | None,
 ) -> TimedTriplet:
     """Rebuild a :class:`TimedTriplet` from a stored row (``run_id`` goes into its meta)."""
-    meta: dict[str, Any] = json.loads(meta_json) if meta_json else {}
+    meta: dict[str, Any] = stored_json(meta_json, "triplet meta") if meta_json else {}
     for key in TRIPLET_META_FIELDS:
         value = columns.get(key)
         if value is not None and value != "":

@@ -8,7 +8,6 @@ stored whole or not at all, so a process killed mid-run leaves a consistent stor
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -33,6 +32,7 @@ from carma.memory.base import (
     make_triplet,
     merge_prototype,
     split_triplet_meta,
+    stored_json,
     triplet_keys,
 )
 from carma.memory.worldstate import changes_state
@@ -153,7 +153,7 @@ def _row_triplet(row: Sequence[Any]) -> TimedTriplet:
     )
     columns: dict[str, Any] = {"configuration": configuration, "reasoner": reasoner, "prompt": prompt}
     if evidence:
-        columns["evidence"] = json.loads(evidence)
+        columns["evidence"] = stored_json(evidence, "triplet evidence")
     return make_triplet(
         t=t,
         actor=actor,
@@ -177,7 +177,7 @@ def _row_instance(row: Sequence[Any]) -> Instance:
         label=label or "",
         first_seen=None if first_seen is None else float(first_seen),
         last_seen=None if last_seen is None else float(last_seen),
-        meta=json.loads(meta) if meta else {},
+        meta=stored_json(meta, "instance meta") if meta else {},
     )
 
 
@@ -189,9 +189,9 @@ def _row_run(row: Sequence[Any]) -> RunRecord:
         backend=backend,
         started=float(started),
         finished=None if finished is None else float(finished),
-        counts=json.loads(counts) if counts else {},
-        timings=json.loads(timings) if timings else {},
-        meta=json.loads(meta) if meta else {},
+        counts=stored_json(counts, "run counts") if counts else {},
+        timings=stored_json(timings, "run timings") if timings else {},
+        meta=stored_json(meta, "run meta") if meta else {},
     )
 
 

@@ -1,0 +1,76 @@
+"""A hostile or corrupt ``memory.db`` (issue 15): ``carma memory show|state|history|runs``
+answer one line and exit code 2 (or show what can be shown), never a traceback."""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from carma.memory import Instance, RunRecord, open_memory
+from carma.types import TimedTriplet, Triplet
+
+SRC = Path(__file__).resolve().parents[2] / "src"
+T0 = 1742756710.0
+
+
+def _memory(tmp_path: Path) -> Path:
+    path = tmp_path / "memory.db"
+    store = open_memory(f"sqlite:///{path}")
+    try:
+        store.start_run(RunRecord(id="r1", configuration="trigger", backend="local", started=T0, meta={"a": 1}))
+        store.upsert_instance(Instance("p1", "person", "p1", meta={"scene": "s"}))
+        store.upsert_instance(Instance("object_1", "object", "object_1"))
+        triplet = Triplet(action="grasp", object="object_1")
+        store.add_triplets("r1", [TimedTriplet(t=T0, actor="p1", triplet=triplet, meta={"evidence": {"x": 1}})])
+    finally:
+        store.close()
+    return path
+
+
+def _carma(*argv: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    return subprocess.run([sys.executable, "-m", "carma", *argv], capture_output=True, text=True, timeout=60, env=env)
+
+
+@pytest.mark.parametrize(
+    ("sql", "message"),
+    [
+        ("UPDATE triplets SET meta = '{not json'", "malformed JSON"),
+        ("UPDATE triplets SET evidence = '[1, 2'", "malformed JSON"),
+        ("UPDATE triplets SET meta = '" + "[" * 100_000 + "]" * 100_000 + "'", "nested deeper than 100"),
+        ("UPDATE instances SET meta = '[1]'", "not an object"),
+        ("UPDATE runs SET meta = '" + '{"a": ' * 50_000 + "1" + "}" * 50_000 + "'", "nested deeper than 100"),
+        ('UPDATE runs SET counts = \'{"n": ' + "9" * 5000 + "}'", "malformed JSON"),  # > 4300 digits
+    ],
+    ids=["meta", "evidence", "deep-meta", "instance-meta-list", "deep-run-meta", "huge-int"],
+)
+def test_corrupt_stored_json_is_one_line_exit_2(tmp_path: Path, sql: str, message: str) -> None:
+    path = _memory(tmp_path)
+    with sqlite3.connect(path) as conn:
+        conn.execute(sql)
+    for argv in (["show"], ["history", "object_1"], ["runs"]):
+        proc = _carma("memory", argv[0], f"sqlite:///{path}", *argv[1:])
+        if proc.returncode == 0:
+            continue  # this command does not read the corrupted column
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("carma: error:")]
+        assert len(errors) == 1 and message in errors[0], proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+        break
+    else:
+        pytest.fail("no command read the corrupted value")
+
+
+def test_an_implausible_time_is_shown_not_a_traceback(tmp_path: Path) -> None:
+    path = _memory(tmp_path)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE triplets SET t = 1e300")
+    for argv in (["show"], ["history", "object_1"], ["state", "object_1"]):
+        proc = _carma("memory", argv[0], f"sqlite:///{path}", *argv[1:])
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
