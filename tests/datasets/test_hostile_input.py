@@ -257,3 +257,11 @@ def test_run_names_stay_under_runs(tmp_path: Path, name: str) -> None:
     scene = CarmaScene(root=tmp_path / "s", frames=[], objects=[])
     with pytest.raises(DatasetError, match="directly under"):
         scene.run(name)
+
+
+def test_raw_input_images_are_checked_for_pixels_too(tmp_path: Path) -> None:
+    from carma.perception.sources import ImageFolderSource
+
+    (tmp_path / "frame_000.png").write_bytes(png_header(70_000, 70_000))
+    with pytest.raises(DatasetError, match="over the cap"):
+        list(ImageFolderSource(tmp_path))

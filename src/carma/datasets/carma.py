@@ -374,19 +374,25 @@ def read_image(path: Path) -> np.ndarray:
     import cv2
 
     data = read_regular_file(Path(path))
-    size = image_size(data)
-    if size is None:
+    if check_image_pixels(data, path) is None:
         raise DatasetError(f"{path}: not a readable image (only PNG and JPEG are read)")
-    cap = max_pixels()
-    if size[0] * size[1] > cap:
-        raise DatasetError(
-            f"{path}: image of {size[0]}x{size[1]} pixels is over the cap of {cap} (set {PIXELS_ENV_VAR} to allow more)"
-        )
     buf = np.frombuffer(data, dtype=np.uint8)
     image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if image is None:
         raise DatasetError(f"{path}: not a readable image")
     return image
+
+
+def check_image_pixels(data: bytes, path: object) -> tuple[int, int] | None:
+    """The ``(width, height)`` of PNG or JPEG ``data`` (``None`` for other formats); over the
+    pixel cap (:func:`max_pixels`) a :class:`DatasetError` naming ``path``, before decoding."""
+    size = image_size(data)
+    cap = max_pixels()
+    if size is not None and size[0] * size[1] > cap:
+        raise DatasetError(
+            f"{path}: image of {size[0]}x{size[1]} pixels is over the cap of {cap} (set {PIXELS_ENV_VAR} to allow more)"
+        )
+    return size
 
 
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}

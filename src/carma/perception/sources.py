@@ -79,10 +79,14 @@ class FrameSource:
 def _imread(path: Path, flags: int | None = None) -> np.ndarray | None:
     import cv2
 
+    from carma.datasets.carma import check_image_pixels
+
     try:
-        buf = np.frombuffer(path.read_bytes(), np.uint8)
+        data = path.read_bytes()
     except OSError:
         return None
+    check_image_pixels(data, path)  # a 2 MB PNG must not decode to 15 GB
+    buf = np.frombuffer(data, np.uint8)
     if not buf.size:
         return None
     return cv2.imdecode(buf, cv2.IMREAD_COLOR if flags is None else flags)
