@@ -80,10 +80,11 @@ def _imread(path: Path, flags: int | None = None) -> np.ndarray | None:
     import cv2
 
     from carma.datasets.carma import check_image_pixels
+    from carma.datasets.safe_pickle import read_regular_file
 
     try:
-        data = path.read_bytes()
-    except OSError:
+        data = read_regular_file(path)  # a FIFO named frame.png is refused, not waited on
+    except DatasetError:
         return None
     check_image_pixels(data, path)  # a 2 MB PNG must not decode to 15 GB
     buf = np.frombuffer(data, np.uint8)
