@@ -109,8 +109,6 @@ HOLD_DECAY_S = 3.0
 @dataclass
 class _PersonState:
     held: str = ""
-    side: str = ""
-    since: float = 0.0
     released: dict[str, float] = field(default_factory=dict)
     #: Where (shoulder-relative) the held object was last seen in the hand.
     last_pos: tuple[float, float] | None = None
@@ -156,7 +154,7 @@ class LocalReasoner(Reasoner):
             if eval_action(triplet.action) == "hold":
                 if state.held != triplet.object:
                     state.seen_held = prompt.timestamp
-                state.held, state.since = triplet.object, prompt.timestamp
+                state.held = triplet.object
                 state.last_place = None
                 state.rest.pop(triplet.object, None)  # it rests there no more
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
