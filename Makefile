@@ -27,6 +27,7 @@ test: install
 	$(BIN)/python -m pytest -q
 
 lint: install
+	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
 

@@ -40,8 +40,14 @@ def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[Time
     """One run: written triplets, trigger times (prompt times) and wall seconds."""
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local",
-                           out=Path(tmp) / "run", detector=detector, concurrency=1)
+        config = RunConfig(
+            scene=scene_dir,
+            configuration=Configuration.TRIGGER,
+            reasoner="local",
+            out=Path(tmp) / "run",
+            detector=detector,
+            concurrency=1,
+        )
         start = time.perf_counter()
         pipeline = VariantPipeline(config, VARIANTS[variant])
         try:
@@ -89,8 +95,22 @@ def main(argv: list[str] | None = None) -> int:
         results = [_job(j) for j in jobs]
     base = {d: score_events(gt, p).counts.f1 for d, v, p, _, _ in results if v == "original"}
     table = Table(title=f"local reasoner on {scene.name}, config trigger (scene {duration:.1f} s)")
-    cols = ("detector", "variant", "F1", "ΔF1", "within 0.1", "P", "R", "tp/fp/fn", "seq acc", "written", "prompts",
-            "trigger recall ±1 s", "wall s", "RTF")
+    cols = (
+        "detector",
+        "variant",
+        "F1",
+        "ΔF1",
+        "within 0.1",
+        "P",
+        "R",
+        "tp/fp/fn",
+        "seq acc",
+        "written",
+        "prompts",
+        "trigger recall ±1 s",
+        "wall s",
+        "RTF",
+    )
     for col in cols:
         table.add_column(col)
     rows: list[list[str]] = []
@@ -99,9 +119,22 @@ def main(argv: list[str] | None = None) -> int:
         seq = sequence_accuracy(gt, pred)
         delta = c.f1 - base[detector]
         recall = f"{trigger_recall(gt, prompts):.2f}" if detector != "recorded" else "-"
-        row = [detector, variant, f"{c.f1:.3f}", f"{delta:+.3f}", "yes" if delta >= -0.1 - 1e-9 else "**no**",
-               f"{c.precision:.3f}", f"{c.recall:.3f}", f"{c.tp}/{c.fp}/{c.fn}", f"{seq.accuracy:.3f}", str(len(pred)),
-               str(len(prompts)), recall, f"{wall:.1f}", f"{wall / duration:.2f}"]
+        row = [
+            detector,
+            variant,
+            f"{c.f1:.3f}",
+            f"{delta:+.3f}",
+            "yes" if delta >= -0.1 - 1e-9 else "**no**",
+            f"{c.precision:.3f}",
+            f"{c.recall:.3f}",
+            f"{c.tp}/{c.fp}/{c.fn}",
+            f"{seq.accuracy:.3f}",
+            str(len(pred)),
+            str(len(prompts)),
+            recall,
+            f"{wall:.1f}",
+            f"{wall / duration:.2f}",
+        ]
         rows.append(row)
         table.add_row(*row)
     Console(width=200).print(table)

@@ -33,8 +33,10 @@ def test_json_keys_and_counts(scene_dir: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_table_keeps_names_whole_when_piped(scene_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli(["eval", "prompts", str(scene_dir), "--config", "trigger", "--reasoner",
-                "replay:runs/False-True-False"]) == 0
+    assert (
+        cli(["eval", "prompts", str(scene_dir), "--config", "trigger", "--reasoner", "replay:runs/False-True-False"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "place_down object_2 on object_5" in out
     assert "trigger-label-full-gemini-2.5-flash-0" in out

@@ -87,9 +87,15 @@ def test_composed_mosaic_round_trips(layout: str, dark_edge: bool) -> None:
     else:
         gallery = ObjectGallery([(f"object_{i}", _tile(rng, 128, 128)) for i in range(1, 6)], width=128)
         crops = [encode_image(_tile(rng, 128, 128), 128, "image") for _ in range(4)]
-        prompt = build_prompt(person_id="p", timestamp=1.0, configuration=Configuration.TRIGGER_LABEL_PREV,
-                              gallery=gallery, person_images=crops, previous=Triplet("hold", "object_1"),
-                              label="hold")
+        prompt = build_prompt(
+            person_id="p",
+            timestamp=1.0,
+            configuration=Configuration.TRIGGER_LABEL_PREV,
+            gallery=gallery,
+            person_images=crops,
+            previous=Triplet("hold", "object_1"),
+            label="hold",
+        )
         expected = [img.decode() for img in (*prompt.objects, *prompt.person_images)]
         mosaic = _jpeg(prompt.mosaic())
     got = slice_mosaic(mosaic, "composed")
@@ -176,8 +182,10 @@ def test_prompts_are_built_as_the_pipeline_builds_them(scene_dir: Path, folder: 
     for prompt, rec in zip(oracle.prompts, recorded, strict=True):
         assert prompt.object_ids == tuple(scene.object_ids())
         assert [img.caption for img in prompt.person_images][:-1] == [f"image_{i}" for i in range(3)]
-        assert all(img.source is not None and img.source.shape == (117, 128, 3)
-                   for img in (*prompt.objects, *prompt.person_images))
+        assert all(
+            img.source is not None and img.source.shape == (117, 128, 3)
+            for img in (*prompt.objects, *prompt.person_images)
+        )
         last = prompt.person_images[-1].caption
         assert ("previous action was" in last) is (cfg.use_previous and previous is not None)
         # the label comes from person_actions/ (the first prompt's frame is missing there)
@@ -195,9 +203,15 @@ def test_prompts_are_built_as_the_pipeline_builds_them(scene_dir: Path, folder: 
 
 
 @pytest.mark.dataset
-@pytest.mark.parametrize(("folder", "correct"), [
-    ("False-False-True", 9), ("False-True-True", 9), ("False-True-False", 11), ("True-True-True", 10),
-])
+@pytest.mark.parametrize(
+    ("folder", "correct"),
+    [
+        ("False-False-True", 9),
+        ("False-True-True", 9),
+        ("False-True-False", 11),
+        ("True-True-True", 10),
+    ],
+)
 def test_replaying_a_published_run_reproduces_its_own_count(scene_dir: Path, folder: str, correct: int) -> None:
     score = score_prompts(scene_dir, folder, f"replay:runs/{folder}", match="tsr")  # TSR matching
     own = score.runs[folder]

@@ -338,9 +338,17 @@ class FakeOpenAIServer:
                 self.requests.append(record)
             record.response = "401"
             echoed = (record.authorization or "") if self.echo_key_in_errors else "…"
-            self._send(handler, 401, {"error": {
-                "message": f"Incorrect API key provided: {echoed}.", "type": "invalid_request_error",
-                "code": "invalid_api_key"}})
+            self._send(
+                handler,
+                401,
+                {
+                    "error": {
+                        "message": f"Incorrect API key provided: {echoed}.",
+                        "type": "invalid_request_error",
+                        "code": "invalid_api_key",
+                    }
+                },
+            )
             return
         problems, info = check_chat_request(
             body, expected_model=self.expected_model, require_response_format=self.require_response_format
@@ -361,9 +369,17 @@ class FakeOpenAIServer:
             self.reject_json_object and record.response_format == "json_object"
         ):
             record.response = f"400-{record.response_format}"
-            self._send(handler, 400, {"error": {
-                "message": f"response_format type {record.response_format!r} is not supported by this server",
-                "type": "invalid_request_error", "param": "response_format"}})
+            self._send(
+                handler,
+                400,
+                {
+                    "error": {
+                        "message": f"response_format type {record.response_format!r} is not supported by this server",
+                        "type": "invalid_request_error",
+                        "param": "response_format",
+                    }
+                },
+            )
             return
         with self._lock:
             scripted = self._script.popleft() if self._script else None
@@ -401,8 +417,11 @@ class FakeOpenAIServer:
                 pass
             return
         if isinstance(scripted, Fail):
-            body = scripted.body if scripted.body is not None else {
-                "error": {"message": scripted.message, "type": "server_error", "code": None}}
+            body = (
+                scripted.body
+                if scripted.body is not None
+                else {"error": {"message": scripted.message, "type": "server_error", "code": None}}
+            )
             self._send(handler, scripted.status, body, scripted.headers)
             return
         self._send(handler, 200, self.completion(record.model or "", scripted))

@@ -37,6 +37,11 @@ def make_prompt(
     gallery = ObjectGallery(objects, width=64)
     crops = [encode_image(synthetic_image(rng, 72, 40), 64, "crop") for _ in range(n_images)]
     return build_prompt(
-        person_id=person, timestamp=t, configuration=configuration, gallery=gallery,
-        person_images=crops, previous=Triplet("hold", "object_1"), label="holding",
+        person_id=person,
+        timestamp=t,
+        configuration=configuration,
+        gallery=gallery,
+        person_images=crops,
+        previous=Triplet("hold", "object_1"),
+        label="holding",
     )

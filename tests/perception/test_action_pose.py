@@ -89,8 +89,9 @@ def test_triggers_cover_every_event_of_the_real_scene(scene_dir: Path) -> None:
     runs = []
     for _ in range(2):
         detector = get_detector("pose")
-        runs.append([(v.timestamp, v.label) for v in (detector.update(f.persons[0]) for f in scene.iter_frames())
-                     if v.trigger])
+        runs.append(
+            [(v.timestamp, v.label) for v in (detector.update(f.persons[0]) for f in scene.iter_frames()) if v.trigger]
+        )
     assert runs[0] == runs[1]  # deterministic
     triggers = [t for t, _ in runs[0]]
     events = [r for rows in scene.timeline.values() for r in rows if not r.triplet.is_idle]

@@ -47,8 +47,9 @@ def _keypoints(
         (0.0, 0.0, 3, 1.0),  # degenerate: never below one pixel
     ],
 )
-def test_scale_is_shoulder_width_with_floor(shoulder_width: float, neck: float, height: int,
-                                            expected_scale: float) -> None:
+def test_scale_is_shoulder_width_with_floor(
+    shoulder_width: float, neck: float, height: int, expected_scale: float
+) -> None:
     obs = observation_from_keypoints(_keypoints(shoulder_width, (160, 200), neck=neck), (200, height))
     assert obs.scale == pytest.approx(expected_scale)
     assert obs.found

@@ -66,8 +66,12 @@ FRUIT = ("object_1", "object_2", "object_4")
     ],
 )
 def test_pasted_references_are_found(
-    localizer: ObjectLocalizer, references: list[tuple[str, np.ndarray]], scene_crops: list[np.ndarray],
-    occluded: bool, min_rate: float, min_fruit_rate: float,
+    localizer: ObjectLocalizer,
+    references: list[tuple[str, np.ndarray]],
+    scene_crops: list[np.ndarray],
+    occluded: bool,
+    min_rate: float,
+    min_fruit_rate: float,
 ) -> None:
     rng = np.random.default_rng(9)
     hits: dict[str, list[bool]] = {object_id: [] for object_id, _ in references}
@@ -89,9 +93,7 @@ def test_pasted_references_are_found(
 
 
 @pytest.mark.dataset
-def test_mirrored_and_relit_pastes(
-    references: list[tuple[str, np.ndarray]], scene_crops: list[np.ndarray]
-) -> None:
+def test_mirrored_and_relit_pastes(references: list[tuple[str, np.ndarray]], scene_crops: list[np.ndarray]) -> None:
     # Mirror everything (crops and references) and darken the scene but not the references.
     mirrored = ObjectLocalizer([(i, np.ascontiguousarray(r[:, ::-1])) for i, r in references])
     lut = np.clip(255 * (np.arange(256) / 255) ** 1.5, 0, 255).astype(np.uint8)
@@ -150,10 +152,16 @@ def test_deterministic_and_box_convention() -> None:
         (lambda: ObjectLocalizer([]), PerceptionError),  # nothing to look for
         (lambda: ObjectLocalizer([("x", np.zeros((4, 4, 3), np.uint8))]), PerceptionError),  # tiny reference
         (lambda: ObjectLocalizer([("x", np.zeros((20, 20), np.uint8))]), PerceptionError),  # not BGR
-        (lambda: ObjectLocalizer([("x", np.zeros((20, 20, 3), np.uint8))]).locate(np.zeros((5, 5))),
-         PerceptionError),  # image not BGR
-        (lambda: ObjectLocalizer([("x", np.zeros((20, 20, 3), np.uint8))]).colour_probability(
-            np.zeros((5, 5, 3), np.uint8), "y"), PerceptionError),  # unknown id
+        (
+            lambda: ObjectLocalizer([("x", np.zeros((20, 20, 3), np.uint8))]).locate(np.zeros((5, 5))),
+            PerceptionError,
+        ),  # image not BGR
+        (
+            lambda: ObjectLocalizer([("x", np.zeros((20, 20, 3), np.uint8))]).colour_probability(
+                np.zeros((5, 5, 3), np.uint8), "y"
+            ),
+            PerceptionError,
+        ),  # unknown id
     ],
 )
 def test_bad_input_raises(build: object, error: type[Exception]) -> None:

@@ -28,8 +28,16 @@ from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer  # noqa: E402
 from fakes.prompts import make_prompt  # noqa: E402
 
 _ENV_VARS = (
-    "OPENAI_API_KEY", "OPENAI_ADMIN_KEY", "OPENAI_BASE_URL", "OPENAI_ORG_ID", "OPENAI_PROJECT_ID",
-    "OPENAI_CUSTOM_HEADERS", "OPENAI_WEBHOOK_SECRET", "OPENAI_LOG", "GEMINI_API_KEY", "GOOGLE_API_KEY",
+    "OPENAI_API_KEY",
+    "OPENAI_ADMIN_KEY",
+    "OPENAI_BASE_URL",
+    "OPENAI_ORG_ID",
+    "OPENAI_PROJECT_ID",
+    "OPENAI_CUSTOM_HEADERS",
+    "OPENAI_WEBHOOK_SECRET",
+    "OPENAI_LOG",
+    "GEMINI_API_KEY",
+    "GOOGLE_API_KEY",
 )
 
 

@@ -23,12 +23,18 @@ def test_real_crops_round_trip(scene_dir: Path, openai_key: str, tmp_path: Path)
     person = frames[-1].persons[0]
     crops = [encode_image(f.persons[0].crop, 256, "crop") for f in frames]
     prompt = build_prompt(
-        person_id=person.person_id, timestamp=frames[-1].timestamp, configuration=Configuration.TRIGGER_PREV,
-        gallery=gallery, person_images=crops, previous=None, label=None,
+        person_id=person.person_id,
+        timestamp=frames[-1].timestamp,
+        configuration=Configuration.TRIGGER_PREV,
+        gallery=gallery,
+        person_images=crops,
+        previous=None,
+        label=None,
     )
     last_object = scene.object_ids()[-1]
-    answer_text = json.dumps({"action": "grasp", "object": last_object, "on": "", "relation": "",
-                              "robot_interaction": False})
+    answer_text = json.dumps(
+        {"action": "grasp", "object": last_object, "on": "", "relation": "", "robot_interaction": False}
+    )
     with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
         server.script(Reply(answer_text))
         with get_reasoner(f"openai:{MODEL}", base_url=server.base_url, cache_dir=tmp_path) as reasoner:

@@ -24,9 +24,17 @@ from carma.reasoner.prompt import Prompt
 from carma.types import PersonView, TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset
+
+
 def _run(scene_dir: Path, out: Path, detector: str = "recorded", variant: Variant | None = None) -> list[TimedTriplet]:
-    config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner="local", out=out,
-                       detector=detector, concurrency=1)
+    config = RunConfig(
+        scene=scene_dir,
+        configuration=Configuration.TRIGGER,
+        reasoner="local",
+        out=out,
+        detector=detector,
+        concurrency=1,
+    )
     pipeline = VariantPipeline(config, variant)
     try:
         return list(pipeline.run().triplets)
@@ -84,8 +92,11 @@ KNOWN_WEAK = {
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name",
-    [pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_WEAK[n], strict=True)) if n in KNOWN_WEAK else n
-     for n in VARIANTS if n != "original"],
+    [
+        pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_WEAK[n], strict=True)) if n in KNOWN_WEAK else n
+        for n in VARIANTS
+        if n != "original"
+    ],
 )
 def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, original_f1: float, name: str) -> None:
     """The same recording as another camera or room would give it: within 0.1 of the F1."""
@@ -105,10 +116,17 @@ def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float
         images.append(encode_image(view.crop, 256, "image"))
         views.append(view)
         if view.trigger:
-            yield build_prompt(person_id=view.person_id, timestamp=frame.timestamp,
-                               configuration=Configuration.TRIGGER, gallery=gallery, person_images=list(images),
-                               previous=None, label=None, frame_index=frame.index,
-                               context={"history": (), "views": tuple(views), "frame_index": frame.index})
+            yield build_prompt(
+                person_id=view.person_id,
+                timestamp=frame.timestamp,
+                configuration=Configuration.TRIGGER,
+                gallery=gallery,
+                person_images=list(images),
+                previous=None,
+                label=None,
+                frame_index=frame.index,
+                context={"history": (), "views": tuple(views), "frame_index": frame.index},
+            )
 
 
 @pytest.mark.slow
@@ -182,10 +200,16 @@ def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
         crops.append(crop)
         views.append(dataclasses.replace(frame.persons[0], crop=crop))
     gallery = ObjectGallery([*((o.id, o.image) for o in scene.objects), ("robot_hand", gripper)])
-    prompt = build_prompt(person_id=views[-1].person_id, timestamp=views[-1].timestamp,
-                          configuration=Configuration.TRIGGER, gallery=gallery,
-                          person_images=[encode_image(c, 256, "image") for c in crops], previous=None, label=None,
-                          context={"history": (), "views": tuple(views)})
+    prompt = build_prompt(
+        person_id=views[-1].person_id,
+        timestamp=views[-1].timestamp,
+        configuration=Configuration.TRIGGER,
+        gallery=gallery,
+        person_images=[encode_image(c, 256, "image") for c in crops],
+        previous=None,
+        label=None,
+        context={"history": (), "views": tuple(views)},
+    )
     answer = LocalReasoner().answer(prompt)
     assert answer.triplet is not None
     assert answer.triplet.object != "robot_hand"

@@ -118,9 +118,7 @@ def test_timeout_is_retried(server: FakeOpenAIServer, openai_key: str, sleeps: S
         (Reply('{"action": "hold", "obj', finish_reason="length"), "an answer cut at max tokens"),
     ],
 )
-def test_invalid_answers_are_asked_again(
-    server: FakeOpenAIServer, openai_key: str, bad: Reply, why: str
-) -> None:
+def test_invalid_answers_are_asked_again(server: FakeOpenAIServer, openai_key: str, bad: Reply, why: str) -> None:
     server.script(bad, Reply(VALID, prompt_tokens=50, completion_tokens=5))
     with backend(server) as reasoner:
         answer = reasoner.answer(make_prompt())
@@ -154,7 +152,10 @@ def test_json_schema_rejected_falls_back_to_json_object(openai_key: str) -> None
 
 def test_no_structured_output_at_all_falls_back_to_plain(openai_key: str) -> None:
     with FakeOpenAIServer(
-        expected_key=FAKE_KEY, expected_model=MODEL, reject_json_schema=True, reject_json_object=True,
+        expected_key=FAKE_KEY,
+        expected_model=MODEL,
+        reject_json_schema=True,
+        reject_json_object=True,
         require_response_format=False,
     ) as server:
         with backend(server) as reasoner:
@@ -227,8 +228,14 @@ def test_concurrent_calls_lose_and_duplicate_nothing(server: FakeOpenAIServer, o
     assert set(answered) == {_digest(p) for p in prompts}
     assert sum(a.attempts for a in answers) == len(server.requests)
     assert usage == Usage(
-        calls=12, requests=17, cache_hits=0, tokens_in=12 * 100, tokens_out=12 * 12, images=12 * 7,
-        waited_s=usage.waited_s, failures=0,
+        calls=12,
+        requests=17,
+        cache_hits=0,
+        tokens_in=12 * 100,
+        tokens_out=12 * 12,
+        images=12 * 7,
+        waited_s=usage.waited_s,
+        failures=0,
     )
     assert usage.waited_s == pytest.approx(sum(sleeps))
     assert server.problems == []

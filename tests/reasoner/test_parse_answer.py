@@ -20,17 +20,29 @@ KNOWN = ("object_1", "object_2", "object_3")
     ("text", "expected", "error"),
     [
         # the schema's own shape
-        ('{"action": "hold", "object": "object_1", "on": "", "relation": "", "robot_interaction": false}',
-         Triplet("hold", "object_1"), None),
+        (
+            '{"action": "hold", "object": "object_1", "on": "", "relation": "", "robot_interaction": false}',
+            Triplet("hold", "object_1"),
+            None,
+        ),
         # prose around the JSON, as chat models like to add
-        ('Sure! Here is the answer: {"action": "grasp", "object": "object_2"} Hope this helps.',
-         Triplet("grasp", "object_2"), None),
+        (
+            'Sure! Here is the answer: {"action": "grasp", "object": "object_2"} Hope this helps.',
+            Triplet("grasp", "object_2"),
+            None,
+        ),
         # a ```json fence
-        ('```json\n{"action": "place_down", "object": "object_1", "on": "object_3"}\n```',
-         Triplet("place_down", "object_1", "object_3"), None),
+        (
+            '```json\n{"action": "place_down", "object": "object_1", "on": "object_3"}\n```',
+            Triplet("place_down", "object_1", "object_3"),
+            None,
+        ),
         # "in" instead of "on" sets the relation
-        ('{"action": "pour", "object": "object_1", "in": "object_2"}',
-         Triplet("pour", "object_1", "object_2", relation="in"), None),
+        (
+            '{"action": "pour", "object": "object_1", "in": "object_2"}',
+            Triplet("pour", "object_1", "object_2", relation="in"),
+            None,
+        ),
         # a synonym of the vocabulary (pick_up -> grasp)
         ('{"action": "pick up", "object": "object_3"}', Triplet("grasp", "object_3"), None),
         # idle drops any object the model still names
@@ -38,8 +50,11 @@ KNOWN = ("object_1", "object_2", "object_3")
         # None/"none"/null mean no object
         ('{"action": "hold", "object": "none", "on": null}', Triplet("hold"), None),
         # robot_interaction as a string
-        ('{"action": "handover", "object": "object_1", "robot_interaction": "yes"}',
-         Triplet("handover", "object_1", robot_interaction=True), None),
+        (
+            '{"action": "handover", "object": "object_1", "robot_interaction": "yes"}',
+            Triplet("handover", "object_1", robot_interaction=True),
+            None,
+        ),
         # a one-element list around the object
         ('[{"action": "hold", "object": "object_2"}]', Triplet("hold", "object_2"), None),
         # unknown object id: not grounded

@@ -31,13 +31,21 @@ def add_eval_parser(ev_sub: Any) -> None:
     )
     p.add_argument("scene", metavar="SCENE_DIR", help="a dataset scene folder (or a name under the data root)")
     p.add_argument(
-        "--config", required=True, metavar="CFG", help="sampling-prev|trigger-prev|trigger|trigger-label-prev, 1-4, "
-        "or a folder name (True-True-True)"
+        "--config",
+        required=True,
+        metavar="CFG",
+        help="sampling-prev|trigger-prev|trigger|trigger-label-prev, 1-4, or a folder name (True-True-True)",
     )
-    p.add_argument("--reasoner", default="local", metavar="BACKEND", help="local | openai:MODEL | gemini:MODEL | "
-                   "replay:DIR (default local)")
     p.add_argument(
-        "--match", choices=("events", "tsr"), default="events",
+        "--reasoner",
+        default="local",
+        metavar="BACKEND",
+        help="local | openai:MODEL | gemini:MODEL | replay:DIR (default local)",
+    )
+    p.add_argument(
+        "--match",
+        choices=("events", "tsr"),
+        default="events",
         help="action equality: events (the authors' event classes: grasp/pick_up/hold all count as hold; "
         "default) or tsr (the paper's TSR: pick_up=grasp, place=place_down, hold apart)",
     )
@@ -63,8 +71,13 @@ def cmd_prompts(args: argparse.Namespace) -> int:
             bar.update(task, advance=1, status=f"{row.t:.2f} {'ok' if row.correct else 'miss'}")
 
         score = score_prompts(
-            scene, args.config, args.reasoner, match=args.match, image_width=args.image_width,
-            reasoner_options=options, on_prompt=advance,
+            scene,
+            args.config,
+            args.reasoner,
+            match=args.match,
+            image_width=args.image_width,
+            reasoner_options=options,
+            on_prompt=advance,
         )
     if args.json:
         sys.stdout.write(json.dumps(score.to_json(), indent=2) + "\n")

@@ -569,8 +569,11 @@ def _ask(
     match: Match,
     published: Mapping[str, Mapping[tuple[float, str], RunAnswer]],
 ) -> PromptRow:
-    runs = {name: answers[(recorded.t, recorded.person)] for name, answers in published.items()
-            if (recorded.t, recorded.person) in answers}
+    runs = {
+        name: answers[(recorded.t, recorded.person)]
+        for name, answers in published.items()
+        if (recorded.t, recorded.person) in answers
+    }
     try:
         answer = backend.answer(prompt)
     except ReasonerError as e:  # VLMResponseError included: a miss, as the pipeline records it
@@ -579,12 +582,26 @@ def _ask(
     if answer.triplet is None:
         kept = state.previous or Triplet.idle()
         return PromptRow(
-            recorded.t, recorded.person, recorded.truth, kept, is_correct(kept, recorded.truth, match), runs,
-            "no-change", answer.confidence, dict(answer.evidence or {}),
+            recorded.t,
+            recorded.person,
+            recorded.truth,
+            kept,
+            is_correct(kept, recorded.truth, match),
+            runs,
+            "no-change",
+            answer.confidence,
+            dict(answer.evidence or {}),
         )
     return PromptRow(
-        recorded.t, recorded.person, recorded.truth, answer.triplet, is_correct(answer.triplet, recorded.truth, match),
-        runs, "answered", answer.confidence, dict(answer.evidence or {}),
+        recorded.t,
+        recorded.person,
+        recorded.truth,
+        answer.triplet,
+        is_correct(answer.triplet, recorded.truth, match),
+        runs,
+        "answered",
+        answer.confidence,
+        dict(answer.evidence or {}),
     )
 
 

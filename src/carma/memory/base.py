@@ -42,6 +42,7 @@ def stored_json(text: str, what: str) -> dict[str, Any]:
         raise MemoryStoreError(f"memory: stored {what} is a JSON {type(value).__name__}, not an object")
     return value
 
+
 #: The schema version this code writes. A store of a newer version is refused.
 SCHEMA_VERSION = 2
 

@@ -46,6 +46,7 @@ def _time_range(t0: float | None, t1: float | None) -> dict[str, float]:
         rng["$lte"] = float(t1)
     return rng
 
+
 DEFAULT_TIMEOUT_MS = 5000
 _ORDER = [("t", 1), ("run_id", 1), ("actor", 1), ("idx", 1)]
 _ORDER_DESC = [("t", -1), ("run_id", -1), ("actor", -1), ("idx", -1)]

@@ -168,8 +168,9 @@ class ObjectLocalizer:
         bg_hist = np.zeros((H_BINS, S_BINS))
         for object_id, image in references:
             if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 8:
-                raise PerceptionError(f"{object_id}: reference crop must be HxWx3 of 8 px or more, got "
-                                      f"{getattr(image, 'shape', None)}")
+                raise PerceptionError(
+                    f"{object_id}: reference crop must be HxWx3 of 8 px or more, got {getattr(image, 'shape', None)}"
+                )
             image = np.ascontiguousarray(image)
             mask = foreground_mask(image)
             hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
@@ -305,8 +306,9 @@ class ObjectLocalizer:
         if suppress is not None:
             if suppress.shape[:2] != (h0, w0):
                 raise PerceptionError(f"suppress mask must be {h0}x{w0}, got {suppress.shape}")
-            blocked = cv2.copyMakeBorder((suppress > 0).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT,
-                                         value=(0,))
+            blocked = cv2.copyMakeBorder(
+                (suppress > 0).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=(0,)
+            )
         levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         probs: dict[tuple[int, str], np.ndarray] = {}
 

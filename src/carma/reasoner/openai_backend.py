@@ -279,7 +279,10 @@ class OpenAIBackend(TextReasoner):
                     if e.status in (400, 422) and lower is not None:
                         logger.warning(
                             "%s: server rejected response_format %s (HTTP %s); trying %s",
-                            self.spec, level, e.status, lower,
+                            self.spec,
+                            level,
+                            e.status,
+                            lower,
                         )
                         level = lower
                         continue

@@ -343,7 +343,9 @@ class Transport:
         if retry > p.max_retries:
             return TransportError(
                 f"{message} (gave up after {stats.attempts} attempt(s))",
-                status=failure.status, attempts=stats.attempts, retriable=True,
+                status=failure.status,
+                attempts=stats.attempts,
+                retriable=True,
             )
         delay = failure.retry_after_s if failure.retry_after_s is not None else self.backoff(retry)
         remaining = p.max_total_wait_s - stats.waited_s
@@ -351,7 +353,9 @@ class Transport:
             return TransportError(
                 f"{message} (next wait {delay:.1f} s exceeds the remaining wait budget "
                 f"{max(remaining, 0.0):.1f} s; gave up after {stats.attempts} attempt(s))",
-                status=failure.status, attempts=stats.attempts, retriable=True,
+                status=failure.status,
+                attempts=stats.attempts,
+                retriable=True,
             )
         logger.info("%s; retry %d/%d in %.2f s", message, retry, p.max_retries, delay)
         return delay
@@ -392,4 +396,3 @@ class Transport:
                 stats.waited_s += error
         finally:
             stats.latency_s = self._clock() - start
-
