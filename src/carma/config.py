@@ -80,6 +80,8 @@ class RunConfig:
         image_width: width the prompt's images are downscaled to.
         base_url: OpenAI-compatible server for ``openai:`` backends.
         resume: continue a run whose ``out`` folder already exists.
+        overwrite: remove what carma wrote into ``out`` before (only that) and start afresh.
+        keep_cache: with ``overwrite``, keep the VLM response cache in ``out/cache``.
         concurrency: reasoner calls in flight for different persons at one frame.
         write_rule: what turns answers into events: ``grounded`` (Memory's world state decides,
             :mod:`carma.memory.grounding`) or ``answer-changes`` (the paper's: an answer that
@@ -98,6 +100,7 @@ class RunConfig:
     base_url: str | None = None
     resume: bool = False
     overwrite: bool = False
+    keep_cache: bool = False
     concurrency: int = 4
     timeout_s: float = 60.0
     max_retries: int = 4

@@ -97,6 +97,8 @@ class Drip:
     chunk: int = 1
     then: Reply | None = None
     pad: int = 0
+    #: Drip the status line and headers too (a client that bounds only the body waits forever).
+    headers_too: bool = False
 
 
 Scripted = Reply | Fail | Stall | Raw | Drop | Drip
@@ -404,10 +406,14 @@ class FakeOpenAIServer:
             reply = scripted.then or Reply(valid_answer(record))
             data = json.dumps(self.completion(record.model or "", reply)).encode() + b" " * scripted.pad
             try:
-                handler.send_response(200)
-                handler.send_header("Content-Type", "application/json")
-                handler.send_header("Content-Length", str(len(data)))
-                handler.end_headers()
+                if scripted.headers_too:
+                    head = f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {len(data)}\r\n\r\n"
+                    data = head.encode() + data
+                else:
+                    handler.send_response(200)
+                    handler.send_header("Content-Type", "application/json")
+                    handler.send_header("Content-Length", str(len(data)))
+                    handler.end_headers()
                 for i in range(0, len(data), scripted.chunk):
                     handler.wfile.write(data[i : i + scripted.chunk])
                     handler.wfile.flush()

@@ -1,8 +1,7 @@
 """Memory test fixtures: one store URL per backend, each test on a fresh store.
 
 * ``sqlite``: always, a file in the test's tmp folder;
-* ``postgresql``: when ``CARMA_TEST_POSTGRES_URL`` is set (``eval "$(bash .ci/postgres.sh)"``),
-  a fresh schema per test, dropped afterwards;
+* ``postgresql``: the ``pg_url`` fixture of ``tests/conftest.py`` (a fresh schema per test);
 * ``mongodb``: when ``CARMA_TEST_MONGO_URL`` is set, a fresh database per test;
 * ``mongomock``: the MongoDB backend's code on mongomock's in-process fake of pymongo
   (when mongomock is installed), so the Mongo code path runs without a server.
@@ -20,38 +19,11 @@ import pytest
 
 from carma.memory import MemoryStore, open_memory
 
-PG_ENV = "CARMA_TEST_POSTGRES_URL"
 MONGO_ENV = "CARMA_TEST_MONGO_URL"
-
-
-def postgres_base() -> str | None:
-    return os.environ.get(PG_ENV) or None
 
 
 def mongo_base() -> str | None:
     return os.environ.get(MONGO_ENV) or None
-
-
-def with_query(url: str, extra: str) -> str:
-    return url + ("&" if "?" in url else "?") + extra
-
-
-def _drop_pg_schema(base: str, schema: str) -> None:
-    import psycopg
-
-    with psycopg.connect(base, autocommit=True, connect_timeout=5) as conn:
-        conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
-
-
-@pytest.fixture
-def pg_url() -> Iterator[str]:
-    """A PostgreSQL memory URL on a fresh schema (skipped without a server)."""
-    base = postgres_base()
-    if base is None:
-        pytest.skip(f'{PG_ENV} not set (start one with: eval "$(bash .ci/postgres.sh)")')
-    schema = f"t_{uuid.uuid4().hex[:12]}"
-    yield with_query(base, f"schema={schema}")
-    _drop_pg_schema(base, schema)
 
 
 def _mongo_db_url(base: str, name: str) -> str:

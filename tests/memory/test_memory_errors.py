@@ -62,14 +62,14 @@ def test_unreachable_mongo_fails_fast(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_missing_pymongo_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "pymongo", None)
-    with pytest.raises(MemoryStoreError, match=r"pip install 'carma\[mongo\]'") as e:
+    with pytest.raises(MemoryStoreError, match=r"pip install 'carma-hri\[mongo\]'") as e:
         open_memory("mongodb://127.0.0.1/x")
     one_line(e)
 
 
 def test_missing_psycopg_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "psycopg", None)
-    with pytest.raises(MemoryStoreError, match=r"pip install 'carma\[postgres\]'"):
+    with pytest.raises(MemoryStoreError, match=r"pip install 'carma-hri\[postgres\]'"):
         open_memory("postgresql://127.0.0.1:1/x")
 
 

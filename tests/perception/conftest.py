@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("mediapipe", reason="perception extra not installed: pip install 'carma[perception]'")
-pytest.importorskip("sklearn", reason="perception extra not installed: pip install 'carma[perception]'")
+pytest.importorskip("mediapipe", reason="perception extra not installed: pip install 'carma-hri[perception]'")
+pytest.importorskip("sklearn", reason="perception extra not installed: pip install 'carma-hri[perception]'")
 
 
 @pytest.fixture(scope="session")

@@ -40,6 +40,20 @@ def test_a_drip_fed_answer_cannot_outlast_the_timeout(openai_key: str) -> None:
     assert elapsed < 2 * (1.0 + 1.0) + 1.0  # two attempts, each at most deadline + one read
 
 
+def test_drip_fed_headers_cannot_outlast_the_timeout(openai_key: str) -> None:
+    # the status line and headers one byte every 0.1 s: ~15 s before the body even starts
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Drip(interval=0.1, chunk=1, headers_too=True)
+        reasoner = get_reasoner(SPEC, base_url=server.base_url, timeout_s=1.0, max_retries=1, sleep=Sleeps())
+        start = time.monotonic()
+        with pytest.raises(TransportError, match="timed out") as err:
+            reasoner.answer(make_prompt())
+        elapsed = time.monotonic() - start
+        reasoner.close()
+    assert err.value.attempts == 2
+    assert elapsed < 2 * (1.0 + 0.2) + 1.0  # two attempts, each within its deadline
+
+
 def test_a_drip_within_the_deadline_is_an_answer(openai_key: str) -> None:
     with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
         server.default = lambda req: Drip(interval=0.001, chunk=64)

@@ -56,7 +56,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
-    mode.add_argument("--overwrite", action="store_true", help="replace the run in an existing --out folder")
+    mode.add_argument(
+        "--overwrite", action="store_true", help="replace the run in an existing --out folder (only carma's files)"
+    )
+    p.add_argument("--keep-cache", action="store_true", help="with --overwrite: keep the VLM response cache")
     p.add_argument("--no-eval", action="store_true", help="do not score against the scene's ground truth")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of tables")
     p.set_defaults(func=cmd_run)
@@ -78,6 +81,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         base_url=args.base_url,
         resume=args.resume,
         overwrite=args.overwrite,
+        keep_cache=args.keep_cache,
         concurrency=args.concurrency,
         timeout_s=args.timeout,
         write_rule=args.write_rule,
@@ -85,6 +89,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     pipeline = Pipeline(config)
     try:
+        pipeline.open_out()
         with progress() as bar:
             total = len(pipeline.scene.frames) or None
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")

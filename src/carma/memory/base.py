@@ -516,6 +516,11 @@ class MemoryStore(ABC):
         """Set a run's end time, counts and timings."""
 
     @abstractmethod
+    def delete_run(self, run_id: str) -> int:
+        """Forget a run and its triplets (``carma run --overwrite``); returns how many
+        triplets went. Instances and observations stay: they are the scene's, not the run's."""
+
+    @abstractmethod
     def get_run(self, run_id: str) -> RunRecord:
         """The run; :class:`MemoryStoreError` if unknown."""
 

@@ -1,4 +1,4 @@
-"""MongoDB Memory (pymongo), the paper's choice; an optional extra: ``pip install 'carma[mongo]'``.
+"""MongoDB Memory (pymongo), the paper's choice; an optional extra: ``pip install 'carma-hri[mongo]'``.
 
 URL: ``mongodb://[user:password@]host[:port]/[dbname]`` (database ``carma`` when none is
 named). Documents have deterministic ``_id``s (observation key, triplet key), so every
@@ -131,7 +131,7 @@ class MongoStore(MemoryStore):
             import pymongo
             from pymongo import errors as mongo_errors
         except ImportError as e:
-            raise MemoryStoreError("the MongoDB memory backend needs pymongo: pip install 'carma[mongo]'") from e
+            raise MemoryStoreError("the MongoDB memory backend needs pymongo: pip install 'carma-hri[mongo]'") from e
         self._pymongo = pymongo
         self._errors = mongo_errors
         self._closed = False
@@ -394,6 +394,11 @@ class MongoStore(MemoryStore):
             return _run(self._col("runs").find_one({"_id": run.id}))
 
         return self._guarded(go)
+
+    def delete_run(self, run_id: str) -> int:
+        n = self._guarded(self._col("triplets").delete_many, {"run_id": run_id}).deleted_count
+        self._guarded(self._col("runs").delete_one, {"_id": run_id})
+        return int(n)
 
     def finish_run(self, run_id: str, counts: Mapping[str, Any], timings: Mapping[str, Any]) -> None:
         dumps([dict(counts), dict(timings)])

@@ -2,7 +2,7 @@
 
 URL: ``postgresql://user:password@host:port/dbname`` plus, optionally, ``?schema=NAME`` to
 keep carma's tables in their own schema (created when missing) and any libpq parameter
-(``connect_timeout`` defaults to 5 s). Needs the extra: ``pip install 'carma[postgres]'``.
+(``connect_timeout`` defaults to 5 s). Needs the extra: ``pip install 'carma-hri[postgres]'``.
 """
 
 from __future__ import annotations
@@ -56,7 +56,9 @@ class PostgresStore(SqlStore):
         try:
             import psycopg
         except ImportError as e:
-            raise MemoryStoreError("the PostgreSQL memory backend needs psycopg: pip install 'carma[postgres]'") from e
+            raise MemoryStoreError(
+                "the PostgreSQL memory backend needs psycopg: pip install 'carma-hri[postgres]'"
+            ) from e
         self._psycopg = psycopg
         self.driver_errors = (psycopg.Error,)
         conninfo, self.schema, kwargs = split_url(url)

@@ -576,6 +576,12 @@ class SqlStore(MemoryStore):
             )
         return run
 
+    def delete_run(self, run_id: str) -> int:
+        with self._write() as cur:
+            n = int(self._exec(cur, "DELETE FROM triplets WHERE run_id = ?", (run_id,)).rowcount)
+            self._exec(cur, "DELETE FROM runs WHERE id = ?", (run_id,))
+        return n
+
     def finish_run(self, run_id: str, counts: Mapping[str, Any], timings: Mapping[str, Any]) -> None:
         with self._write() as cur:
             n = self._exec(

@@ -124,7 +124,7 @@ class HandDetector:
             try:
                 import mediapipe as mp
             except ImportError as e:  # pragma: no cover - depends on the install
-                raise PerceptionError("hand detection needs mediapipe: pip install 'carma[perception]'") from e
+                raise PerceptionError("hand detection needs mediapipe: pip install 'carma-hri[perception]'") from e
             self._pose = mp.solutions.pose.Pose(
                 static_image_mode=True,
                 model_complexity=self.model_complexity,

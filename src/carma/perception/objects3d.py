@@ -36,7 +36,7 @@ from carma.types import Frame
 logger = logging.getLogger(__name__)
 
 _INFEASIBLE = 1e6
-EXTRA_HINT = "pip install 'carma[perception]'"
+EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
 
 @dataclass

@@ -32,7 +32,7 @@ from carma.errors import PerceptionError
 
 logger = logging.getLogger(__name__)
 
-EXTRA_HINT = "pip install 'carma[perception]'"
+EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
 #: MediaPipe Pose's 33 landmarks, in its order.
 LANDMARK_NAMES: tuple[str, ...] = (

@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -34,21 +33,17 @@ from typing import Any
 
 from carma import __version__
 from carma.config import RunConfig
-from carma.datasets.carma import CarmaScene, result_name
+from carma.datasets.carma import CarmaScene
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
-from carma.files import open_private_append, write_private
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
+from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
-
-JOURNAL = "prompts.jsonl"
-RUN_FILE = "run.json"
-GROUNDING_FILE = "grounding.jsonl"
 
 
 @dataclass
@@ -102,66 +97,6 @@ class RunResult:
             "failed": outcomes.get("failed", 0),
             **{f"outcome_{k}": v for k, v in sorted(outcomes.items())},
         }
-
-
-# -- output folder ------------------------------------------------------------------
-
-
-def _is_result_file(path: Path) -> bool:
-    return path.suffix == ".json" and "_id_" in path.name and path.name != RUN_FILE
-
-
-def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
-    """Create or reopen the output folder; returns the journal of a resumed run.
-
-    An existing folder with results is never silently overwritten: ``resume`` continues
-    it (the configuration must be the same), ``overwrite`` clears carma's files in it.
-    """
-    out = Path(config.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: --out exists and is not a folder")
-    existing = out.is_dir() and any(_is_result_file(p) or p.name in (JOURNAL, RUN_FILE) for p in out.iterdir())
-    if existing and not (config.resume or config.overwrite):
-        raise ConfigError(f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite")
-    if existing and config.overwrite:
-        for p in out.iterdir():
-            if _is_result_file(p) or p.name in (JOURNAL, RUN_FILE, GROUNDING_FILE):
-                p.unlink()
-            elif p.name == "prompts" and p.is_dir():
-                shutil.rmtree(p)
-        existing = False
-    out.mkdir(parents=True, exist_ok=True)
-    if not existing:
-        return []
-    journal: list[dict[str, Any]] = []
-    path = out / JOURNAL
-    if path.exists():
-        torn = False
-        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                journal.append(json.loads(line))
-            except json.JSONDecodeError:
-                # A run killed mid-write leaves at most one torn last line: redo that prompt.
-                logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
-                torn = True
-        if torn:
-            _atomic_write(path, "".join(json.dumps(e) + "\n" for e in journal))
-    run_file = out / RUN_FILE
-    if run_file.exists():
-        try:
-            previous = json.loads(run_file.read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
-            previous = {}
-        old = previous.get("config", {}).get("configuration")
-        if old and old != config.configuration.value:
-            raise ConfigError(f"{out}: holds a run of configuration {old}, not {config.configuration.value}")
-    return journal
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    write_private(path, text)
 
 
 def run_id_for(config: RunConfig) -> str:
@@ -225,6 +160,8 @@ class Pipeline:
 
         self.grounder = Grounder()
         self.decisions: list[Any] = []
+        self.out = OutputFolder(Path(config.out))
+        self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -236,7 +173,8 @@ class Pipeline:
         return self._memory
 
     def close(self) -> None:
-        """Close the reasoner, and the Memory if this pipeline opened it."""
+        """Close the reasoner, the output folder, and the Memory if this pipeline opened it."""
+        self.out.close()
         self.reasoner.close()
         if self._memory is not None and self._owns_memory:
             self._memory.close()
@@ -286,16 +224,39 @@ class Pipeline:
 
         return redact(text, getattr(self.reasoner, "secrets", ()))
 
+    def open_out(self) -> None:
+        """Lock and prepare the output folder (:class:`~carma.pipeline.outdir.OutputFolder`):
+        a second process on it gets a one-line error naming this one. :meth:`run` does it
+        when not done yet; the CLI does it first, so a refused folder is refused before any
+        progress is shown."""
+        if self._entries is not None:
+            return
+        config = self.config
+        out = OutputFolder(
+            Path(config.out), resume=config.resume, overwrite=config.overwrite, keep_cache=config.keep_cache
+        )
+        self._entries = out.open(config.configuration.value)
+        self.out = out
+
     def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
         """Process every frame; returns the written triplets and the prompt records."""
+        self.open_out()
+        assert self._entries is not None
+        try:
+            return self._run(self._entries, on_frame)
+        finally:
+            self._entries = None
+            self.out.close()
+
+    def _run(self, entries: list[dict[str, Any]], on_frame: Callable[[Frame, RunResult], None] | None) -> RunResult:
         config = self.config
-        journal = {
-            (round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"
-        }
+        journal = {(round(float(e["t"]), 6), e["person"]): e for e in entries if e.get("outcome") != "failed"}
         store = self._open_memory()
         from carma.memory import RunRecord
 
         started = time.time()
+        if config.overwrite:
+            store.delete_run(self.run_id)  # the run's files are gone: so are its triplets
         store.start_run(
             RunRecord(
                 id=self.run_id,
@@ -313,10 +274,12 @@ class Pipeline:
         self.grounder.objects = frozenset([*self.gallery.ids, ROBOT_HAND])
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
-        out = Path(config.out)
         t0 = time.perf_counter()
         reasoner_time = 0.0
-        journal_file = open_private_append(out / JOURNAL)
+        # A reasoner whose answers depend on the prompts before (``stateful``, e.g. ``local``)
+        # is asked the journal's prompts again on resume, so that its state is what it was;
+        # the journal's answers are kept.
+        rebuild = bool(getattr(self.reasoner, "stateful", False))
         pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-reasoner")
         try:
             for frame in self.frames():
@@ -352,7 +315,8 @@ class Pipeline:
                 futures = []
                 for view, prompt in asks:
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
-                    futures.append((view, prompt, done, None if done else pool.submit(self._ask, prompt)))
+                    ask = done is None or rebuild
+                    futures.append((view, prompt, done, pool.submit(self._ask, prompt) if ask else None))
                 for view, prompt, done, future in futures:
                     state = persons[view.person_id]
                     if done is not None:
@@ -361,6 +325,8 @@ class Pipeline:
                         )
                         answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
                         resumed = True
+                        if future is not None:
+                            self._check_rebuilt(done, future.result()[0])
                     else:
                         assert future is not None
                         answer, error = future.result()
@@ -394,8 +360,7 @@ class Pipeline:
                         record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
                     result.prompts.append(record)
                     if not resumed:
-                        journal_file.write(json.dumps(record.to_json()) + "\n")
-                        journal_file.flush()
+                        self.out.journal(record.to_json())
                 if self.object_detector is not None and any(
                     r.outcome == "written" for r in result.prompts[-len(asks) :]
                 ):
@@ -404,7 +369,6 @@ class Pipeline:
                     on_frame(frame, result)
         finally:
             pool.shutdown(wait=True)
-            journal_file.close()
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
         result.timings = {
@@ -455,12 +419,23 @@ class Pipeline:
         # comes first, in the file as in Memory (which keeps the order of equal times).
         timed = [TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=e, meta=meta) for e in events]
         result.triplets.extend(timed)
-        _atomic_write(
-            Path(self.config.out) / result_name(frame.timestamp, view.person_id),
-            json.dumps([e.to_dict() for e in events], indent=4),
+        self.out.write(
+            self.out.result_file(frame.timestamp, view.person_id), json.dumps([e.to_dict() for e in events], indent=4)
         )
         store.add_triplets(self.run_id, timed)
         return "written"
+
+    def _check_rebuilt(self, done: dict[str, Any], again: ReasonerAnswer | None) -> None:
+        """A stateful reasoner asked a journaled prompt again should answer as before."""
+        answer = again.triplet.to_dict() if again is not None and again.triplet else None
+        if answer != done.get("answer"):
+            logger.warning(
+                "resume: the reasoner now answers the prompt of %s at %.3f with %s, the journal has %s (kept)",
+                done.get("person"),
+                float(done.get("t", 0.0)),
+                answer,
+                done.get("answer"),
+            )
 
     def _detect_objects_at_start(self, store: Any) -> None:
         from carma.perception.objects3d import ObjectDetector
@@ -494,11 +469,9 @@ class Pipeline:
     def _save_mosaic(self, prompt: Prompt) -> None:
         import cv2
 
-        folder = Path(self.config.out) / "prompts"
-        folder.mkdir(exist_ok=True)
         ok, buf = cv2.imencode(".jpg", prompt.mosaic())
         if ok:
-            write_private(folder / result_name(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+            self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
 
     def _write_run_file(self, result: RunResult, started: float) -> None:
         data = {
@@ -514,10 +487,10 @@ class Pipeline:
             "timings": result.timings,
             "prompts": [p.to_json() for p in result.prompts],
         }
-        _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
+        self.out.write(RUN_FILE, json.dumps(data, indent=2))
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
-            _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
+            self.out.write(GROUNDING_FILE, "".join(lines))
 
 
 def is_rgbd(path: Path) -> bool:
@@ -559,4 +532,4 @@ def run_pipeline(config: RunConfig, **components: Any) -> RunResult:
         pipeline.close()
 
 
-__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "prepare_out", "run_pipeline"]
+__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "run_pipeline"]

@@ -67,6 +67,10 @@ class Reasoner(ABC):
     #: error and log line before anything stores or shows them (:meth:`redact`).
     secrets: tuple[str, ...] = ()
 
+    #: Whether answers depend on the prompts asked before (state kept between calls). A
+    #: resumed run asks a stateful backend the journal's prompts again to rebuild that state.
+    stateful: bool = False
+
     def redact(self, text: str) -> str:
         """``text`` without this backend's secrets (and anything shaped like a key)."""
         from carma.reasoner.transport import redact
@@ -166,6 +170,7 @@ def _load_builtin(name: str) -> None:
         "gemini": "carma.reasoner.gemini",
         "replay": "carma.reasoner.replay",
         "local": "carma.reasoner.local",
+        "test": "carma.testing.reasoner",
     }
     if name in modules and name not in _REGISTRY:
         importlib.import_module(modules[name])
@@ -182,7 +187,7 @@ def get_reasoner(spec: str, **options: Any) -> Reasoner:
     _load_builtin(name)
     factory = _REGISTRY.get(name)
     if factory is None:
-        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR"])
+        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR", "test[:FILE]"])
         raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
     reasoner = factory(arg, options)
     reasoner.spec = spec

@@ -27,7 +27,7 @@ import logging
 import os
 import tempfile
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -144,7 +144,7 @@ class ResponseCache:
             text=text,
             tokens_in=tokens_in,
             tokens_out=tokens_out,
-            created=datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
+            created=datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
             endpoint=endpoint,
         )
         path = self.path(cache_key(spec, model, prompt, endpoint))

@@ -127,6 +127,10 @@ class LocalReasoner(Reasoner):
     """Answers prompts from what :class:`~carma.perception.crops.CropMeasurer` measures, with
     rules on hands, motion, resting places, supports and world state."""
 
+    # Per-person beliefs (what is held, where things lay) and the scene scale are learnt
+    # from earlier prompts: a resumed run must show it those prompts again.
+    stateful = True
+
     def __init__(self, options: dict[str, Any] | None = None) -> None:
         self.options = dict(options or {})
         self.measurer = CropMeasurer()

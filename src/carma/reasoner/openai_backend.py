@@ -34,8 +34,10 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar, Self
+from typing import TYPE_CHECKING, Any, ClassVar
 
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self is 3.11+
 from carma.config import redact_url, url_secrets
 from carma.errors import ConfigError
 from carma.reasoner.base import Completion, ReasonerAnswer, TextReasoner, register_backend

@@ -246,10 +246,73 @@ def classify_openai_error(exc: BaseException, *, now: float | None = None) -> Fa
     return None
 
 
+#: The deadline of the request the current thread is sending (monotonic seconds), read by
+#: every socket operation of a bounded client's connections.
+_request_deadline = threading.local()
+
+
+def _remaining(timeout: float | None) -> float | None:
+    """The socket timeout for one read/write: the smaller of ``timeout`` and what is left
+    of the current request's deadline (raising once nothing is left)."""
+    import httpcore
+
+    end = getattr(_request_deadline, "at", None)
+    if end is None:
+        return timeout
+    left = end - time.monotonic()
+    if left <= 0:
+        raise httpcore.ReadTimeout("request not complete within its deadline")
+    return left if timeout is None else min(timeout, left)
+
+
+def _deadline_backend(inner: Any) -> Any:
+    """A network backend whose sockets never wait past the current request's deadline: a
+    server that drips its status line or headers byte by byte times out like one that stalls."""
+    import httpcore
+
+    class Stream(httpcore.NetworkStream):
+        def __init__(self, stream: Any) -> None:
+            self._stream = stream
+
+        def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+            return bytes(self._stream.read(max_bytes, _remaining(timeout)))
+
+        def write(self, buffer: bytes, timeout: float | None = None) -> None:
+            self._stream.write(buffer, _remaining(timeout))
+
+        def close(self) -> None:
+            self._stream.close()
+
+        def start_tls(self, ssl_context: Any, server_hostname: str | None = None, timeout: float | None = None) -> Any:
+            return Stream(self._stream.start_tls(ssl_context, server_hostname, _remaining(timeout)))
+
+        def get_extra_info(self, info: str) -> Any:
+            return self._stream.get_extra_info(info)
+
+    class Backend(httpcore.NetworkBackend):
+        def connect_tcp(
+            self,
+            host: str,
+            port: int,
+            timeout: float | None = None,
+            local_address: str | None = None,
+            socket_options: Any = None,
+        ) -> Any:
+            return Stream(inner.connect_tcp(host, port, _remaining(timeout), local_address, socket_options))
+
+        def connect_unix_socket(self, path: str, timeout: float | None = None, socket_options: Any = None) -> Any:
+            return Stream(inner.connect_unix_socket(path, _remaining(timeout), socket_options))
+
+        def sleep(self, seconds: float) -> None:
+            inner.sleep(seconds)
+
+    return Backend()
+
+
 def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
     """An ``httpx.Client`` whose every request has a total deadline of ``total_s`` (connect,
-    headers and the whole body: a server that drips its answer byte by byte times out like
-    one that stalls) and whose response bodies over ``max_bytes`` are refused
+    status line, headers and the whole body: a server that drips its answer byte by byte
+    times out like one that stalls) and whose response bodies over ``max_bytes`` are refused
     (:class:`ResponseTooLarge`) without reading further."""
     import httpx
 
@@ -258,6 +321,7 @@ def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
             self._inner, self._deadline = inner, deadline
 
         def __iter__(self) -> Any:
+            _request_deadline.at = self._deadline  # the body may be read after handle_request returned
             size = 0
             for chunk in self._inner:
                 size += len(chunk)
@@ -271,8 +335,14 @@ def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
             self._inner.close()
 
     class _Deadline(httpx.HTTPTransport):
+        def __init__(self) -> None:
+            super().__init__()
+            # httpx has no parameter for it; httpcore's pool takes any NetworkBackend.
+            self._pool._network_backend = _deadline_backend(self._pool._network_backend)
+
         def handle_request(self, request: httpx.Request) -> httpx.Response:
             deadline = time.monotonic() + total_s
+            _request_deadline.at = deadline
             response = super().handle_request(request)
             length = response.headers.get("content-length", "")
             if length.isdigit() and int(length) > max_bytes:

@@ -1,0 +1,240 @@
+"""A run's output folder: locked while a run uses it, and carma deletes only its own files.
+
+Layout of ``OUT/``::
+
+    run.json                  configuration, counts, timings, every reasoner call (at the end)
+    prompts.jsonl             the journal: one line per answered prompt, a resumed run's input
+    grounding.jsonl           answers the world state changed or rejected (write rule grounded)
+    <ts>_id_<person>.json     the triplets, in the dataset's format
+    prompts/<ts>_id_<person>.jpg   prompt mosaics (``--save-prompts``)
+    cache/                    the VLM response cache
+    memory.db                 the default Memory
+    .carma/lock               held (``flock``) by the run using the folder; says who that is
+    .carma/files              every file the runs of this folder wrote, listed *before* it is
+                              written, so ``--overwrite`` removes those and nothing else
+
+The lock is an advisory ``flock`` on ``.carma/lock``: the kernel drops it when the holder
+dies (SIGKILL, power cut), so ``--resume`` after a crash never finds a stale lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import shutil
+import socket
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO, Any
+
+from carma.datasets.carma import result_name
+from carma.errors import ConfigError
+from carma.files import open_private_append, write_private
+
+logger = logging.getLogger(__name__)
+
+JOURNAL = "prompts.jsonl"
+RUN_FILE = "run.json"
+GROUNDING_FILE = "grounding.jsonl"
+CACHE_DIR = "cache"
+PROMPTS_DIR = "prompts"
+STATE_DIR = ".carma"
+LOCK_FILE = f"{STATE_DIR}/lock"
+MANIFEST = f"{STATE_DIR}/files"
+
+#: Files with fixed names that only carma writes into an output folder.
+_OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE)
+
+
+class OutputFolder:
+    """``--out`` for one run: :meth:`open` locks it and prepares it (new, resumed or
+    overwritten) and returns the journal of a resumed run; :meth:`write` and
+    :meth:`journal` add to it; :meth:`close` releases the lock.
+
+    Args:
+        path: the folder.
+        resume: continue the run the folder holds.
+        overwrite: remove what carma wrote there before (nothing else) and start afresh.
+        keep_cache: with ``overwrite``, keep the VLM response cache.
+    """
+
+    def __init__(self, path: Path, *, resume: bool = False, overwrite: bool = False, keep_cache: bool = False) -> None:
+        self.path = Path(path)
+        self.resume = resume
+        self.overwrite = overwrite
+        self.keep_cache = keep_cache
+        self._lock: IO[str] | None = None
+        self._manifest: IO[str] | None = None
+        self._journal: IO[str] | None = None
+        self._listed: set[str] = set()
+
+    # -- open / close ---------------------------------------------------------------------
+    def open(self, configuration: str) -> list[dict[str, Any]]:
+        """Lock the folder and make it ready; returns the journal of a resumed run."""
+        out = self.path
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"{out}: --out exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+        self._acquire()
+        try:
+            existing = any((out / name).exists() for name in (JOURNAL, RUN_FILE)) or bool(self._read_manifest())
+            if existing and not (self.resume or self.overwrite):
+                raise ConfigError(
+                    f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite"
+                )
+            if existing and self.overwrite:
+                self._remove_own_files()
+                existing = False
+            journal = self._read_journal() if existing else []
+            if existing:
+                self._check_configuration(configuration)
+            self._listed = set(self._read_manifest())
+            self._manifest = open_private_append(out / MANIFEST)
+            self._journal = open_private_append(out / JOURNAL)
+            self._list(JOURNAL)
+            return journal
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for f in (self._journal, self._manifest):
+            if f is not None:
+                f.close()
+        self._journal = self._manifest = None
+        if self._lock is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+            self._lock = None
+
+    def __enter__(self) -> OutputFolder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writing --------------------------------------------------------------------------
+    def write(self, name: str, data: str | bytes) -> Path:
+        """Write ``OUT/name`` atomically (0600), listing it first as carma's own."""
+        path = self.path / name
+        self._list(name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_private(path, data)
+        return path
+
+    def journal(self, entry: dict[str, Any]) -> None:
+        """Append one answered prompt to the journal (flushed: a crash keeps it)."""
+        assert self._journal is not None, "OutputFolder.open() first"
+        self._journal.write(json.dumps(entry) + "\n")
+        self._journal.flush()
+
+    def result_file(self, t: float, person: str, suffix: str = "json") -> str:
+        name = result_name(t, person, suffix)
+        return f"{PROMPTS_DIR}/{name}" if suffix == "jpg" else name
+
+    def _list(self, name: str) -> None:
+        if name in self._listed or self._manifest is None:
+            return
+        self._manifest.write(name + "\n")
+        self._manifest.flush()
+        os.fsync(self._manifest.fileno())  # listed before it exists, even across a power cut
+        self._listed.add(name)
+
+    # -- internals ------------------------------------------------------------------------
+    def _acquire(self) -> None:
+        (self.path / STATE_DIR).mkdir(exist_ok=True)
+        lock_path = self.path / LOCK_FILE
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+        handle = os.fdopen(fd, "r+", encoding="utf-8")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise ConfigError(
+                f"{self.path}: in use by {holder}; wait for it to finish or choose another --out"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime())
+        handle.write(f"carma run pid {os.getpid()} on {socket.gethostname()} since {started}")
+        handle.flush()
+        self._lock = handle
+
+    def _read_manifest(self) -> list[str]:
+        path = self.path / MANIFEST
+        if not path.is_file():
+            return []
+        return [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line]
+
+    def _read_journal(self) -> list[dict[str, Any]]:
+        path = self.path / JOURNAL
+        if not path.is_file():
+            return []
+        entries: list[dict[str, Any]] = []
+        torn = False
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                # A run killed mid-write leaves at most one torn last line: redo that prompt.
+                logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
+                torn = True
+                continue
+            if not isinstance(entry, dict) or not {"t", "person"} <= entry.keys():
+                raise ConfigError(f"{path} line {n}: not a journal entry")
+            entries.append(entry)
+        if torn:
+            write_private(path, "".join(json.dumps(e) + "\n" for e in entries))
+        return entries
+
+    def _check_configuration(self, configuration: str) -> None:
+        run_file = self.path / RUN_FILE
+        if not run_file.is_file():
+            return
+        try:
+            previous = json.loads(run_file.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return
+        old = previous.get("config", {}).get("configuration") if isinstance(previous, dict) else None
+        if old and old != configuration:
+            raise ConfigError(f"{self.path}: holds a run of configuration {old}, not {configuration}")
+
+    def _own_files(self) -> Iterable[Path]:
+        """What earlier runs here wrote: the manifest's entries, or for a folder written
+        before carma kept one, the fixed names and the files its journal names."""
+        names = self._read_manifest()
+        if not (self.path / MANIFEST).is_file():
+            names = list(_OWN_NAMES)
+            for entry in self._read_journal():
+                with contextlib.suppress(TypeError, ValueError):
+                    names += [self.result_file(float(entry["t"]), str(entry["person"]), s) for s in ("json", "jpg")]
+        root = self.path.resolve()
+        for name in dict.fromkeys(names):
+            path = self.path / name
+            # Only regular files inside the folder: a listed "../x" or a symlinked folder is skipped.
+            if path.resolve().parent.is_relative_to(root) and (path.is_file() or path.is_symlink()):
+                yield path
+
+    def _remove_own_files(self) -> None:
+        removed = 0
+        for path in list(self._own_files()):
+            path.unlink(missing_ok=True)
+            removed += 1
+        with contextlib.suppress(OSError):
+            (self.path / PROMPTS_DIR).rmdir()  # only when nothing else is in it
+        cache = self.path / CACHE_DIR
+        if cache.is_dir() and not self.keep_cache:
+            shutil.rmtree(cache)
+        (self.path / MANIFEST).unlink(missing_ok=True)
+        logger.info("%s: --overwrite removed %d files of earlier runs", self.path, removed)
+
+
+__all__ = ["GROUNDING_FILE", "JOURNAL", "RUN_FILE", "OutputFolder"]
