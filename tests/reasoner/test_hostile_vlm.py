@@ -26,24 +26,12 @@ def openai_key(monkeypatch: pytest.MonkeyPatch) -> str:
     return FAKE_KEY
 
 
-def test_a_drip_fed_answer_cannot_outlast_the_timeout(openai_key: str) -> None:
-    # one byte every 0.1 s: each read is quick, the ~400-byte body would take 40 s
+@pytest.mark.parametrize("headers_too", [False, True], ids=["body", "status-and-headers"])
+def test_a_drip_fed_answer_cannot_outlast_the_timeout(openai_key: str, headers_too: bool) -> None:
+    # one byte every 0.1 s: each read is quick, the ~400-byte body would take 40 s (and
+    # dripped headers ~15 s before the body even starts)
     with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
-        server.default = lambda req: Drip(interval=0.1, chunk=1)
-        reasoner = get_reasoner(SPEC, base_url=server.base_url, timeout_s=1.0, max_retries=1, sleep=Sleeps())
-        start = time.monotonic()
-        with pytest.raises(TransportError, match="timed out") as err:
-            reasoner.answer(make_prompt())
-        elapsed = time.monotonic() - start
-        reasoner.close()
-    assert err.value.attempts == 2
-    assert elapsed < 2 * (1.0 + 1.0) + 1.0  # two attempts, each at most deadline + one read
-
-
-def test_drip_fed_headers_cannot_outlast_the_timeout(openai_key: str) -> None:
-    # the status line and headers one byte every 0.1 s: ~15 s before the body even starts
-    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
-        server.default = lambda req: Drip(interval=0.1, chunk=1, headers_too=True)
+        server.default = lambda req: Drip(interval=0.1, chunk=1, headers_too=headers_too)
         reasoner = get_reasoner(SPEC, base_url=server.base_url, timeout_s=1.0, max_retries=1, sleep=Sleeps())
         start = time.monotonic()
         with pytest.raises(TransportError, match="timed out") as err:

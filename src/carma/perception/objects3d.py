@@ -21,7 +21,6 @@ have changed. Steps:
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
+from carma.memory.identity import INFEASIBLE, InstanceIds, Sighting, assign
 from carma.perception.appearance import EMBEDDING_SIZE, hsv_embedding
 from carma.perception.sources import Intrinsics
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
 
-_INFEASIBLE = 1e6
 EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
 
@@ -221,8 +220,7 @@ class ObjectDetector:
         self.source = source
         self.seed = seed
         self._known: list[_Instance] = []
-        self._next = 1
-        self._next_loaded = False
+        self.ids = InstanceIds(memory, "object", "object_", source, jpeg_quality=90)
         self.plane: tuple[np.ndarray, float] | None = None
         self.last: ObjectDetections = ObjectDetections.empty()
 
@@ -309,31 +307,25 @@ class ObjectDetector:
         assigned: dict[int, str] = {}
         known = list(self._known)
         if n and known:
-            from scipy.optimize import linear_sum_assignment
-
             dist = np.linalg.norm(np.array([o.centroid for o in known])[:, None] - found.centroids[None], axis=2)
-            cost = np.where(dist <= self.stay_distance, dist, _INFEASIBLE)
-            for r, c in zip(*linear_sum_assignment(cost), strict=True):
-                if cost[r, c] < _INFEASIBLE:
-                    assigned[int(c)] = known[int(r)].id
+            for r, c in assign(np.where(dist <= self.stay_distance, dist, INFEASIBLE)):
+                assigned[c] = known[r].id
             rest_k = [o for o in known if o.id not in assigned.values()]
             rest_d = [j for j in range(n) if j not in assigned]
             if rest_k and rest_d:
                 app = np.linalg.norm(
                     np.array([o.embedding for o in rest_k])[:, None] - found.embeddings[rest_d][None], axis=2
                 )
-                cost = np.where(app <= self.app_gate, app, _INFEASIBLE)
-                for r, c in zip(*linear_sum_assignment(cost), strict=True):
-                    if cost[r, c] < _INFEASIBLE:
-                        assigned[rest_d[int(c)]] = rest_k[int(r)].id
-                        logger.info("frame %d: %s moved", frame.index, rest_k[int(r)].id)
+                for r, c in assign(np.where(app <= self.app_gate, app, INFEASIBLE)):
+                    assigned[rest_d[c]] = rest_k[r].id
+                    logger.info("frame %d: %s moved", frame.index, rest_k[r].id)
         taken = set(assigned.values())
         for j in range(n):
             if j in assigned:
                 continue
             oid = self._from_memory(found, j, taken)
             if oid is None:
-                oid = self._new_id(taken)
+                oid = self.ids.new(taken | {o.id for o in self._known})
             assigned[j] = oid
             taken.add(oid)
         found.ids = [assigned[j] for j in range(n)]
@@ -348,65 +340,30 @@ class ObjectDetector:
         self.last = found
         return found
 
-    def _new_id(self, taken: set[str]) -> str:
-        if not self._next_loaded:
-            self._next_loaded = True
-            if self.memory is not None:
-                for inst in self.memory.instances("object"):
-                    m = re.match(r"^object_(\d+)$", str(inst.id))
-                    if m:
-                        self._next = max(self._next, int(m.group(1)) + 1)
-        while f"object_{self._next}" in taken or any(o.id == f"object_{self._next}" for o in self._known):
-            self._next += 1
-        oid = f"object_{self._next}"
-        self._next += 1
-        return oid
-
     def _from_memory(self, found: ObjectDetections, j: int, taken: set[str]) -> str | None:
-        if self.memory is None:
-            return None
         # Memory ranks by cosine distance (half the squared Euclidean one of unit vectors) plus
         # metres: first an instance that is still where it was, then one that looks the same
         emb = found.embeddings[j]
-        position = tuple(float(v) for v in found.centroids[j])
+        position = _pos3(found.centroids[j])
         cos_gate = self.app_gate**2 / 2
-        match = self.memory.nearest_instance(
-            embedding=emb, position=position, kind="object", max_distance=cos_gate + self.stay_distance
-        )
-        oid = getattr(match, "instance_id", None)
-        if oid is None or oid in taken:
-            match = self.memory.nearest_instance(embedding=emb, kind="object", max_distance=cos_gate)
-            oid = getattr(match, "instance_id", None)
-        if oid is None or oid in taken:
-            return None
-        logger.info("re-identified %s through Memory", oid)
-        return str(oid)
+        oid = self.ids.reidentify(emb, taken, cos_gate + self.stay_distance, position=position)
+        if oid is None:
+            oid = self.ids.reidentify(emb, taken, cos_gate)
+        if oid is not None:
+            logger.info("re-identified %s through Memory", oid)
+        return oid
 
     def _write(self, found: ObjectDetections, frame: Frame) -> None:
-        import cv2
-
-        from carma.memory import Instance, Observation
-
         first = {o.id: o.first_t for o in self._known}
-        observations = []
-        for j, oid in enumerate(found.ids):
-            seen = first.get(oid, frame.timestamp)
-            self.memory.upsert_instance(
-                Instance(oid, kind="object", label="object", first_seen=seen, last_seen=frame.timestamp)
+        sightings = [
+            Sighting(
+                oid,
+                first.get(oid, frame.timestamp),
+                _box4(found.boxes[j]),
+                found.embeddings[j],
+                found.crops[j] if self.store_crops else None,
+                position=_pos3(found.centroids[j]),
             )
-            jpeg = None
-            if self.store_crops and found.crops[j].size:
-                ok, buf = cv2.imencode(".jpg", found.crops[j], [cv2.IMWRITE_JPEG_QUALITY, 90])
-                jpeg = buf.tobytes() if ok else None
-            observations.append(
-                Observation(
-                    oid,
-                    frame.timestamp,
-                    source=self.source,
-                    box=_box4(found.boxes[j]),
-                    position=_pos3(found.centroids[j]),
-                    embedding=found.embeddings[j].astype(np.float32),
-                    crop_jpeg=jpeg,
-                )
-            )
-        self.memory.add_observations(observations)
+            for j, oid in enumerate(found.ids)
+        ]
+        self.ids.record(frame.timestamp, sightings)

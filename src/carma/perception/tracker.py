@@ -22,20 +22,18 @@ Two layers, each ``update(...)`` + ``reset()``:
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from carma.errors import PerceptionError
+from carma.memory.identity import INFEASIBLE, InstanceIds, Sighting, assign
 from carma.perception.appearance import EMBEDDING_SIZE, hsv_embedding
 from carma.perception.pose import LANDMARK, KeyPoints, MediaPipePose, iou_matrix, workspace_box
 from carma.types import Frame, PersonView
 
 logger = logging.getLogger(__name__)
-
-_INFEASIBLE = 1e6
 
 
 def torso_embedding(image: np.ndarray, xy: np.ndarray, visibility: np.ndarray | None = None) -> np.ndarray:
@@ -170,8 +168,7 @@ class PoseTracker:
         self.source = source
         self._tracks: list[_Track] = []
         self._frame = -1
-        self._next = 1
-        self._next_loaded = False
+        self.ids = InstanceIds(memory, "person", id_prefix, source)
 
     def reset(self) -> None:
         """Forget every track (Memory, if any, keeps them for re-identification)."""
@@ -181,19 +178,6 @@ class PoseTracker:
     @property
     def tracks(self) -> list[str]:
         return [t.id for t in self._tracks]
-
-    def _new_id(self) -> str:
-        if not self._next_loaded:
-            self._next_loaded = True
-            if self.memory is not None:
-                pattern = re.compile(rf"^{re.escape(self.id_prefix)}(\d+)$")
-                for inst in self.memory.instances("person"):
-                    m = pattern.match(str(inst.id))
-                    if m:
-                        self._next = max(self._next, int(m.group(1)) + 1)
-        new = f"{self.id_prefix}{self._next}"
-        self._next += 1
-        return new
 
     def update(self, poses: KeyPoints, frame: Frame) -> TrackedPersons:
         """Assign an id to each pose of ``frame`` (whose ``image`` the poses were found in)."""
@@ -218,7 +202,7 @@ class PoseTracker:
             near = recent & (iou >= self.min_iou)
             cost = self.w_appearance * app + self.w_position * (1.0 - np.where(recent, iou, 0.0))
             feasible = (app <= self.app_gate) & (near | (app <= self.reid_gate))
-            cost = np.where(feasible, cost, _INFEASIBLE)
+            cost = np.where(feasible, cost, INFEASIBLE)
             if logger.isEnabledFor(logging.DEBUG):
                 logger.debug(
                     "frame %d: tracks %s\niou\n%s\nappearance\n%s",
@@ -227,20 +211,18 @@ class PoseTracker:
                     np.round(iou, 2),
                     np.round(app, 2),
                 )
-            from scipy.optimize import linear_sum_assignment
-
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] < _INFEASIBLE:
-                    assigned[int(c)] = tracks[int(r)]
-                    reid[int(c)] = self._frame - tracks[int(r)].last_frame > 1
+            for r, c in assign(cost):
+                assigned[c] = tracks[r]
+                reid[c] = self._frame - tracks[r].last_frame > 1
         taken = {t.id for t in assigned.values()}
         ids: list[str] = []
         new_tracks: list[_Track] = []
         for j in range(n):
             track = assigned.get(j)
             if track is None:
-                found = self._from_memory(emb[j], taken)
+                # Memory ranks by cosine distance to an instance's mean appearance (steadier than
+                # one frame's, so a looser gate than ``reid_gate``: different people measured >= 0.38)
+                found = self.ids.reidentify(emb[j], taken, self.memory_gate)
                 if found is not None:
                     reid[j] = True
                     logger.info("frame %d: re-identified %s through Memory", frame.index, found)
@@ -248,7 +230,7 @@ class PoseTracker:
                     # a lost local track with that id is the same person: replace it
                     self._tracks = [t for t in self._tracks if t.id != found]
                 else:
-                    track = _Track(self._new_id(), boxes[j], emb[j], self._frame, frame.timestamp)
+                    track = _Track(self.ids.new(), boxes[j], emb[j], self._frame, frame.timestamp)
                     logger.debug("frame %d: new person %s", frame.index, track.id)
                 track.add(emb[j], self.gallery_size)
                 new_tracks.append(track)
@@ -265,46 +247,16 @@ class PoseTracker:
             self._write(out, frame)
         return out
 
-    def _from_memory(self, embedding: np.ndarray, taken: set[str]) -> str | None:
-        if self.memory is None or float(np.linalg.norm(embedding)) == 0:
-            return None
-        # Memory ranks by cosine distance to an instance's mean appearance (steadier than one
-        # frame's, so a looser gate than ``reid_gate``: different people measured >= 0.38)
-        match = self.memory.nearest_instance(embedding=embedding, kind="person", max_distance=self.memory_gate)
-        found = getattr(match, "instance_id", None)
-        if found is None or found in taken:
-            return None
-        return str(found)
-
     def _write(self, persons: TrackedPersons, frame: Frame) -> None:
-        import cv2
-
-        from carma.memory import Instance, Observation
-
-        observations = []
+        image = frame.image
+        assert image is not None
+        sightings = []
         for i, pid in enumerate(persons.ids):
             track = next(t for t in self._tracks if t.id == pid)
-            self.memory.upsert_instance(
-                Instance(pid, kind="person", label="person", first_seen=track.first_t, last_seen=frame.timestamp)
-            )
             x0, y0, x1, y1 = (float(v) for v in persons.boxes[i])
-            jpeg = None
-            if self.store_crops:
-                crop = frame.image[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))]
-                if crop.size:
-                    ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, 85])
-                    jpeg = buf.tobytes() if ok else None
-            observations.append(
-                Observation(
-                    pid,
-                    frame.timestamp,
-                    source=self.source,
-                    box=(x0, y0, x1, y1),
-                    embedding=persons.embeddings[i].astype(np.float32),
-                    crop_jpeg=jpeg,
-                )
-            )
-        self.memory.add_observations(observations)
+            crop = image[int(y0) : int(np.ceil(y1)), int(x0) : int(np.ceil(x1))] if self.store_crops else None
+            sightings.append(Sighting(pid, track.first_t, (x0, y0, x1, y1), persons.embeddings[i], crop))
+        self.ids.record(frame.timestamp, sightings)
 
 
 class PersonTracker:
