@@ -74,7 +74,8 @@ class RunConfig:
         reasoner: backend spec, e.g. ``local``, ``openai:gpt-4o``, ``replay:DIR``.
         out: output folder for the triplet files and ``run.json``.
         memory: Memory URL; defaults to ``sqlite:///<out>/memory.db``.
-        detector: action detector name (``recorded`` or ``pose``).
+        detector: action detector name (``recorded`` or ``pose``); ``None``: ``pose`` for raw
+            input, ``recorded`` for a dataset scene (the pipeline resolves it).
         sampling_interval: every how many frames configuration 1 asks the reasoner.
         window: person crops per prompt (paper: 4).
         image_width: width the prompt's images are downscaled to.
@@ -91,7 +92,7 @@ class RunConfig:
     reasoner: str = "local"
     out: Path = Path("out")
     memory: str | None = None
-    detector: str = "recorded"
+    detector: str | None = None
     sampling_interval: int = 4
     window: int = 4
     image_width: int = 256

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from raw_clips import person_frames, run_carma, write_video
 
 from carma.cli import cli
 from carma.datasets import CarmaScene
@@ -73,3 +75,73 @@ def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys
     assert cli(["memory", "show", f"sqlite:///{out / 'memory.db'}", "--json"]) == 0
     objects = [i for i in json.loads(capsys.readouterr().out)["instances"] if i["kind"] == "object"]
     assert len(objects) == len(table.shapes)
+
+
+# -- raw input without traps (issue 12) ------------------------------------------------------
+
+NATIVE_LINE = re.compile(r"^(?:[IWEF]\d{4} \d\d:\d\d|INFO: |WARNING: All log messages before absl)", re.M)
+
+
+def test_raw_input_defaults_to_the_pose_detector(clip: Path, scene_dir: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    argv = ["run", str(clip), "--objects", str(scene_dir / "object_images"), "--out", str(out), "--json"]
+    assert cli(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["counts"]["prompts"] > 0  # the recorded detector has nothing to read: 0 prompts
+    assert json.loads((out / "run.json").read_text())["detector"] == "pose"
+
+
+def test_recorded_detector_on_raw_input_is_a_one_line_error(clip: Path, scene_dir: Path, tmp_path: Path) -> None:
+    done = run_carma("run", str(clip), "--objects", str(scene_dir / "object_images"), "--detector", "recorded",
+                     "--out", str(tmp_path / "o"))  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "--detector recorded" in done.stderr and "clip.mp4" in done.stderr
+    assert not (tmp_path / "o" / "prompts.jsonl").exists()
+
+
+_NO_MEDIAPIPE = """
+class _NotInstalled:  # what an install without the perception extra looks like to Python
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "mediapipe":
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return None
+sys.meta_path.insert(0, _NotInstalled())
+"""
+
+
+@pytest.mark.parametrize(
+    ("reasoner", "detector", "named"),
+    [
+        ("local", "pose", "the person tracker"),  # raw input: tracker, detector and reasoner all need it
+        ("replay:nowhere", "pose", "the pose action detector"),  # every part that needs it is named
+    ],
+)
+def test_missing_perception_extra_is_reported_before_the_first_frame(
+    clip: Path, scene_dir: Path, tmp_path: Path, reasoner: str, detector: str, named: str
+) -> None:
+    out = tmp_path / "o"
+    done = run_carma("run", str(clip), "--objects", str(scene_dir / "object_images"), "--reasoner", reasoner,
+                     "--detector", detector, "--out", str(out), prelude=_NO_MEDIAPIPE)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "carma[perception]" in done.stderr and named in done.stderr
+    assert not out.exists() or not any(out.iterdir())  # no frame was read, nothing written
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("flags", "native_lines"),
+    [
+        (["-q"], False),  # quiet: MediaPipe's absl/glog and TFLite lines are filtered
+        ([], False),  # the default too
+        (["-v"], True),  # with -v they are shown (so this test sees them when they are there)
+    ],
+)
+def test_native_log_lines_reach_the_terminal_only_with_verbose(
+    scene_dir: Path, tmp_path: Path, flags: list[str], native_lines: bool
+) -> None:
+    clip = write_video(tmp_path / "short.mp4", person_frames(scene_dir, 20, 28))
+    done = run_carma(*flags, "run", str(clip), "--objects", str(scene_dir / "object_images"), "--out",
+                     str(tmp_path / "o"), "--json", "--no-eval")  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(done.stdout)["counts"]["frames"] == 8
+    assert bool(NATIVE_LINE.search(done.stderr)) is native_lines, done.stderr[-2000:]

@@ -17,6 +17,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import sys
 from collections.abc import Sequence
 
@@ -100,7 +101,17 @@ def cli(argv: Sequence[str] | None = None) -> int:
         return 0
 
 
+def _verbose(argv: Sequence[str]) -> bool:
+    return any(a == "--verbose" or re.fullmatch(r"-v+", a) for a in argv)
+
+
 def main() -> None:
+    # Native log lines (MediaPipe) are filtered at the descriptor, so only for the command
+    # itself: ``cli()`` called in-process (tests, notebooks) leaves fd 2 alone.
+    if not _verbose(sys.argv[1:]):
+        from carma.native_logs import filter_native_stderr
+
+        filter_native_stderr()
     sys.exit(cli())
 
 

@@ -36,7 +36,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--memory", metavar="URL", help="sqlite:///file.db | postgresql://… | mongodb://… (default: OUT/memory.db)"
     )
-    p.add_argument("--detector", default="recorded", help="action detector: recorded (dataset labels) | pose")
+    p.add_argument(
+        "--detector",
+        help="action detector: recorded (a dataset scene's labels; its default) | pose (raw input's default)",
+    )
     p.add_argument(
         "--write-rule",
         default="grounded",

@@ -195,9 +195,10 @@ class Pipeline:
         detector: ActionDetector | None = None,
         memory: Any = None,
     ) -> None:
-        self.config = config
-        self.scene = _open_scene(config)
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
+        self.config = config = resolve_detector(config, self.raw)
+        self.scene = _open_scene(config)
+        check_extras(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
@@ -518,6 +519,46 @@ class Pipeline:
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
+
+
+def resolve_detector(config: RunConfig, raw: bool) -> RunConfig:
+    """The action detector a run uses: ``pose`` for raw input, the recorded labels for a
+    dataset scene, unless the config names one. Recorded labels on raw input would leave
+    every person without a trigger (0 prompts, 0 triplets): refused."""
+    if config.detector is None:
+        return replace(config, detector="pose" if raw else "recorded")
+    if raw and config.detector == "recorded":
+        raise ConfigError(
+            f"{config.scene}: --detector recorded reads a dataset scene's recorded labels and triggers; "
+            "raw input has none (use --detector pose, the default for raw input)"
+        )
+    return config
+
+
+def check_extras(config: RunConfig, raw: bool, builds_reasoner: bool = True, builds_detector: bool = True) -> None:
+    """Fail before the first frame, with the extra to install, when a part of the run needs
+    MediaPipe and it is missing (the person tracker, the pose detector, the local reasoner's
+    hands) rather than at the frame where it is first used."""
+    needs = []
+    if raw:
+        needs.append("the person tracker")
+    if builds_detector and config.detector == "pose":
+        needs.append("the pose action detector")
+    if builds_reasoner and config.reasoner == "local":
+        needs.append("the local reasoner")
+    if not needs:
+        return
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("mediapipe") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise ConfigError(
+            f"{', '.join(needs)} need{'s' if len(needs) == 1 else ''} MediaPipe, which is not installed: "
+            "pip install 'carma[perception]'"
+        )
 
 
 def is_rgbd(path: Path) -> bool:

@@ -1,0 +1,43 @@
+"""Helpers for raw-input tests: frames, videos and a `carma` subprocess from scene_009's real crops."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from carma.datasets import CarmaScene
+
+_SRC = str(Path(__file__).resolve().parents[2] / "src")
+
+
+def person_frames(scene_dir: Path, start: int = 20, stop: int = 44) -> list[np.ndarray]:
+    """Frames of a 640x480 camera: the recorded person crop on a plain background."""
+    scene = CarmaScene.open(scene_dir)
+    frames = []
+    for ref in scene.frames[start:stop]:
+        crop = ref.load().persons[0].crop
+        canvas = np.full((480, 640, 3), 235, np.uint8)
+        h, w = crop.shape[:2]
+        canvas[90 : 90 + h, 170 : 170 + w] = crop
+        frames.append(canvas)
+    return frames
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0) -> Path:
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (640, 480))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def run_carma(*argv: str, prelude: str = "", timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """``carma ARGV`` in a fresh interpreter, as a user runs it (``prelude`` runs first)."""
+    code = f"import sys\n{prelude}\nsys.argv = ['carma', *sys.argv[1:]]\nfrom carma.cli.main import main\nmain()\n"
+    env = {"PYTHONPATH": _SRC, "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
+    return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=timeout, env=env)
