@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from carma.errors import PerceptionError
+from carma.errors import ConfigError, PerceptionError
 from carma.perception.sources import (
     DatasetSource,
     ImageFolderSource,
     Intrinsics,
     RGBDSource,
     VideoSource,
+    mp4_creation_time,
     open_source,
     write_rgbd_recording,
 )
@@ -119,7 +121,10 @@ def test_missing_camera_is_a_perception_error():
 def test_depth_of_the_wrong_size_is_skipped_with_a_warning(tmp_path, caplog):
     folder = _rgbd(tmp_path / "rec", n=3)
     cv2.imwrite(str(folder / "depth" / "000001.png"), np.zeros((240, 320), np.uint16))
-    with caplog.at_level(logging.WARNING, logger="carma.perception.sources"), RGBDSource(folder) as source:
+    with (
+        caplog.at_level(logging.WARNING, logger="carma.perception.sources"),
+        RGBDSource(folder, start_time=10.0) as source,
+    ):
         frames = list(source)
     assert [f.index for f in frames] == [0, 2]
     assert [f.timestamp for f in frames] == [10.0, 12.0]
@@ -150,7 +155,7 @@ def test_bad_intrinsics_are_clear_errors(tmp_path, intrinsics, message):
 def test_image_folder_is_sorted_with_fps_timestamps_and_skips_broken_files(tmp_path, caplog):
     folder = _images(tmp_path / "imgs", n=3)
     (folder / "001b.png").write_bytes(b"broken")
-    with caplog.at_level(logging.WARNING), ImageFolderSource(folder, fps=4.0) as source:
+    with caplog.at_level(logging.WARNING), ImageFolderSource(folder, fps=4.0, start_time=0.0) as source:
         frames = list(source)
     assert [Path(f.source).name for f in frames] == ["000.png", "001.png", "002.png"]
     assert [f.timestamp for f in frames] == [0.0, 0.25, 0.75]
@@ -161,3 +166,85 @@ def test_intrinsics_round_trip(tmp_path):
     k = Intrinsics(500.0, 501.0, 320.0, 240.0, 640, 480, 0.001)
     (tmp_path / "k.json").write_text(__import__("json").dumps(k.to_dict()))
     assert Intrinsics.load(tmp_path / "k.json") == k
+
+
+# -- clocks: every source's frames carry real times (issue 12) ---------------------------------
+
+
+def _mp4(path: Path, n: int = 8, fps: float = 4.0, created: float | None = None) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (64, 48))
+    for i in range(n):
+        writer.write(np.full((48, 64, 3), 20 * i, np.uint8))
+    writer.release()
+    if created is not None:  # what a camera writes into the movie header (OpenCV leaves 0)
+        data = bytearray(path.read_bytes())
+        at = data.find(b"mvhd")
+        data[at + 8 : at + 12] = int(created + 2082844800).to_bytes(4, "big")
+        path.write_bytes(bytes(data))
+    return path
+
+
+CREATED = 1742756700.0  # 2025-03-23, scene_009's day
+
+
+@pytest.mark.parametrize(
+    ("created", "mtime", "start_time", "first"),
+    [
+        (CREATED, 1.8e9, None, CREATED),  # the container's creation time wins over the file's
+        (None, 1.8e9, None, 1.8e9 - 2.0),  # no creation time: modification time minus 8 frames at 4 fps
+        (CREATED, 1.8e9, "1750000000.5", 1750000000.5),  # --start-time as epoch seconds
+        (CREATED, 1.8e9, "2025-03-23T19:45:00+00:00", 1742759100.0),  # or as ISO 8601
+    ],
+)
+def test_video_clock(tmp_path, created, mtime, start_time, first):
+    path = _mp4(tmp_path / "clip.mp4", created=created)
+    os.utime(path, (mtime, mtime))
+    with open_source(path, start_time=start_time) as source:
+        frames = list(source)
+    assert frames[0].timestamp == pytest.approx(first, abs=1e-3)
+    assert frames[-1].timestamp - frames[0].timestamp == pytest.approx(7 / 4.0, abs=1e-3)
+
+
+def test_mp4_creation_time_absent_or_not_mp4(tmp_path):
+    assert mp4_creation_time(_mp4(tmp_path / "a.mp4")) is None  # OpenCV writes 0
+    assert mp4_creation_time(_mp4(tmp_path / "b.mp4", created=CREATED)) == CREATED
+    assert mp4_creation_time(_video(tmp_path / "c.avi")) is None  # no MP4 boxes at all
+    (tmp_path / "d.mp4").write_bytes(b"\x00\x00\x00\x01moov" + b"\x00" * 4)  # a torn 64-bit size
+    assert mp4_creation_time(tmp_path / "d.mp4") is None
+
+
+@pytest.mark.parametrize(
+    ("timestamps", "fps", "start_time", "expected"),
+    [
+        ([1742756700.0, 1742756700.1, 1742756700.3], None, None, [1742756700.0, 1742756700.1, 1742756700.3]),  # epoch
+        ([5.0, 5.5, 7.0], None, 1000.0, [1000.0, 1000.5, 1002.0]),  # relative times placed at --start-time
+        ([5.0, 5.5, 7.0], None, None, [1.7e9, 1.7e9 + 0.5, 1.7e9 + 2.0]),  # ... or at the first image's file time
+        (None, 2.0, 1000.0, [1000.0, 1000.5, 1001.0]),  # no timestamps.txt: --fps
+        (None, None, None, [1.7e9, 1.7e9 + 1 / 15, 1.7e9 + 2 / 15]),  # neither: 15 fps from the file time
+    ],
+)
+def test_image_folder_clock(tmp_path, timestamps, fps, start_time, expected):
+    folder = _images(tmp_path / "imgs", n=3)
+    for i, p in enumerate(sorted(folder.iterdir())):
+        os.utime(p, (1.7e9 + 60 * i, 1.7e9 + 60 * i))
+    if timestamps is not None:
+        (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in timestamps))
+    with open_source(folder, fps=fps, start_time=start_time) as source:
+        assert [f.timestamp for f in source] == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(
+    ("setup", "options", "error", "message"),
+    [
+        (lambda f: (f / "timestamps.txt").write_text("0.0\n0.1\n"), {}, PerceptionError, "2 timestamps for 3"),
+        (lambda f: (f / "timestamps.txt").write_text("0.0\nnan\n1\n"), {}, PerceptionError, "finite"),
+        (lambda f: (f / "timestamps.txt").write_text("a\nb\nc\n"), {}, PerceptionError, "numbers"),
+        (lambda f: None, {"fps": -3.0}, ConfigError, "--fps"),
+        (lambda f: None, {"start_time": "yesterday"}, ConfigError, "yesterday"),
+    ],
+)
+def test_bad_clock_input_is_a_clear_error(tmp_path, setup, options, error, message):
+    folder = _images(tmp_path / "imgs", n=3)
+    setup(folder)
+    with pytest.raises(error, match=message):
+        open_source(folder, **options)

@@ -10,6 +10,9 @@ import numpy as np
 
 from carma.datasets import CarmaScene
 
+#: When the ``clip`` fixture was "recorded" (2025-03-23 19:45:00 UTC, the dataset's day).
+CLIP_CREATED = 1742759100.0
+
 _SRC = str(Path(__file__).resolve().parents[2] / "src")
 
 
@@ -41,3 +44,14 @@ def run_carma(*argv: str, prelude: str = "", timeout: float = 300) -> subprocess
     code = f"import sys\n{prelude}\nsys.argv = ['carma', *sys.argv[1:]]\nfrom carma.cli.main import main\nmain()\n"
     env = {"PYTHONPATH": _SRC, "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
     return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def set_mp4_creation_time(path: Path, epoch_s: float) -> Path:
+    """Write ``epoch_s`` into the MP4's movie header, as cameras and phones do (OpenCV's
+    writer leaves it 0)."""
+    data = bytearray(path.read_bytes())
+    at = data.find(b"mvhd")
+    assert at > 0 and data[at + 4] == 0, "expected a version-0 mvhd box"
+    data[at + 8 : at + 12] = int(epoch_s + 2082844800).to_bytes(4, "big")  # seconds since 1904
+    path.write_bytes(bytes(data))
+    return path

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from raw_clips import person_frames, run_carma, write_video
+from raw_clips import CLIP_CREATED, person_frames, run_carma, write_video
 
 from carma.cli import cli
 from carma.datasets import CarmaScene
@@ -89,6 +89,18 @@ def test_raw_input_defaults_to_the_pose_detector(clip: Path, scene_dir: Path, tm
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["prompts"] > 0  # the recorded detector has nothing to read: 0 prompts
     assert json.loads((out / "run.json").read_text())["detector"] == "pose"
+    # The clip's clock is its creation time: triplets and Memory's "last seen" on the same clock.
+    times = [t["t"] for t in summary["triplets"]]
+    assert times and all(CLIP_CREATED <= t <= CLIP_CREATED + 6.0 for t in times)
+    assert cli(["memory", "show", f"sqlite:///{out / 'memory.db'}", "--json"]) == 0
+    memory = json.loads(capsys.readouterr().out)
+    objects = [i for i in memory["instances"] if i["kind"] == "object"]
+    assert objects and all(i["first_seen"] == CLIP_CREATED for i in objects)
+    from carma.memory import open_memory
+
+    with open_memory(f"sqlite:///{out / 'memory.db'}") as store:
+        named = next(t["object"] for t in reversed(summary["triplets"]) if t["object"])
+        assert store.object_state(named).last_seen == max(t["t"] for t in summary["triplets"] if t["object"] == named)
 
 
 def test_recorded_detector_on_raw_input_is_a_one_line_error(clip: Path, scene_dir: Path, tmp_path: Path) -> None:
@@ -145,3 +157,8 @@ def test_native_log_lines_reach_the_terminal_only_with_verbose(
     assert done.returncode == 0, done.stderr[-2000:]
     assert json.loads(done.stdout)["counts"]["frames"] == 8
     assert bool(NATIVE_LINE.search(done.stderr)) is native_lines, done.stderr[-2000:]
+
+
+def test_source_options_on_a_dataset_scene_are_refused(scene_dir: Path, tmp_path: Path, capsys) -> None:
+    assert cli(["run", str(scene_dir), "--start-time", "5", "--out", str(tmp_path / "o")]) == 2
+    assert "--start-time only for raw input" in capsys.readouterr().err

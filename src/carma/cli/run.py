@@ -56,6 +56,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
     )
+    p.add_argument(
+        "--start-time",
+        metavar="S",
+        help="when a video's or image folder's first frame was taken: epoch seconds or ISO 8601 "
+        "(default: the video's creation time or file time, the folder's timestamps.txt or first image's file time)",
+    )
+    p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
@@ -84,7 +91,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         concurrency=args.concurrency,
         timeout_s=args.timeout,
         write_rule=args.write_rule,
-        extra={"save_prompts": args.save_prompts, "objects": str(args.objects) if args.objects else None},
+        extra={
+            "save_prompts": args.save_prompts,
+            "objects": str(args.objects) if args.objects else None,
+            "start_time": args.start_time,
+            "fps": args.fps,
+        },
     )
     pipeline = Pipeline(config)
     try:

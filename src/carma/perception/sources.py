@@ -24,11 +24,24 @@ RGB-D recording layout (what :class:`RGBDSource` reads; what
       intrinsics.json          {"fx": .., "fy": .., "cx": .., "cy": .., "width": W, "height": H,
                                 "depth_scale": 0.001}   (metres per depth unit)
       timestamps.txt           optional: one timestamp (seconds) per colour image, in order;
-                               without it frames are 1/fps apart starting at 0
+                               without it frames are 1/fps apart (see "Clocks")
 
 The depth image must be registered to the colour image (same size and pixel grid): a depth
 image of another size, or an unreadable one, gets one warning line and that frame is skipped.
 ``Frame.depth`` is float32 metres (0 where there is no data).
+
+Clocks: every frame carries a real time (seconds since the epoch), so that Memory orders
+the events of several recordings correctly and "last seen" means what it says:
+
+* a camera: the wall clock at capture;
+* a video: its start plus the frame's position in the file; the start is ``start_time``
+  (``--start-time``) if given, else the container's creation time (MP4/MOV ``mvhd``), else
+  the file's modification time minus the video's duration (a recorder writes the file
+  until the recording ends);
+* an image folder or an RGB-D recording: ``timestamps.txt`` (one time per image, as RGB-D
+  recorders write it) taken as it is when it holds epoch times; relative times (a clock
+  that starts near 0) and folders without the file are placed at ``start_time``, else at
+  the first image's modification time, ``1/fps`` apart without the file.
 """
 
 from __future__ import annotations
@@ -36,20 +49,132 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from carma.errors import DatasetError, PerceptionError
+from carma.errors import ConfigError, DatasetError, PerceptionError
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv"})
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"})
+
+
+#: Seconds from 1904-01-01 (the MP4/QuickTime epoch) to 1970-01-01.
+_MP4_EPOCH = 2082844800
+
+#: Timestamps below this (2001-09-09) are taken as relative to the recording's start.
+_EPOCH_TIMES_FROM = 1e9
+
+
+def parse_start_time(value: str | float) -> float:
+    """``--start-time``: seconds since the epoch, or an ISO 8601 time (``2026-03-23T19:45:06``,
+    local time unless it names a zone)."""
+    if isinstance(value, int | float):
+        return float(value)
+    text = str(value).strip()
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    try:
+        return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()
+    except ValueError:
+        raise ConfigError(
+            f"--start-time {value!r}: expected seconds since the epoch or an ISO 8601 time (2026-03-23T19:45:06)"
+        ) from None
+
+
+def mp4_creation_time(path: str | Path) -> float | None:
+    """The creation time (epoch seconds) in an MP4/MOV file's movie header (``moov/mvhd``),
+    or ``None`` when the file has none (0, as many encoders leave it) or is not MP4."""
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            moov = _find_box(f, 0, size, b"moov")
+            mvhd = _find_box(f, moov[0], moov[1], b"mvhd") if moov else None
+            if mvhd is None:
+                return None
+            f.seek(mvhd[0])
+            head = f.read(20)
+    except OSError:
+        return None
+    if len(head) < 12:
+        return None
+    created = struct.unpack(">Q", head[4:12])[0] if head[0] == 1 else struct.unpack(">I", head[4:8])[0]
+    return float(created - _MP4_EPOCH) if created > _MP4_EPOCH else None
+
+
+def _find_box(f: Any, start: int, end: int, kind: bytes) -> tuple[int, int] | None:
+    """(payload start, box end) of the first ``kind`` box among the boxes in ``[start, end)``."""
+    pos = start
+    while pos + 8 <= end:
+        f.seek(pos)
+        header = f.read(8)
+        if len(header) < 8:
+            return None
+        size, name = struct.unpack(">I4s", header)
+        payload = pos + 8
+        if size == 1:
+            large = f.read(8)
+            if len(large) < 8:
+                return None
+            size = struct.unpack(">Q", large)[0]
+            payload = pos + 16
+        elif size == 0:
+            size = end - pos
+        if size < payload - pos:
+            return None  # a corrupt header: stop rather than loop
+        if name == kind:
+            return payload, min(pos + size, end)
+        pos += size
+    return None
+
+
+def folder_clock(files: list[Path], timestamps_file: Path, fps: float | None, start_time: float | None) -> list[float]:
+    """The time of each image of a folder (see "Clocks" in the module docstring)."""
+    n = len(files)
+    values: list[float] | None = None
+    if timestamps_file.exists():
+        try:
+            text = timestamps_file.read_text(encoding="utf-8")
+            values = [float(line) for line in text.split() if line.strip()]
+        except (OSError, UnicodeDecodeError) as e:
+            raise PerceptionError(f"{timestamps_file}: cannot read ({e})") from e
+        except ValueError as e:
+            raise PerceptionError(f"{timestamps_file}: timestamps must be numbers, one a line ({e})") from e
+        if len(values) != n:
+            raise PerceptionError(f"{timestamps_file}: {len(values)} timestamps for {n} images")
+        if not all(math.isfinite(v) for v in values):
+            raise PerceptionError(f"{timestamps_file}: timestamps must be finite numbers")
+        if start_time is None and values and values[0] >= _EPOCH_TIMES_FROM:
+            return values
+    if fps is not None and not (fps > 0 and math.isfinite(fps)):
+        raise ConfigError(f"--fps must be > 0, got {fps}")
+    start = start_time
+    if start is None:
+        start = files[0].stat().st_mtime if files else 0.0
+        logger.info("%s: first frame placed at the first image's modification time", timestamps_file.parent)
+    if values is not None:
+        return [start + (v - values[0]) for v in values]
+    if fps is None:
+        logger.warning(
+            "%s: no timestamps.txt and no --fps: frames taken 1/%g s apart", timestamps_file.parent, DEFAULT_FPS
+        )
+        fps = DEFAULT_FPS
+    return [start + i / fps for i in range(n)]
+
+
+#: Frame rate assumed for an image folder that has no ``timestamps.txt`` and no ``--fps``.
+DEFAULT_FPS = 15.0
 
 
 class FrameSource:
@@ -103,7 +228,13 @@ class VideoSource(FrameSource):
     cameras.
     """
 
-    def __init__(self, spec: str | int | Path, fps: float | None = None, max_frames: int | None = None) -> None:
+    def __init__(
+        self,
+        spec: str | int | Path,
+        fps: float | None = None,
+        max_frames: int | None = None,
+        start_time: float | None = None,
+    ) -> None:
         import cv2
 
         self.is_camera = isinstance(spec, int) or (isinstance(spec, str) and spec.startswith("camera:"))
@@ -128,6 +259,24 @@ class VideoSource(FrameSource):
         native = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
         self.fps = fps or (native if native > 0 and math.isfinite(native) else 30.0)
         self.max_frames = max_frames
+        if self.is_camera and start_time is not None:
+            self.close()
+            raise ConfigError(f"{self.name}: --start-time does not apply to a camera (its frames carry the wall clock)")
+        #: When the video's first frame was taken (epoch seconds); cameras use the wall clock.
+        self.start_time = 0.0 if self.is_camera else self._start_time(start_time)
+
+    def _start_time(self, given: float | None) -> float:
+        import cv2
+
+        if given is not None:
+            return float(given)
+        created = mp4_creation_time(self.name)
+        if created is not None:
+            return created
+        count = float(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
+        duration = count / self.fps if count > 0 and math.isfinite(count) else 0.0
+        # No creation time in the container: the file was last written when recording ended.
+        return os.stat(self.name).st_mtime - duration
 
     def read(self) -> tuple[bool, Any]:
         """One raw ``VideoCapture.read()``; override point for cameras with odd drivers."""
@@ -155,7 +304,7 @@ class VideoSource(FrameSource):
                 t = time.time()
             else:
                 pos = float(self._cap.get(cv2.CAP_PROP_POS_MSEC) or 0.0) / 1000.0
-                t = pos if pos > 0 or index == 0 else index / self.fps
+                t = self.start_time + (pos if pos > 0 or index == 0 else index / self.fps)
             yield Frame(timestamp=t, persons=(), index=index, image=image, source=self.name)
             index += 1
 
@@ -166,31 +315,29 @@ class VideoSource(FrameSource):
 
 
 class ImageFolderSource(FrameSource):
-    """A folder of images, sorted by name, ``1/fps`` seconds apart from ``start``.
+    """A folder of images, sorted by name, timed by its ``timestamps.txt`` or ``fps`` (see
+    "Clocks" in the module docstring).
 
     An unreadable image file gets one warning and is skipped; an empty folder is an error.
     """
 
-    def __init__(self, folder: str | Path, fps: float = 15.0, start: float = 0.0) -> None:
+    def __init__(self, folder: str | Path, fps: float | None = None, start_time: float | None = None) -> None:
         self.folder = Path(folder)
         self.name = str(self.folder)
         if not self.folder.is_dir():
             raise PerceptionError(f"{self.folder}: no such image folder")
-        if fps <= 0:
-            raise PerceptionError(f"fps must be > 0, got {fps}")
         self.files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not self.files:
             raise PerceptionError(f"{self.folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-        self.fps = fps
-        self.start = start
+        self.timestamps = folder_clock(self.files, self.folder / "timestamps.txt", fps, start_time)
 
     def _frames(self) -> Iterator[Frame]:
-        for index, path in enumerate(self.files):
+        for index, (path, t) in enumerate(zip(self.files, self.timestamps, strict=True)):
             image = _imread(path)
             if image is None:
                 logger.warning("%s: not a readable image, skipped", path)
                 continue
-            yield Frame(timestamp=self.start + index / self.fps, persons=(), index=index, image=image, source=str(path))
+            yield Frame(timestamp=t, persons=(), index=index, image=image, source=str(path))
 
 
 @dataclass(frozen=True)
@@ -242,7 +389,7 @@ class Intrinsics:
 class RGBDSource(FrameSource):
     """An RGB-D recording in the layout of this module's docstring."""
 
-    def __init__(self, folder: str | Path, fps: float = 15.0) -> None:
+    def __init__(self, folder: str | Path, fps: float | None = None, start_time: float | None = None) -> None:
         self.folder = Path(folder)
         self.name = str(self.folder)
         color, depth = self.folder / "color", self.folder / "depth"
@@ -253,20 +400,7 @@ class RGBDSource(FrameSource):
         if not self.color_files:
             raise PerceptionError(f"{color}: no colour images")
         self.depth_dir = depth
-        self.timestamps = self._timestamps(fps)
-
-    def _timestamps(self, fps: float) -> list[float]:
-        path = self.folder / "timestamps.txt"
-        n = len(self.color_files)
-        if not path.exists():
-            return [i / fps for i in range(n)]
-        try:
-            values = [float(line) for line in path.read_text(encoding="utf-8").split() if line.strip()]
-        except ValueError as e:
-            raise PerceptionError(f"{path}: timestamps must be numbers, one a line ({e})") from e
-        if len(values) != n:
-            raise PerceptionError(f"{path}: {len(values)} timestamps for {n} colour images")
-        return values
+        self.timestamps = folder_clock(self.color_files, self.folder / "timestamps.txt", fps, start_time)
 
     def _depth_path(self, stem: str) -> Path | None:
         for suffix in (".png", ".tif", ".tiff"):
@@ -327,8 +461,12 @@ class DatasetSource(FrameSource):
 def open_source(spec: str | Path, **options: Any) -> FrameSource:
     """The frame source for ``spec`` (see the table in this module's docstring).
 
-    ``options`` go to the source's constructor (``fps=``, ``max_frames=``, ...).
+    ``options`` go to the source's constructor (``fps=``, ``start_time=``, ``max_frames=``,
+    ...); those given as ``None`` are left out.
     """
+    options = {k: v for k, v in options.items() if v is not None}
+    if "start_time" in options:
+        options["start_time"] = parse_start_time(options["start_time"])
     text = str(spec)
     if text.startswith("camera:"):
         return VideoSource(text, **options)
@@ -341,7 +479,9 @@ def open_source(spec: str | Path, **options: Any) -> FrameSource:
         if (path / "color").is_dir() and (path / "depth").is_dir():
             return RGBDSource(path, **options)
         if (path / "person_actions").is_dir():
-            return DatasetSource(path, **options)
+            if options:
+                raise ConfigError(f"{path}: {', '.join(sorted(options))}: only for raw input, not a dataset scene")
+            return DatasetSource(path)
         return ImageFolderSource(path, **options)
     raise PerceptionError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}) nor a folder")
 

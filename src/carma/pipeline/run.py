@@ -198,6 +198,12 @@ class Pipeline:
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
         self.config = config = resolve_detector(config, self.raw)
         self.scene = _open_scene(config)
+        given = source_options(config)  # also checks --start-time before anything runs
+        if given and not self.raw:
+            flags = ", ".join("--" + k.replace("_", "-") for k in sorted(given))
+            raise ConfigError(
+                f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene"
+            )
         check_extras(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
@@ -207,7 +213,7 @@ class Pipeline:
             max_retries=config.max_retries,
             cache_dir=str(Path(config.out) / "cache"),
         )
-        self.detector = detector or get_detector(config.detector)
+        self.detector = detector or get_detector(config.detector or "recorded")
         self._memory = memory
         self._owns_memory = memory is None
         self.run_id = run_id_for(config)
@@ -247,9 +253,8 @@ class Pipeline:
         if self.raw:
             from carma.memory import Instance
 
-            now = time.time()
-            for obj in self.scene.objects:
-                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=now, last_seen=now))
+            for obj in self.scene.objects:  # seen at the first frame (see _objects_seen_at)
+                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id))
             return
         from carma.memory.importer import import_scene
 
@@ -263,10 +268,21 @@ class Pipeline:
         from carma.perception.sources import open_source
         from carma.perception.tracker import PersonTracker
 
-        tracker = PersonTracker(memory=self._open_memory())
-        with open_source(str(self.config.scene)) as source:
+        store = self._open_memory()
+        tracker = PersonTracker(memory=store)
+        with open_source(str(self.config.scene), **source_options(self.config)) as source:
             for index, frame in enumerate(source):
+                if index == 0:
+                    self._objects_seen_at(store, frame.timestamp)
                 yield replace(tracker.update(frame), index=index)
+
+    def _objects_seen_at(self, store: Any, t: float) -> None:
+        """The known objects were at the table when the recording started: on its clock, not
+        the run's, so that Memory's "last seen" agrees with the triplets' times."""
+        from carma.memory import Instance
+
+        for obj in self.scene.objects:
+            store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
         cfg = self.config.configuration
@@ -467,7 +483,8 @@ class Pipeline:
         from carma.perception.objects3d import ObjectDetector
         from carma.perception.sources import RGBDSource
 
-        source = RGBDSource(Path(self.config.scene))
+        options = source_options(self.config)
+        source = RGBDSource(Path(self.config.scene), fps=options.get("fps"), start_time=options.get("start_time"))
         intrinsics = source.intrinsics
         with source:
             first = next(iter(source), None)
@@ -519,6 +536,20 @@ class Pipeline:
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
+
+
+#: ``RunConfig.extra`` keys that are options of the frame source (``--fps``, ``--start-time``, ``--topic``).
+SOURCE_OPTIONS = ("fps", "start_time", "topic")
+
+
+def source_options(config: RunConfig) -> dict[str, Any]:
+    """The frame source's options a run was given (``None`` ones left out)."""
+    from carma.perception.sources import parse_start_time
+
+    options = {k: config.extra[k] for k in SOURCE_OPTIONS if config.extra.get(k) is not None}
+    if "start_time" in options:
+        options["start_time"] = parse_start_time(options["start_time"])
+    return options
 
 
 def resolve_detector(config: RunConfig, raw: bool) -> RunConfig:
