@@ -100,6 +100,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     pipeline = Pipeline(config)
     try:
+        pipeline.preflight()  # before the progress bar: an unreachable endpoint is one line
         with progress() as bar:
             total = len(pipeline.scene.frames) or None
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")

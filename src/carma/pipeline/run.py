@@ -42,6 +42,7 @@ from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
+from carma.reasoner.transport import EndpointUnavailable
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
@@ -232,6 +233,7 @@ class Pipeline:
 
         self.grounder = Grounder()
         self.decisions: list[Any] = []
+        self._preflight_done = False
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -284,6 +286,12 @@ class Pipeline:
         for obj in self.scene.objects:
             store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
 
+    def preflight(self) -> None:
+        """Check the reasoner's endpoint once, before the first frame (``run`` does it too)."""
+        if not self._preflight_done:
+            self.reasoner.preflight()
+            self._preflight_done = True
+
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
         cfg = self.config.configuration
         if cfg.use_trigger:
@@ -295,6 +303,8 @@ class Pipeline:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
+        except EndpointUnavailable:
+            raise  # the endpoint is down: the run stops (what was asked is in the journal)
         except ReasonerError as e:
             return None, self._redact(f"reasoner failed: {e}")
 
@@ -306,6 +316,7 @@ class Pipeline:
     def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
         """Process every frame; returns the written triplets and the prompt records."""
         config = self.config
+        self.preflight()
         journal = {
             (round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"
         }

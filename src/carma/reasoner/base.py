@@ -82,6 +82,11 @@ class Reasoner(ABC):
             ReasonerError: the backend could not be reached (after its retries).
         """
 
+    def preflight(self) -> None:  # noqa: B027 - optional hook
+        """Check, before the first frame, that the backend can answer at all (server
+        reachable, key accepted); raises :class:`~carma.errors.ReasonerError` with one line
+        saying what failed. The default (no server) has nothing to check."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections; the default has none."""
 

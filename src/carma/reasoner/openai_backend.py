@@ -37,18 +37,20 @@ from pathlib import Path
 from typing import Any, ClassVar, Self
 
 from carma.config import redact_url, url_secrets
-from carma.errors import ConfigError
+from carma.errors import ConfigError, ReasonerError
 from carma.reasoner.base import Completion, ReasonerAnswer, TextReasoner, register_backend
 from carma.reasoner.cache import ResponseCache
 from carma.reasoner.prompt import ANSWER_SCHEMA, Prompt
 from carma.reasoner.transport import (
     BadResponse,
     CallStats,
+    CircuitBreaker,
     RetryPolicy,
     Transport,
     TransportError,
     bounded_http_client,
     check_request_allowed,
+    classify_openai_error,
     redact,
 )
 
@@ -59,6 +61,9 @@ RESPONSE_FORMATS = ("json_schema", "json_object", "none")
 
 #: Largest response body accepted (a chat completion with one answer is ~1 kB).
 MAX_RESPONSE_BYTES = 1_000_000
+
+#: Deadline of the check before the first frame (``preflight``): reachable servers answer at once.
+PREFLIGHT_TIMEOUT_S = 5.0
 
 #: Sent as the key to servers that want none (most local servers ignore it).
 PLACEHOLDER_KEY = "not-needed"
@@ -112,6 +117,9 @@ class OpenAIBackend(TextReasoner):
         max_response_bytes: larger response bodies are refused unread (not retried).
         retry_policy: backoff parameters (overrides ``max_retries`` when given).
         sleep, clock: injectable time, for tests.
+        breaker_threshold: failed requests in a row (all threads) after which every call
+            fails at once (:class:`~carma.reasoner.transport.CircuitBreaker`); more than one
+            prompt's retries, so one unlucky prompt does not stop a run.
     """
 
     provider: ClassVar[str] = "openai"
@@ -136,6 +144,7 @@ class OpenAIBackend(TextReasoner):
         retry_policy: RetryPolicy | None = None,
         sleep: Callable[[float], None] = time.sleep,
         clock: Callable[[], float] = time.monotonic,
+        breaker_threshold: int = 8,
     ) -> None:
         super().__init__(invalid_retries=invalid_retries)
         model = (model or "").strip()
@@ -174,7 +183,9 @@ class OpenAIBackend(TextReasoner):
         policy = retry_policy or RetryPolicy(max_retries=max_retries)
         self._secrets = ((key,) if key != PLACEHOLDER_KEY else ()) + url_secrets(self.base_url)
         self.secrets = self._secrets
-        self.transport = Transport(policy, sleep=sleep, clock=clock, secrets=self._secrets)
+        self.transport = Transport(
+            policy, sleep=sleep, clock=clock, secrets=self._secrets, breaker=CircuitBreaker(breaker_threshold)
+        )
         self._format = response_format
         self._lock = threading.Lock()
         self._usage = Usage()
@@ -224,6 +235,29 @@ class OpenAIBackend(TextReasoner):
         """The structured-output level in use (may have stepped down after a 400)."""
         with self._lock:
             return self._format
+
+    def preflight(self) -> None:
+        """One ``GET /models`` with a short deadline, no retries: an unreachable server, a
+        refused key or a failing server stops the run here, before the first frame. A server
+        without that route (404, 405) answered, which is all this asks."""
+        check_request_allowed(self.base_url)
+        failure: Any = None
+        try:
+            self._client.with_options(timeout=min(self.timeout_s, PREFLIGHT_TIMEOUT_S)).models.list()
+        except Exception as exc:
+            failure = classify_openai_error(exc)
+            if failure is None:
+                raise
+        if failure is None or failure.status in (404, 405):
+            return
+        code = f"HTTP {failure.status}: " if failure.status is not None else ""
+        what = (
+            "key refused" if failure.status in (401, 403) else "cannot reach" if failure.status is None else "failing"
+        )
+        raise ReasonerError(
+            redact(f"{self.spec}: {what} {self.endpoint}: {code}{failure.message} (checked before the first frame)",
+                   self._secrets)
+        )  # fmt: skip
 
     # -- the request ------------------------------------------------------------------
     def answer(self, prompt: Prompt) -> ReasonerAnswer:

@@ -66,6 +66,51 @@ class TransportError(ReasonerError):
         self.retriable = retriable
 
 
+class EndpointUnavailable(TransportError):
+    """The circuit breaker is open: the endpoint failed too many requests in a row (connection
+    errors, timeouts, 5xx, broken bodies), so no further request is made. A run stops on it."""
+
+
+class CircuitBreaker:
+    """Counts failed requests in a row over every call of a backend (all its threads); at
+    ``threshold`` it opens and every call fails at once with :class:`EndpointUnavailable`.
+
+    A reachable but failing endpoint otherwise costs each prompt its full retries with
+    backoff, for as many prompts as the recording has. A success closes it again. Rate
+    limits (429) are the server working as meant and do not count; nor do final errors
+    (400, 401), which fail their prompt at once anyway.
+    """
+
+    def __init__(self, threshold: int = 8) -> None:
+        if threshold < 1:
+            raise ConfigError(f"circuit breaker threshold must be >= 1, got {threshold}")
+        self.threshold = threshold
+        self._lock = threading.Lock()
+        self._failures = 0
+        self._last = ""
+
+    @property
+    def is_open(self) -> bool:
+        with self._lock:
+            return self._failures >= self.threshold
+
+    def success(self) -> None:
+        with self._lock:
+            self._failures = 0
+
+    def failure(self, message: str) -> bool:
+        """Record one failed request; whether the breaker is open now."""
+        with self._lock:
+            self._failures += 1
+            self._last = message
+            return self._failures >= self.threshold
+
+    def error(self) -> EndpointUnavailable:
+        with self._lock:
+            n, last = self._failures, self._last
+        return EndpointUnavailable(f"{last}: endpoint failing, {n} requests in a row failed; stopped", retriable=True)
+
+
 class ResponseTooLarge(Exception):
     """A response body over the backend's size limit (read no further, not retried)."""
 
@@ -310,8 +355,10 @@ class Transport:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         secrets: Iterable[str] = (),
+        breaker: CircuitBreaker | None = None,
     ) -> None:
         self.policy = policy or RetryPolicy()
+        self.breaker = breaker
         self._classify = classify or (lambda e: classify_openai_error(e, now=self._wall()))
         self._sleep = sleep
         self._clock = clock
@@ -371,8 +418,11 @@ class Transport:
         """
         stats = stats if stats is not None else CallStats()
         start = self._clock()
+        breaker = self.breaker
         try:
             while True:
+                if breaker is not None and breaker.is_open:
+                    raise breaker.error()
                 stats.attempts += 1
                 try:
                     result = fn()
@@ -385,10 +435,19 @@ class Transport:
                     cause = exc if failure.status is None else None
                 else:
                     stats.statuses.append(200)
+                    if breaker is not None:
+                        breaker.success()
                     return result
                 # Out of the ``except`` block on purpose: what we raise gets no implicit
                 # ``__context__`` holding the SDK's exception (and its unredacted body).
                 stats.statuses.append(failure.status)
+                counts = failure.retriable and failure.status != 429
+                if (
+                    breaker is not None
+                    and counts
+                    and breaker.failure(redact(f"{what}: {failure.message}", self._secrets))
+                ):
+                    raise breaker.error() from cause
                 error = self._next_wait_or_error(failure, stats, what)
                 if isinstance(error, TransportError):
                     raise error from cause
