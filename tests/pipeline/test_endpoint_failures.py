@@ -80,4 +80,4 @@ def test_failing_endpoint_is_one_line_on_the_command_line(scene_dir: Path, tmp_p
         assert cli([*argv, "--out", str(tmp_path / "o")]) == 2
         assert len(server.requests) == 8  # then the breaker stopped asking
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("carma: error:") and "endpoint failing" in err[-1] and "HTTP 500" not in err[-1]
+    assert err[-1].startswith("carma: error:") and "endpoint failing" in err[-1] and "HTTP 500" in err[-1]

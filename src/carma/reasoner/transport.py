@@ -108,7 +108,10 @@ class CircuitBreaker:
     def error(self) -> EndpointUnavailable:
         with self._lock:
             n, last = self._failures, self._last
-        return EndpointUnavailable(f"{last}: endpoint failing, {n} requests in a row failed; stopped", retriable=True)
+        return EndpointUnavailable(
+            f"{last}: endpoint failing, {n} requests in a row failed; run stopped (--resume continues it)",
+            retriable=True,
+        )
 
 
 class ResponseTooLarge(Exception):
@@ -441,13 +444,10 @@ class Transport:
                 # Out of the ``except`` block on purpose: what we raise gets no implicit
                 # ``__context__`` holding the SDK's exception (and its unredacted body).
                 stats.statuses.append(failure.status)
-                counts = failure.retriable and failure.status != 429
-                if (
-                    breaker is not None
-                    and counts
-                    and breaker.failure(redact(f"{what}: {failure.message}", self._secrets))
-                ):
-                    raise breaker.error() from cause
+                if breaker is not None and failure.retriable and failure.status != 429:
+                    code = f"HTTP {failure.status}: " if failure.status is not None else ""
+                    if breaker.failure(redact(f"{what}: {code}{failure.message}", self._secrets)):
+                        raise breaker.error() from cause
                 error = self._next_wait_or_error(failure, stats, what)
                 if isinstance(error, TransportError):
                     raise error from cause
