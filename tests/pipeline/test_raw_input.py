@@ -162,3 +162,35 @@ def test_native_log_lines_reach_the_terminal_only_with_verbose(
 def test_source_options_on_a_dataset_scene_are_refused(scene_dir: Path, tmp_path: Path, capsys) -> None:
     assert cli(["run", str(scene_dir), "--start-time", "5", "--out", str(tmp_path / "o")]) == 2
     assert "--start-time only for raw input" in capsys.readouterr().err
+
+
+def test_rosbag_with_several_topics_runs_with_topic(scene_dir: Path, tmp_path: Path, capsys) -> None:
+    """A robot's bag (JPEG CompressedImage at 4 Hz, a second camera beside it) through the whole pipeline."""
+    pytest.importorskip("rosbags")
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from fakes.ros_recordings import T0, TS, header, image_msg, write_bag
+
+    def jpeg(image: np.ndarray, t: float):
+        import cv2
+
+        data = np.frombuffer(cv2.imencode(".jpg", image)[1].tobytes(), np.uint8)
+        return TS.types["sensor_msgs/msg/CompressedImage"](header=header(t), format="jpeg", data=data)
+
+    frames = person_frames(scene_dir)
+    bag = write_bag(
+        tmp_path / "bag",
+        {
+            "/head/image/compressed": [jpeg(f, T0 + i / 4) for i, f in enumerate(frames)],
+            "/wrist/image": [image_msg(frames[0][:48, :64], T0)],
+        },
+    )
+    out = tmp_path / "out"
+    base = ["run", str(bag), "--objects", str(scene_dir / "object_images"), "--out", str(out), "--json"]
+    assert cli(base) == 2
+    assert "choose one with --topic" in capsys.readouterr().err
+    assert cli([*base, "--topic", "/head/image/compressed"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["counts"]["frames"] == 24 and summary["counts"]["prompts"] > 0
+    assert all(T0 <= t["t"] <= T0 + 6 for t in summary["triplets"]) and summary["triplets"]

@@ -21,7 +21,7 @@ def add_parser(sub: Any) -> None:
         "scene",
         metavar="SCENE_DIR",
         help="a dataset scene folder (or name under the data root), or raw input: a video, camera:N, "
-        "an image folder, an RGB-D recording",
+        "an image folder, an RGB-D recording, a ROS 2 bag (folder, .mcap, .db3)",
     )
     p.add_argument("--objects", type=Path, help="reference crops object_x.jpg of the known objects (raw input)")
     p.add_argument(
@@ -62,6 +62,9 @@ def add_parser(sub: Any) -> None:
         help="when a video's or image folder's first frame was taken: epoch seconds or ISO 8601 "
         "(default: the video's creation time or file time, the folder's timestamps.txt or first image's file time)",
     )
+    p.add_argument(
+        "--topic", help="a ROS 2 bag's image topic (sensor_msgs/Image or CompressedImage); needed when it has several"
+    )
     p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
@@ -96,6 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "objects": str(args.objects) if args.objects else None,
             "start_time": args.start_time,
             "fps": args.fps,
+            "topic": args.topic,
         },
     )
     pipeline = Pipeline(config)
@@ -123,12 +127,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _scene_arg(args: argparse.Namespace) -> Path:
+    from carma.perception.rosbag import is_rosbag
     from carma.perception.sources import VIDEO_SUFFIXES
 
     text = str(args.scene)
     path = Path(text)
     if (
         text.startswith("camera:")
+        or is_rosbag(path)
         or path.suffix.lower() in VIDEO_SUFFIXES
         or (path.is_dir() and not (path / "person_actions").is_dir())
     ):

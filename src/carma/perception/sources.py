@@ -12,6 +12,7 @@ spec                               source                          frames carry
 folder with ``color/`` ``depth/``  :class:`RGBDSource`             ``image``, ``depth``
 folder with ``person_actions/``    :class:`DatasetSource`          ``persons`` (crops)
 folder of images                   :class:`ImageFolderSource`      ``image``
+rosbag2 folder, ``.mcap``, ``.db3``  :class:`~carma.perception.rosbag.RosbagSource`  ``image`` (``depth``)
 =================================  ==============================  =====================
 
 RGB-D recording layout (what :class:`RGBDSource` reads; what
@@ -468,9 +469,18 @@ def open_source(spec: str | Path, **options: Any) -> FrameSource:
     if "start_time" in options:
         options["start_time"] = parse_start_time(options["start_time"])
     text = str(spec)
+    path = Path(spec)
+    from carma.perception.rosbag import RosbagSource, is_rosbag
+
+    if not text.startswith("camera:") and is_rosbag(path):
+        clock = sorted(k for k in ("fps", "start_time") if k in options)
+        if clock:
+            raise ConfigError(f"{path}: {', '.join(clock)}: a bag's messages carry their own times")
+        return RosbagSource(path, **options)
+    if "topic" in options:
+        raise ConfigError(f"{path}: topic is for ROS 2 bags (a folder with metadata.yaml, a .mcap or .db3 file)")
     if text.startswith("camera:"):
         return VideoSource(text, **options)
-    path = Path(spec)
     if path.suffix.lower() in VIDEO_SUFFIXES:
         return VideoSource(path, **options)
     if not path.exists():

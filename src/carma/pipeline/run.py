@@ -206,6 +206,11 @@ class Pipeline:
                 f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene"
             )
         check_extras(config, self.raw, reasoner is None, detector is None)
+        if self.raw and not str(config.scene).startswith("camera:"):
+            # A bag without --topic, a bad timestamps.txt: one line before --out is touched.
+            from carma.perception.sources import open_source
+
+            open_source(str(config.scene), **given).close()
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
