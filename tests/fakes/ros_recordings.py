@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -64,3 +65,16 @@ def write_bag(path: Path, topics: dict[str, list], storage: StoragePlugin = Stor
         for t, conn, msg in sorted(entries, key=lambda e: e[0]):
             writer.write(conn, int((t + 0.5) * 1e9), TS.serialize_cdr(msg, conn.msgtype))
     return path
+
+
+def read_mcap(path: Path) -> dict[str, list[tuple[str, int, dict]]]:
+    """Topic -> (schema name, log time, decoded JSON) as the mcap library reads the file."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            out.setdefault(channel.topic, []).append((schema.name, message.log_time, json.loads(message.data)))
+    return out

@@ -65,6 +65,14 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--topic", help="a ROS 2 bag's image topic (sensor_msgs/Image or CompressedImage); needed when it has several"
     )
+    p.add_argument(
+        "--publish",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also send each written triplet to rosbridge://HOST:PORT (std_msgs/String JSON on /carma/triplets) "
+        "or mcap://FILE (triplets and crops, for Foxglove); may be repeated",
+    )
     p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
@@ -102,20 +110,35 @@ def cmd_run(args: argparse.Namespace) -> int:
             "topic": args.topic,
         },
     )
+    from carma.publish import open_publisher
+
     pipeline = Pipeline(config)
+    publishers: list[Any] = []
     try:
         pipeline.preflight()  # before the progress bar: an unreachable endpoint is one line
+        publishers = [open_publisher(spec) for spec in args.publish]
         with progress() as bar:
             total = len(pipeline.scene.frames) or None
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")
+            published = 0
 
             def on_frame(frame: Any, result: Any) -> None:
+                nonlocal published
+                for tt in result.triplets[published:]:
+                    crop = next((p.crop for p in frame.persons if p.person_id == tt.actor), None)
+                    for publisher in publishers:
+                        publisher.publish(tt, crop)
+                published = len(result.triplets)
                 bar.update(task, advance=1, status=f"prompts {len(result.prompts)}  triplets {len(result.triplets)}")
 
             result = pipeline.run(on_frame=on_frame)
     finally:
+        for publisher in publishers:
+            publisher.close()
         pipeline.close()
     summary = _summary(config, result, evaluate=not args.no_eval)
+    if publishers:
+        summary["published"] = {p.spec: p.stats for p in publishers}
     if args.json:
         import json
         import sys
