@@ -18,7 +18,8 @@ from carma.types import TimedTriplet, Triplet
 
 pytest.importorskip("websockets")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fakes.rosbridge_server import FakeRosbridge
+from fakes.ros_recordings import read_mcap  # noqa: E402
+from fakes.rosbridge_server import FakeRosbridge  # noqa: E402
 
 
 def _tt(i: int) -> TimedTriplet:

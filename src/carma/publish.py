@@ -238,7 +238,7 @@ class McapPublisher(Publisher):
             self._file: Any = open(self.path, "wb")  # noqa: SIM115 - held until close()
         except OSError as e:
             raise ConfigError(f"--publish {self.spec}: cannot write ({e.strerror or e})") from e
-        self._writer = Writer(self._file)
+        self._writer: Any = Writer(self._file)
         self._writer.start(profile="", library="carma")
         triplet_schema = self._writer.register_schema(
             name="carma.Triplet", encoding="jsonschema", data=json.dumps(TRIPLET_SCHEMA).encode()
