@@ -18,8 +18,8 @@ from carma.types import TimedTriplet, Triplet
 
 pytest.importorskip("websockets")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fakes.ros_recordings import read_mcap  # noqa: E402
-from fakes.rosbridge_server import FakeRosbridge  # noqa: E402
+from fakes.ros_recordings import read_mcap
+from fakes.rosbridge_server import FakeRosbridge
 
 
 def _tt(i: int) -> TimedTriplet:
