@@ -1,0 +1,323 @@
+"""The live loop: frames pushed from outside, reasoner calls in the background.
+
+:meth:`Pipeline.run` reads a recording and waits for each answer before the next frame;
+on a robot the camera does not wait. :class:`LivePipeline` takes one frame at a time
+(:meth:`~LivePipeline.step`, or :meth:`~LivePipeline.run_async` over an async iterator),
+runs tracker, action detector and prompt building at once, and hands prompts to a pool of
+reasoner threads through a bounded queue. Answers are grounded and written (Memory, the
+triplet files, the journal) in the caller's thread at the next ``step``, in the order the
+prompts were made, so the outcome does not depend on which answer came first.
+
+When ``max_pending`` prompts are waiting, a new trigger first cancels the oldest prompt
+not yet sent (the newest state of a person matters most to a robot), else it is dropped;
+both are counted as ``prompts_dropped`` in ``run.json``. An answer that arrives after a
+newer prompt of the same person was made is ``late`` (that prompt's "previous triplet"
+could not include it): it is still applied, and counted. ``run.json``'s ``live`` block has
+the latency from each trigger to its written triplet (median, p95). Example::
+
+    from carma.pipeline.live import LivePipeline
+    with LivePipeline(config) as live:                # config.scene: the camera or a recording
+        for frame in camera_frames():                 # carma.types.Frame with .image
+            for triplet in live.step(frame):          # returns at once
+                robot.react(triplet)
+    print(live.result.counts)                         # after the with block: all answers in
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import statistics
+import time
+from collections import deque
+from collections.abc import AsyncIterable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from carma.config import RunConfig
+from carma.errors import ConfigError
+from carma.files import open_private_append, write_private
+from carma.memory.worldstate import ROBOT_HAND
+from carma.pipeline.run import (
+    JOURNAL,
+    RUN_FILE,
+    Pipeline,
+    PromptRecord,
+    RunResult,
+    _PersonState,
+    prepare_out,
+)
+from carma.reasoner.prompt import Prompt, build_prompt, encode_image
+from carma.types import Frame, PersonView, TimedTriplet, Triplet
+
+
+@dataclass
+class LiveResult(RunResult):
+    """A run's result plus what the live loop had to give up."""
+
+    dropped: int = 0
+    late: int = 0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {**super().counts, "prompts_dropped": self.dropped, "prompts_late": self.late}
+
+
+@dataclass
+class _Pending:
+    frame: Frame
+    view: PersonView
+    prompt: Prompt
+    future: Future[Any] | None  # None: answered by the journal of a resumed run
+    asked_at: float
+    serial: int
+    done: dict[str, Any] | None = None
+
+
+class LivePipeline:
+    """CARMA on frames pushed from outside (see the module docstring).
+
+    Args:
+        config: as for :class:`~carma.pipeline.run.Pipeline`; ``scene`` names the input (a
+            camera ``camera:N``, a recording) and where the object crops are found.
+        max_pending: prompts waiting or in flight at most (the bounded queue).
+        reasoner, detector, memory: passed to :class:`Pipeline` (tests, notebooks).
+    """
+
+    def __init__(self, config: RunConfig, *, max_pending: int = 8, **components: Any) -> None:
+        if max_pending < 1:
+            raise ConfigError(f"max_pending must be >= 1, got {max_pending}")
+        self.pipeline = Pipeline(config, **components)
+        self.config = self.pipeline.config
+        self.max_pending = max_pending
+        self.result = LiveResult(config=self.config, run_id=self.pipeline.run_id)
+        self.latencies: list[float] = []  # trigger -> written triplet, seconds
+        self._persons: dict[str, _PersonState] = {}
+        self._latest: dict[str, int] = {}  # person -> serial of their newest prompt
+        self._pending: deque[_Pending] = deque()
+        self._serial = 0
+        self._started = False
+        self._finished = False
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def start(self) -> LivePipeline:
+        """Check the endpoint, open the output folder and Memory; ``step`` calls it if needed."""
+        if self._started:
+            return self
+        p, config = self.pipeline, self.config
+        p.preflight()
+        self._journal = {
+            (round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"
+        }
+        self._store = p._open_memory()
+        from carma.memory import RunRecord
+
+        self._started_at = time.time()
+        self._store.start_run(
+            RunRecord(
+                id=p.run_id,
+                configuration=config.configuration.value,
+                backend=config.reasoner,
+                started=self._started_at,
+                meta={"scene": p.scene.name, "out": str(config.out), "detector": config.detector, "live": True},
+            )
+        )
+        p._import_scene(self._store)
+        p.grounder.objects = frozenset([*p.gallery.ids, ROBOT_HAND])
+        self._tracker: Any = None
+        if p.raw:
+            from carma.perception.tracker import PersonTracker
+
+            self._tracker = PersonTracker(memory=self._store)
+        self._journal_file = open_private_append(Path(config.out) / JOURNAL)
+        self._pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-live")
+        self._t0 = time.perf_counter()
+        self._started = True
+        return self
+
+    def __enter__(self) -> LivePipeline:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            if exc[0] is None:
+                self.finish()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the workers (without waiting for answers) and close reasoner and Memory."""
+        if self._started:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._journal_file.close()
+        self.pipeline.close()
+
+    # -- frames in --------------------------------------------------------------------------
+    def step(self, frame: Frame) -> list[TimedTriplet]:
+        """Take one frame: perceive it, queue its prompts, write the answers that came in.
+
+        Returns the triplets written during this call (answers to earlier prompts). Never
+        waits for the reasoner.
+        """
+        self.start()
+        p, config, result = self.pipeline, self.config, self.result
+        # Answers in first: a prompt made now carries the newest previous triplet.
+        written = self._collect(wait=False)
+        frame = replace(frame, index=result.frames)
+        if self._tracker is not None and frame.image is not None and not frame.persons:
+            if result.frames == 0:
+                p._objects_seen_at(self._store, frame.timestamp)
+            frame = replace(self._tracker.update(frame), index=result.frames)
+        result.frames += 1
+        for raw_view in frame.persons:
+            view = p.detector.update(raw_view)
+            state = self._persons.setdefault(view.person_id, _PersonState(config.window))
+            state.images.append(encode_image(view.crop, config.image_width, "image"))
+            state.views.append(view)
+            if p._should_prompt(frame, view):
+                self._ask(frame, view, state)
+        return written + self._collect(wait=False)
+
+    async def run_async(self, frames: AsyncIterable[Frame]) -> LiveResult:
+        """``step`` every frame of an async iterator (a ROS subscription, a websocket), then
+        :meth:`finish`. Perception runs in this thread between awaits; answers come from the
+        reasoner threads."""
+        async for frame in frames:
+            self.step(frame)
+            await asyncio.sleep(0)  # let the iterator's producer run
+        return await asyncio.to_thread(self.finish)
+
+    def run(self, frames: Iterable[Frame]) -> LiveResult:
+        """``step`` every frame of an iterable (a camera source), then :meth:`finish`."""
+        for frame in frames:
+            self.step(frame)
+        return self.finish()
+
+    def _ask(self, frame: Frame, view: PersonView, state: _PersonState) -> None:
+        p, config = self.pipeline, self.config
+        prompt = build_prompt(
+            person_id=view.person_id,
+            timestamp=frame.timestamp,
+            configuration=config.configuration,
+            gallery=p.gallery,
+            person_images=list(state.images),
+            previous=state.previous,
+            label=view.label,
+            frame_index=frame.index,
+            context={"history": tuple(self.result.triplets), "views": tuple(state.views), "frame_index": frame.index},
+        )
+        if config.extra.get("save_prompts"):
+            p._save_mosaic(prompt)
+        waiting = [e for e in self._pending if e.future is not None and not e.future.done()]
+        if len(waiting) >= self.max_pending:
+            # Full: make room by cancelling the oldest prompt not yet sent; else drop this one.
+            oldest = next((e for e in waiting if e.future is not None and e.future.cancel()), None)
+            self.result.dropped += 1
+            if oldest is None:
+                return
+            self._pending.remove(oldest)
+        self._serial += 1
+        self._latest[view.person_id] = self._serial
+        done = self._journal.get((round(frame.timestamp, 6), view.person_id))
+        future = None if done else self._pool.submit(p._ask, prompt)
+        self._pending.append(_Pending(frame, view, prompt, future, time.perf_counter(), self._serial, done))
+
+    # -- answers out ------------------------------------------------------------------------
+    def _collect(self, wait: bool) -> list[TimedTriplet]:
+        """Apply finished answers in prompt order (all of them when ``wait``)."""
+        written: list[TimedTriplet] = []
+        while self._pending:
+            entry = self._pending[0]
+            if entry.future is not None and not entry.future.done() and not wait:
+                break
+            self._pending.popleft()
+            written.extend(self._apply(entry))
+        return written
+
+    def _apply(self, entry: _Pending) -> list[TimedTriplet]:
+        p, result = self.pipeline, self.result
+        state = self._persons[entry.view.person_id]
+        before = len(result.triplets)
+        if entry.done is not None:
+            fields = PromptRecord.__dataclass_fields__
+            record = PromptRecord(**{k: v for k, v in entry.done.items() if k in fields})
+            answer = Triplet.from_dict(entry.done["answer"]) if entry.done.get("answer") else None
+        else:
+            assert entry.future is not None
+            reply, error = entry.future.result()  # EndpointUnavailable propagates: the run stops
+            record = PromptRecord(
+                t=entry.frame.timestamp,
+                person=entry.view.person_id,
+                frame=entry.frame.index,
+                outcome="failed",
+                key=entry.prompt.content_key(),
+                error=error,
+            )
+            answer = None
+            if reply is not None:
+                answer = reply.triplet
+                record = replace(
+                    record,
+                    latency_s=round(reply.latency_s, 6),
+                    tokens_in=reply.tokens_in,
+                    tokens_out=reply.tokens_out,
+                    images=reply.images,
+                    attempts=reply.attempts,
+                    cached=reply.cached,
+                    answer=reply.triplet.to_dict() if reply.triplet else None,
+                    evidence=reply.evidence or None,
+                )
+            if self._latest.get(entry.view.person_id, 0) > entry.serial:
+                self.result.late += 1
+        if record.error is None:
+            record.outcome = p._apply(entry.frame, entry.view, state, answer, result, record, self._store)
+        result.prompts.append(record)
+        if entry.done is None:
+            self._journal_file.write(json.dumps(record.to_json()) + "\n")
+            self._journal_file.flush()
+        new = result.triplets[before:]
+        if new:
+            self.latencies.append(time.perf_counter() - entry.asked_at)
+        return new
+
+    def finish(self) -> LiveResult:
+        """Wait for the answers still out, write them and ``run.json``; returns the result."""
+        self.start()
+        if self._finished:
+            return self.result
+        self._collect(wait=True)
+        self._finished = True
+        p, result = self.pipeline, self.result
+        result.missing_frames = p.scene.missing_frames
+        total = time.perf_counter() - self._t0
+        reasoner_time = sum(r.latency_s for r in result.prompts)
+        result.timings = {
+            "total_s": round(total, 4),
+            "reasoner_s": round(reasoner_time, 4),
+            "overhead_s": round(max(0.0, total - reasoner_time), 4),
+            "per_prompt_overhead_ms": round(1000 * max(0.0, total - reasoner_time) / max(1, len(result.prompts)), 3),
+        }
+        self._store.finish_run(p.run_id, counts=result.counts, timings=result.timings)
+        p._write_run_file(result, self._started_at)
+        path = Path(self.config.out) / RUN_FILE
+        data = json.loads(path.read_text(encoding="utf-8"))
+        data["live"] = {"max_pending": self.max_pending, **self.latency_summary()}
+        write_private(path, json.dumps(data, indent=2))
+        return result
+
+    def latency_summary(self) -> dict[str, Any]:
+        """Trigger-to-written-triplet latency over this run: count, median and p95 (seconds)."""
+        values = sorted(self.latencies)
+        if not values:
+            return {"triplet_latency_n": 0, "triplet_latency_median_s": None, "triplet_latency_p95_s": None}
+        p95 = values[min(len(values) - 1, round(0.95 * (len(values) - 1)))]
+        return {
+            "triplet_latency_n": len(values),
+            "triplet_latency_median_s": round(statistics.median(values), 4),
+            "triplet_latency_p95_s": round(p95, 4),
+        }
+
+
+__all__ = ["LivePipeline", "LiveResult"]

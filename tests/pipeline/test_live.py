@@ -1,0 +1,99 @@
+"""The live loop: frames pushed with step() or an async iterator, reasoner calls in the background."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import sys
+from pathlib import Path
+
+from carma.config import Configuration, RunConfig
+from carma.datasets import CarmaScene
+from carma.pipeline import run_pipeline
+from carma.pipeline.live import LivePipeline
+from carma.reasoner import get_reasoner
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall, valid_answer
+
+
+def _config(scene_dir: Path, out: Path, reasoner: str, concurrency: int = 4) -> RunConfig:
+    return RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner=reasoner, out=out,
+                     concurrency=concurrency)  # fmt: skip
+
+
+def _replay(scene_dir: Path) -> str:
+    return f"replay:{scene_dir / 'runs' / 'False-True-False'}"
+
+
+def test_live_writes_what_the_blocking_run_writes(scene_dir: Path, tmp_path: Path) -> None:
+    blocking = run_pipeline(_config(scene_dir, tmp_path / "blocking", _replay(scene_dir)))
+    frames = list(CarmaScene.open(scene_dir).iter_frames())
+    with LivePipeline(_config(scene_dir, tmp_path / "live", _replay(scene_dir))) as live:
+        streamed = [t for frame in frames for t in live.step(frame)]
+    result = live.result
+    assert [(t.t, t.triplet) for t in result.triplets] == [(t.t, t.triplet) for t in blocking.triplets]
+    assert [(t.t, t.triplet) for t in streamed] == [(t.t, t.triplet) for t in result.triplets][: len(streamed)]
+    assert [(p.t, p.outcome) for p in result.prompts] == [(p.t, p.outcome) for p in blocking.prompts]
+    run = json.loads((tmp_path / "live" / "run.json").read_text())
+    assert run["counts"]["prompts_dropped"] == 0
+    assert run["live"]["triplet_latency_n"] == sum(p.outcome == "written" for p in result.prompts)
+    names = sorted(p.name for p in (tmp_path / "live").glob("*_id_*.json"))
+    assert names == sorted(p.name for p in (tmp_path / "blocking").glob("*_id_*.json"))
+
+
+def _slow_server() -> FakeOpenAIServer:
+    server = FakeOpenAIServer()
+    server.default = lambda request: Stall(0.5, Reply(valid_answer(request)))  # a VLM taking 0.5 s
+    return server
+
+
+def test_step_never_waits_for_the_reasoner(scene_dir: Path, tmp_path: Path) -> None:
+    frames = list(CarmaScene.open(scene_dir).iter_frames())
+    triggers = sum(v.trigger for f in frames for v in f.persons)
+    with _slow_server() as server:
+        reasoner = get_reasoner(f"openai:{MODEL}", base_url=server.base_url)
+        live = LivePipeline(_config(scene_dir, tmp_path / "o", f"openai:{MODEL}"), reasoner=reasoner, max_pending=64)
+        with live:
+            for frame in frames:
+                live.step(frame)
+            answered_while_stepping = len(live.result.prompts)
+        assert not server.problems
+    assert answered_while_stepping < triggers  # steps returned with answers still out
+    assert len(live.result.prompts) == triggers and live.result.dropped == 0  # finish() took them all in
+
+
+def test_bounded_queue_drops_and_counts(scene_dir: Path, tmp_path: Path) -> None:
+    frames = list(CarmaScene.open(scene_dir).iter_frames())
+    triggers = sum(v.trigger for f in frames for v in f.persons)
+    out = tmp_path / "o"
+    with _slow_server() as server:
+        reasoner = get_reasoner(f"openai:{MODEL}", base_url=server.base_url)
+        with LivePipeline(_config(scene_dir, out, f"openai:{MODEL}", concurrency=1), reasoner=reasoner,
+                          max_pending=2) as live:  # fmt: skip
+            for frame in frames:
+                live.step(frame)
+        requests = len(server.requests)
+    run = json.loads((out / "run.json").read_text())
+    dropped = run["counts"]["prompts_dropped"]
+    assert dropped > 0 and len(run["prompts"]) + dropped == triggers
+    assert requests == len(run["prompts"])  # a dropped prompt was never sent
+    assert run["counts"]["prompts_late"] == live.result.late
+    assert len((out / "prompts.jsonl").read_text().splitlines()) == len(run["prompts"])
+
+
+def test_async_iterator_of_frames(scene_dir: Path, tmp_path: Path) -> None:
+    frames = list(CarmaScene.open(scene_dir).iter_frames())
+
+    async def camera():
+        for frame in frames:
+            await asyncio.sleep(0)
+            yield frame
+
+    live = LivePipeline(_config(scene_dir, tmp_path / "o", _replay(scene_dir)))
+    try:
+        result = asyncio.run(live.run_async(camera()))
+    finally:
+        live.close()
+    blocking = run_pipeline(_config(scene_dir, tmp_path / "b", _replay(scene_dir)))
+    assert [(t.t, t.triplet) for t in result.triplets] == [(t.t, t.triplet) for t in blocking.triplets]
