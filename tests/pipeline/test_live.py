@@ -97,3 +97,18 @@ def test_async_iterator_of_frames(scene_dir: Path, tmp_path: Path) -> None:
         live.close()
     blocking = run_pipeline(_config(scene_dir, tmp_path / "b", _replay(scene_dir)))
     assert [(t.t, t.triplet) for t in result.triplets] == [(t.t, t.triplet) for t in blocking.triplets]
+
+
+def test_cli_live_plays_a_recording_and_publishes(clip: Path, scene_dir: Path, tmp_path: Path, capsys) -> None:
+    from carma.cli import cli
+
+    mcap = tmp_path / "live.mcap"
+    argv = ["run", str(clip), "--live", "--objects", str(scene_dir / "object_images"), "--out", str(tmp_path / "o"),
+            "--publish", f"mcap://{mcap}", "--json"]  # fmt: skip
+    assert cli(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["counts"]["frames"] == 24 and summary["triplets"]
+    assert summary["live"]["triplet_latency_n"] > 0 and summary["live"]["prompts_dropped"] == 0
+    assert summary["published"][f"mcap://{mcap}"]["triplets"] == len(summary["triplets"])
+    run = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert run["live"]["triplet_latency_n"] == summary["live"]["triplet_latency_n"]

@@ -73,6 +73,13 @@ def add_parser(sub: Any) -> None:
         help="also send each written triplet to rosbridge://HOST:PORT (std_msgs/String JSON on /carma/triplets) "
         "or mcap://FILE (triplets and crops, for Foxglove); may be repeated",
     )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="the live loop (always for camera:N): reasoner calls in the background while frames keep coming; "
+        "a recording is played at its own speed",
+    )
+    p.add_argument("--max-pending", type=int, default=8, help="live loop: prompts waiting for the reasoner at most (8)")
     p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
@@ -112,6 +119,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     from carma.publish import open_publisher
 
+    if args.live or str(config.scene).startswith("camera:"):
+        return _cmd_live(args, config)
     pipeline = Pipeline(config)
     publishers: list[Any] = []
     try:
@@ -146,6 +155,76 @@ def cmd_run(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
         return 0
     _print(summary, result)
+    return 0
+
+
+def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
+    """The live loop over a camera (at its rate) or a recording (played at its own clock)."""
+    import time
+
+    from carma.pipeline.live import LivePipeline
+    from carma.pipeline.run import source_options
+    from carma.publish import open_publisher
+
+    live = LivePipeline(config, max_pending=args.max_pending)
+    publishers: list[Any] = []
+    camera = str(config.scene).startswith("camera:")
+    try:
+        live.start()
+        publishers = [open_publisher(spec) for spec in args.publish]
+        if live.pipeline.raw:
+            from carma.perception.sources import open_source
+
+            source: Any = open_source(str(config.scene), **source_options(config))
+        else:
+            source = live.pipeline.scene.iter_frames()
+        with progress() as bar:
+            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=None, status="")
+            wall0, first = 0.0, None
+            try:
+                for frame in source:
+                    if not camera:  # a recording plays at its own clock, as the camera did
+                        now = time.monotonic()
+                        if first is None:
+                            wall0, first = now, frame.timestamp
+                        time.sleep(max(0.0, (frame.timestamp - first) - (now - wall0)))
+                    for tt in live.step(frame):
+                        for publisher in publishers:
+                            publisher.publish(tt, live.crop_of(tt.actor))
+                    r = live.result
+                    bar.update(task, advance=1, status=f"prompts {len(r.prompts)}  triplets {len(r.triplets)}  "
+                               f"dropped {r.dropped}")  # fmt: skip
+            except KeyboardInterrupt:  # stopping a camera: the answers still out are waited for
+                pass
+            finally:
+                close = getattr(source, "close", None)
+                if close is not None:
+                    close()
+        before = len(live.result.triplets)
+        result = live.finish()
+        for tt in result.triplets[before:]:
+            for publisher in publishers:
+                publisher.publish(tt, live.crop_of(tt.actor))
+    finally:
+        for publisher in publishers:
+            publisher.close()
+        live.close()
+    summary = _summary(config, result, evaluate=not args.no_eval)
+    summary["live"] = {"prompts_dropped": result.dropped, "prompts_late": result.late, **live.latency_summary()}
+    if publishers:
+        summary["published"] = {p.spec: p.stats for p in publishers}
+    if args.json:
+        import json
+        import sys
+
+        sys.stdout.write(json.dumps(summary, indent=2) + "\n")
+        return 0
+    _print(summary, result)
+    lv = summary["live"]
+    console().print(
+        f"live: dropped {lv['prompts_dropped']}  late {lv['prompts_late']}  trigger→triplet median "
+        f"{lv['triplet_latency_median_s']} s, p95 {lv['triplet_latency_p95_s']} s"
+    )
     return 0
 
 

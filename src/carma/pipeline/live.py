@@ -224,6 +224,11 @@ class LivePipeline:
         future = None if done else self._pool.submit(p._ask, prompt)
         self._pending.append(_Pending(frame, view, prompt, future, time.perf_counter(), self._serial, done))
 
+    def crop_of(self, person_id: str) -> Any:
+        """The person's latest crop (BGR), e.g. to publish beside a triplet; ``None`` if unseen."""
+        state = self._persons.get(person_id)
+        return state.views[-1].crop if state and state.views else None
+
     # -- answers out ------------------------------------------------------------------------
     def _collect(self, wait: bool) -> list[TimedTriplet]:
         """Apply finished answers in prompt order (all of them when ``wait``)."""
