@@ -38,6 +38,9 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pipeline"))
+from raw_clips import person_frames  # noqa: E402
+
 from carma.config import Configuration, RunConfig  # noqa: E402
 from carma.datasets import CarmaScene, resolve_scene  # noqa: E402
 from carma.pipeline import Pipeline  # noqa: E402
@@ -47,18 +50,6 @@ from carma.types import Frame  # noqa: E402
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall  # noqa: E402
 
 ANSWER_S = 0.5
-
-
-def canvases(scene_dir: Path) -> list[np.ndarray]:
-    scene = CarmaScene.open(scene_dir)
-    out = []
-    for ref in scene.frames:
-        crop = ref.load().persons[0].crop
-        canvas = np.full((480, 640, 3), 235, np.uint8)
-        h, w = crop.shape[:2]
-        canvas[90 : 90 + h, 170 : 170 + w] = crop
-        out.append(canvas)
-    return out
 
 
 def slow_vlm() -> FakeOpenAIServer:
@@ -156,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     scene_dir = resolve_scene(args.scene, args.data)
     objects = scene_dir / "object_images"
-    frames = canvases(scene_dir)
+    frames = person_frames(scene_dir, 0, len(CarmaScene.open(scene_dir).frames))  # scene_009's crops on 640x480
     with tempfile.TemporaryDirectory() as tmp, slow_vlm() as server:
         video = Path(tmp) / "clip.mp4"
         writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"mp4v"), 4.0, (640, 480))

@@ -145,7 +145,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         for publisher in publishers:
             publisher.close()
         pipeline.close()
+    return _report(args, config, result, publishers)
+
+
+def _report(args: argparse.Namespace, config: RunConfig, result: Any, publishers: list[Any], live: Any = None) -> int:
+    """The run's summary: JSON on stdout with ``--json``, else tables."""
     summary = _summary(config, result, evaluate=not args.no_eval)
+    if live is not None:
+        summary["live"] = {"prompts_dropped": result.dropped, "prompts_late": result.late, **live.latency_summary()}
     if publishers:
         summary["published"] = {p.spec: p.stats for p in publishers}
     if args.json:
@@ -155,6 +162,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
         return 0
     _print(summary, result)
+    if live is not None:
+        lv = summary["live"]
+        console().print(
+            f"live: dropped {lv['prompts_dropped']}  late {lv['prompts_late']}  trigger→triplet median "
+            f"{lv['triplet_latency_median_s']} s, p95 {lv['triplet_latency_p95_s']} s"
+        )
     return 0
 
 
@@ -209,23 +222,7 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
         for publisher in publishers:
             publisher.close()
         live.close()
-    summary = _summary(config, result, evaluate=not args.no_eval)
-    summary["live"] = {"prompts_dropped": result.dropped, "prompts_late": result.late, **live.latency_summary()}
-    if publishers:
-        summary["published"] = {p.spec: p.stats for p in publishers}
-    if args.json:
-        import json
-        import sys
-
-        sys.stdout.write(json.dumps(summary, indent=2) + "\n")
-        return 0
-    _print(summary, result)
-    lv = summary["live"]
-    console().print(
-        f"live: dropped {lv['prompts_dropped']}  late {lv['prompts_late']}  trigger→triplet median "
-        f"{lv['triplet_latency_median_s']} s, p95 {lv['triplet_latency_p95_s']} s"
-    )
-    return 0
+    return _report(args, config, result, publishers, live)
 
 
 def _scene_arg(args: argparse.Namespace) -> Path:
