@@ -3,7 +3,8 @@
 It stands for ``rosbridge_server`` (the ROS 2 side we do not ship). It records every
 operation it receives per connection and checks them the way rosbridge does: a
 ``publish`` needs an ``advertise`` of that topic with a type on the same connection, and a
-``std_msgs/String`` message is ``{"data": str}``. It can be stopped and started again on
+``std_msgs/String`` message is ``{"data": str}``; ``subscribe`` is answered with the
+messages the test sends (:meth:`FakeRosbridge.send`). It can be stopped and started again on
 the same port, like a bridge that restarts.
 """
 
@@ -25,6 +26,7 @@ class FakeRosbridge:
         self.connections: list[list[dict[str, Any]]] = []  # operations, per connection
         self.problems: list[str] = []
         self._lock = threading.Lock()
+        self._subscribers: dict[str, list[ServerConnection]] = {}
         self._server: Server | None = None
         self._thread: threading.Thread | None = None
 
@@ -63,10 +65,35 @@ class FakeRosbridge:
                         self._problem(f"publish on {topic} before advertising it on this connection")
                     elif advertised[topic] in STRING_TYPES and not isinstance((op.get("msg") or {}).get("data"), str):
                         self._problem(f"std_msgs/String message without a string data field: {op}")
+                elif kind == "subscribe":
+                    if not op.get("topic"):
+                        self._problem(f"subscribe without a topic: {op}")
+                    with self._lock:
+                        self._subscribers.setdefault(op.get("topic", ""), []).append(ws)
                 else:
                     self._problem(f"unexpected op {kind!r}")
         except ConnectionClosed:
             pass
+
+    def subscribed(self, topic: str) -> int:
+        """Connections subscribed to ``topic`` now."""
+        with self._lock:
+            return len(self._subscribers.get(topic, []))
+
+    def send(self, topic: str, msg: dict[str, Any]) -> int:
+        """Publish ``msg`` (rosbridge's JSON encoding of a ROS message) to ``topic``'s
+        subscribers, as the bridge forwards a ROS publisher's messages; returns how many got it."""
+        with self._lock:
+            targets = list(self._subscribers.get(topic, []))
+        sent = 0
+        for ws in targets:
+            try:
+                ws.send(json.dumps({"op": "publish", "topic": topic, "msg": msg}))
+                sent += 1
+            except ConnectionClosed:
+                with self._lock:
+                    self._subscribers[topic].remove(ws)
+        return sent
 
     def _problem(self, text: str) -> None:
         with self._lock:

@@ -39,11 +39,21 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0) -> Path:
     return path
 
 
-def run_carma(*argv: str, prelude: str = "", timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    """``carma ARGV`` in a fresh interpreter, as a user runs it (``prelude`` runs first)."""
+def run_env() -> dict[str, str]:
+    return {"PYTHONPATH": _SRC, "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
+
+
+def run_argv(*argv: str, prelude: str = "") -> list[str]:
+    """The command line of ``carma ARGV`` in a fresh interpreter (``prelude`` runs first)."""
     code = f"import sys\n{prelude}\nsys.argv = ['carma', *sys.argv[1:]]\nfrom carma.cli.main import main\nmain()\n"
-    env = {"PYTHONPATH": _SRC, "PATH": "/usr/bin:/bin", "HOME": str(Path.home())}
-    return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=timeout, env=env)
+    return [sys.executable, "-c", code, *argv]
+
+
+def run_carma(*argv: str, prelude: str = "", timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """``carma ARGV`` in a fresh interpreter, as a user runs it."""
+    return subprocess.run(
+        run_argv(*argv, prelude=prelude), capture_output=True, text=True, timeout=timeout, env=run_env()
+    )
 
 
 def set_mp4_creation_time(path: Path, epoch_s: float) -> Path:

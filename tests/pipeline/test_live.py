@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import sys
+import time
 from pathlib import Path
 
 from carma.config import Configuration, RunConfig
@@ -112,3 +113,47 @@ def test_cli_live_plays_a_recording_and_publishes(clip: Path, scene_dir: Path, t
     assert summary["published"][f"mcap://{mcap}"]["triplets"] == len(summary["triplets"])
     run = json.loads((tmp_path / "o" / "run.json").read_text())
     assert run["live"]["triplet_latency_n"] == summary["live"]["triplet_latency_n"]
+
+
+def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp_path: Path) -> None:
+    """`carma run rosbridge://…  --topic …  --publish rosbridge://…`: a camera topic in, triplets
+    out, through one (fake) bridge; Ctrl-C ends it after the answers still out are written."""
+    import base64
+    import signal
+    import subprocess
+
+    import cv2
+    from raw_clips import person_frames, run_argv, run_env
+
+    from fakes.rosbridge_server import FakeRosbridge
+
+    topic = "/camera/color/image_raw/compressed"
+    with FakeRosbridge() as bridge:
+        url = f"rosbridge://127.0.0.1:{bridge.port}"
+        argv = ["run", url, "--topic", topic, "--objects", str(scene_dir / "object_images"), "--out",
+                str(tmp_path / "o"), "--publish", url, "--json"]  # fmt: skip
+        proc = subprocess.Popen(
+            run_argv(*argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=run_env()
+        )
+        try:
+            deadline = time.monotonic() + 120
+            while bridge.subscribed(topic) == 0:
+                assert proc.poll() is None and time.monotonic() < deadline, proc.stderr and proc.stderr.read()
+                time.sleep(0.1)
+            for i, image in enumerate(person_frames(scene_dir)):
+                data = base64.b64encode(cv2.imencode(".jpg", image)[1].tobytes()).decode()
+                stamp = {"sec": 1742756700 + i // 4, "nanosec": (i % 4) * 250_000_000}
+                bridge.send(topic, {"header": {"stamp": stamp, "frame_id": "cam"}, "format": "jpeg", "data": data})
+                time.sleep(0.25)  # a 4 Hz camera
+            time.sleep(2.0)
+            proc.send_signal(signal.SIGINT)  # the operator stops carma
+            out, err = proc.communicate(timeout=120)
+        finally:
+            proc.kill()
+        assert proc.returncode == 0, err[-2000:]
+        assert not bridge.problems, bridge.problems
+        received = bridge.published()
+    summary = json.loads(out)
+    assert summary["counts"]["frames"] >= 12 and summary["triplets"]  # newest-only: a slow loop skips frames
+    assert all(1742756700 <= t["t"] < 1742756706 for t in summary["triplets"])  # the camera's stamps
+    assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]

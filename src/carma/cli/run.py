@@ -21,7 +21,7 @@ def add_parser(sub: Any) -> None:
         "scene",
         metavar="SCENE_DIR",
         help="a dataset scene folder (or name under the data root), or raw input: a video, camera:N, "
-        "an image folder, an RGB-D recording, a ROS 2 bag (folder, .mcap, .db3)",
+        "an image folder, an RGB-D recording, a ROS 2 bag (folder, .mcap, .db3), rosbridge://HOST:PORT --topic T",
     )
     p.add_argument("--objects", type=Path, help="reference crops object_x.jpg of the known objects (raw input)")
     p.add_argument(
@@ -117,9 +117,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             "topic": args.topic,
         },
     )
+    from carma.pipeline.run import LIVE_INPUTS
     from carma.publish import open_publisher
 
-    if args.live or str(config.scene).startswith("camera:"):
+    if args.live or str(config.scene).startswith(LIVE_INPUTS):
         return _cmd_live(args, config)
     pipeline = Pipeline(config)
     publishers: list[Any] = []
@@ -176,12 +177,12 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
     import time
 
     from carma.pipeline.live import LivePipeline
-    from carma.pipeline.run import source_options
+    from carma.pipeline.run import LIVE_INPUTS, source_options
     from carma.publish import open_publisher
 
     live = LivePipeline(config, max_pending=args.max_pending)
     publishers: list[Any] = []
-    camera = str(config.scene).startswith("camera:")
+    camera = str(config.scene).startswith(LIVE_INPUTS)  # frames come at their own rate
     try:
         live.start()
         publishers = [open_publisher(spec) for spec in args.publish]
@@ -232,12 +233,12 @@ def _scene_arg(args: argparse.Namespace) -> Path:
     text = str(args.scene)
     path = Path(text)
     if (
-        text.startswith("camera:")
+        text.startswith(("camera:", "rosbridge://"))
         or is_rosbag(path)
         or path.suffix.lower() in VIDEO_SUFFIXES
         or (path.is_dir() and not (path / "person_actions").is_dir())
     ):
-        if not text.startswith("camera:") and not path.exists():
+        if not text.startswith(("camera:", "rosbridge://")) and not path.exists():
             from carma.errors import DatasetError
 
             raise DatasetError(f"{path}: no such file")

@@ -13,6 +13,7 @@ folder with ``color/`` ``depth/``  :class:`RGBDSource`             ``image``, ``
 folder with ``person_actions/``    :class:`DatasetSource`          ``persons`` (crops)
 folder of images                   :class:`ImageFolderSource`      ``image``
 rosbag2 folder, ``.mcap``, ``.db3``  :class:`~carma.perception.rosbag.RosbagSource`  ``image`` (``depth``)
+``rosbridge://HOST:PORT`` + topic  :class:`~carma.perception.rosbridge_source.RosbridgeSource`  ``image``
 =================================  ==============================  =====================
 
 RGB-D recording layout (what :class:`RGBDSource` reads; what
@@ -471,14 +472,22 @@ def open_source(spec: str | Path, **options: Any) -> FrameSource:
     text = str(spec)
     path = Path(spec)
     from carma.perception.rosbag import RosbagSource, is_rosbag
+    from carma.perception.rosbridge_source import RosbridgeSource, is_rosbridge
 
+    if is_rosbridge(text):
+        clock = sorted(k for k in ("fps", "start_time") if k in options)
+        if clock:
+            raise ConfigError(f"{text}: {', '.join(clock)}: a topic's messages carry their own times")
+        return RosbridgeSource(text, **options)
     if not text.startswith("camera:") and is_rosbag(path):
         clock = sorted(k for k in ("fps", "start_time") if k in options)
         if clock:
             raise ConfigError(f"{path}: {', '.join(clock)}: a bag's messages carry their own times")
         return RosbagSource(path, **options)
     if "topic" in options:
-        raise ConfigError(f"{path}: topic is for ROS 2 bags (a folder with metadata.yaml, a .mcap or .db3 file)")
+        raise ConfigError(
+            f"{path}: topic is for ROS 2 bags (a folder with metadata.yaml, a .mcap or .db3 file) and rosbridge://"
+        )
     if text.startswith("camera:"):
         return VideoSource(text, **options)
     if path.suffix.lower() in VIDEO_SUFFIXES:

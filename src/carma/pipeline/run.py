@@ -206,7 +206,7 @@ class Pipeline:
                 f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene"
             )
         check_extras(config, self.raw, reasoner is None, detector is None)
-        if self.raw and not str(config.scene).startswith("camera:"):
+        if self.raw and not str(config.scene).startswith(LIVE_INPUTS):
             # A bag without --topic, a bad timestamps.txt: one line before --out is touched.
             from carma.perception.sources import open_source
 
@@ -553,6 +553,9 @@ class Pipeline:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
 
+
+#: Inputs that are streams, not files: opened only when the frames are wanted.
+LIVE_INPUTS = ("camera:", "rosbridge:/")
 
 #: ``RunConfig.extra`` keys that are options of the frame source (``--fps``, ``--start-time``, ``--topic``).
 SOURCE_OPTIONS = ("fps", "start_time", "topic")

@@ -1,0 +1,154 @@
+"""A live ROS 2 image topic as a frame source, through rosbridge (no ROS install needed).
+
+``rosbridge://HOST:PORT`` with ``topic`` (``--topic /camera/color/image_raw/compressed``)
+subscribes over rosbridge's v2 JSON protocol to a ``sensor_msgs/CompressedImage`` or
+``sensor_msgs/Image`` topic (rosbridge sends ``uint8[]`` as base64). Like a camera driver
+with a one-frame buffer, the source keeps only the newest message: a slow consumer gets
+the latest image, not a growing backlog. It reconnects (and subscribes again) when the
+bridge restarts; the stream ends when ``idle_s`` pass without a message (``None``: never,
+stop with Ctrl-C) or after ``max_frames``. Times are the messages' header stamps.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from carma.errors import ConfigError, PerceptionError
+from carma.perception.rosbag import COMPRESSED, IMAGE, decode_image
+from carma.perception.sources import FrameSource
+from carma.types import Frame
+
+logger = logging.getLogger(__name__)
+
+
+def is_rosbridge(spec: str) -> bool:
+    """``rosbridge://HOST:PORT`` (also as ``pathlib`` leaves it: ``rosbridge:/HOST:PORT``)."""
+    return spec.startswith("rosbridge:/")
+
+
+def message_image(msg: dict[str, Any], where: str) -> tuple[np.ndarray, float | None]:
+    """The BGR image and header time of a rosbridge JSON Image/CompressedImage message."""
+    try:
+        data = np.frombuffer(base64.b64decode(msg["data"], validate=True), np.uint8)
+    except (KeyError, TypeError, binascii.Error, ValueError) as e:
+        raise PerceptionError(f"{where}: message data is not base64 ({type(e).__name__})") from e
+    fields = {k: v for k, v in msg.items() if k != "data"}
+    kind = COMPRESSED if "format" in msg else IMAGE
+    image = decode_image(SimpleNamespace(**fields, data=data), kind, where)
+    stamp = (msg.get("header") or {}).get("stamp") or {}
+    sec, nsec = stamp.get("sec", 0), stamp.get("nanosec", stamp.get("nsec", 0))
+    return image, (float(sec) + float(nsec) * 1e-9) if (sec or nsec) else None
+
+
+class RosbridgeSource(FrameSource):
+    def __init__(
+        self,
+        spec: str,
+        topic: str | None = None,
+        idle_s: float | None = None,
+        max_frames: int | None = None,
+        max_backoff_s: float = 5.0,
+    ) -> None:
+        try:
+            import websockets.sync.client  # noqa: F401
+        except ImportError as e:
+            raise ConfigError(f"{spec}: reading a ROS 2 topic needs websockets: pip install 'carma[ros]'") from e
+        if not topic:
+            raise ConfigError(f"{spec}: name the image topic with --topic (e.g. /camera/color/image_raw/compressed)")
+        rest = spec.split(":", 1)[1].lstrip("/").split("/", 1)[0]
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"{spec!r}: expected rosbridge://HOST:PORT (rosbridge's default port is 9090)")
+        self.name = f"rosbridge://{rest}{topic}"
+        self.url = f"ws://{host}:{port}"
+        self.topic = topic
+        self.idle_s = idle_s
+        self.max_frames = max_frames
+        self.max_backoff_s = max_backoff_s
+        self._cond = threading.Condition()
+        self._latest: dict[str, Any] | None = None
+        self._received = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._receive, name="carma-rosbridge-in", daemon=True)
+        self._thread.start()
+
+    def _subscribe_op(self) -> str:
+        op: dict[str, Any] = {"op": "subscribe", "topic": self.topic, "queue_length": 1}
+        if self.topic.endswith("/compressed"):
+            op["type"] = "sensor_msgs/msg/CompressedImage"  # else rosbridge takes the topic's own type
+        return json.dumps(op)
+
+    def _receive(self) -> None:
+        from websockets.sync.client import connect
+
+        backoff = 0.2
+        while not self._stop.is_set():
+            try:
+                with connect(self.url, open_timeout=2.0, close_timeout=1.0, max_size=64 * 2**20) as ws:
+                    ws.send(self._subscribe_op())
+                    logger.info("%s: subscribed to %s", self.url, self.topic)
+                    backoff = 0.2
+                    while not self._stop.is_set():
+                        try:
+                            raw = ws.recv(timeout=0.5)
+                        except TimeoutError:
+                            continue
+                        op = json.loads(raw)
+                        if op.get("op") == "publish" and op.get("topic") == self.topic:
+                            with self._cond:
+                                self._latest = op.get("msg") or {}
+                                self._received += 1
+                                self._cond.notify_all()
+            except Exception as e:  # the bridge went away or refused: retry, like a camera driver
+                logger.debug("%s: %s (%s); reconnecting", self.url, type(e).__name__, e)
+            self._stop.wait(backoff)
+            backoff = min(self.max_backoff_s, backoff * 2)
+
+    def _frames(self) -> Iterator[Frame]:
+        index = 0
+        while self.max_frames is None or index < self.max_frames:
+            deadline = None if self.idle_s is None else time.monotonic() + self.idle_s
+            with self._cond:
+                while self._latest is None and not self._stop.is_set():
+                    left = None if deadline is None else deadline - time.monotonic()
+                    if left is not None and left <= 0:
+                        logger.info("%s: no message for %g s; stream ended after %d frames", self.name, self.idle_s,
+                                    index)  # fmt: skip
+                        return
+                    self._cond.wait(0.5 if left is None else min(left, 0.5))
+                msg, self._latest = self._latest, None
+            if msg is None:
+                return
+            where = f"{self.name} message {index}"
+            try:
+                image, stamp = message_image(msg, where)
+            except PerceptionError as e:
+                logger.warning("%s; skipped", e)
+                continue
+            if image.ndim != 3:
+                logger.warning("%s: single-channel image on the colour topic, skipped", where)
+                continue
+            yield Frame(timestamp=stamp or time.time(), persons=(), index=index, image=image, source=where)
+            index += 1
+
+    @property
+    def received(self) -> int:
+        """Messages received (kept or replaced by a newer one before being read)."""
+        with self._cond:
+            return self._received
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        self._thread.join(timeout=3.0)
