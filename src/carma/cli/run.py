@@ -117,7 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "topic": args.topic,
         },
     )
-    from carma.pipeline.run import LIVE_INPUTS
+    from carma.pipeline.inputs import LIVE_INPUTS
     from carma.publish import open_publisher
 
     if args.live or str(config.scene).startswith(LIVE_INPUTS):
@@ -176,8 +176,8 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
     """The live loop over a camera (at its rate) or a recording (played at its own clock)."""
     import time
 
+    from carma.pipeline.inputs import LIVE_INPUTS, source_options
     from carma.pipeline.live import LivePipeline
-    from carma.pipeline.run import LIVE_INPUTS, source_options
     from carma.publish import open_publisher
 
     live = LivePipeline(config, max_pending=args.max_pending)

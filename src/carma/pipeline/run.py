@@ -40,6 +40,7 @@ from carma.files import open_private_append, write_private
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
+from carma.pipeline.inputs import check_input, source_options
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.reasoner.transport import EndpointUnavailable
@@ -197,20 +198,8 @@ class Pipeline:
         memory: Any = None,
     ) -> None:
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
-        self.config = config = resolve_detector(config, self.raw)
         self.scene = _open_scene(config)
-        given = source_options(config)  # also checks --start-time before anything runs
-        if given and not self.raw:
-            flags = ", ".join("--" + k.replace("_", "-") for k in sorted(given))
-            raise ConfigError(
-                f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene"
-            )
-        check_extras(config, self.raw, reasoner is None, detector is None)
-        if self.raw and not str(config.scene).startswith(LIVE_INPUTS):
-            # A bag without --topic, a bad timestamps.txt: one line before --out is touched.
-            from carma.perception.sources import open_source
-
-            open_source(str(config.scene), **given).close()
+        self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
@@ -552,63 +541,6 @@ class Pipeline:
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
-
-
-#: Inputs that are streams, not files: opened only when the frames are wanted.
-LIVE_INPUTS = ("camera:", "rosbridge:/")
-
-#: ``RunConfig.extra`` keys that are options of the frame source (``--fps``, ``--start-time``, ``--topic``).
-SOURCE_OPTIONS = ("fps", "start_time", "topic")
-
-
-def source_options(config: RunConfig) -> dict[str, Any]:
-    """The frame source's options a run was given (``None`` ones left out)."""
-    from carma.perception.sources import parse_start_time
-
-    options = {k: config.extra[k] for k in SOURCE_OPTIONS if config.extra.get(k) is not None}
-    if "start_time" in options:
-        options["start_time"] = parse_start_time(options["start_time"])
-    return options
-
-
-def resolve_detector(config: RunConfig, raw: bool) -> RunConfig:
-    """The action detector a run uses: ``pose`` for raw input, the recorded labels for a
-    dataset scene, unless the config names one. Recorded labels on raw input would leave
-    every person without a trigger (0 prompts, 0 triplets): refused."""
-    if config.detector is None:
-        return replace(config, detector="pose" if raw else "recorded")
-    if raw and config.detector == "recorded":
-        raise ConfigError(
-            f"{config.scene}: --detector recorded reads a dataset scene's recorded labels and triggers; "
-            "raw input has none (use --detector pose, the default for raw input)"
-        )
-    return config
-
-
-def check_extras(config: RunConfig, raw: bool, builds_reasoner: bool = True, builds_detector: bool = True) -> None:
-    """Fail before the first frame, with the extra to install, when a part of the run needs
-    MediaPipe and it is missing (the person tracker, the pose detector, the local reasoner's
-    hands) rather than at the frame where it is first used."""
-    needs = []
-    if raw:
-        needs.append("the person tracker")
-    if builds_detector and config.detector == "pose":
-        needs.append("the pose action detector")
-    if builds_reasoner and config.reasoner == "local":
-        needs.append("the local reasoner")
-    if not needs:
-        return
-    import importlib.util
-
-    try:
-        found = importlib.util.find_spec("mediapipe") is not None
-    except (ImportError, ValueError):
-        found = False
-    if not found:
-        raise ConfigError(
-            f"{', '.join(needs)} need{'s' if len(needs) == 1 else ''} MediaPipe, which is not installed: "
-            "pip install 'carma[perception]'"
-        )
 
 
 def is_rgbd(path: Path) -> bool:
