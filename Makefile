@@ -13,7 +13,7 @@ $(BIN)/carma: pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.11)"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,perception,ros,postgres,mongo]'
 	@touch $(BIN)/carma
 
 install: $(BIN)/carma
@@ -36,6 +36,7 @@ bench: install
 	$(BIN)/python benchmarks/bench_memory.py
 	$(BIN)/python benchmarks/bench_perception.py --action-detector carma.perception.action:pose_frame_detector
 	$(BIN)/python benchmarks/bench_local.py
+	$(BIN)/python benchmarks/bench_live.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

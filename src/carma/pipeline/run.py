@@ -38,9 +38,11 @@ from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseErro
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
+from carma.pipeline.inputs import check_input, source_options
 from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
+from carma.reasoner.transport import EndpointUnavailable
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
@@ -130,9 +132,9 @@ class Pipeline:
         detector: ActionDetector | None = None,
         memory: Any = None,
     ) -> None:
-        self.config = config
-        self.scene = _open_scene(config)
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
+        self.scene = _open_scene(config)
+        self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
@@ -141,7 +143,7 @@ class Pipeline:
             max_retries=config.max_retries,
             cache_dir=str(Path(config.out) / "cache"),
         )
-        self.detector = detector or get_detector(config.detector)
+        self.detector = detector or get_detector(config.detector or "recorded")
         self._memory = memory
         self._owns_memory = memory is None
         self.run_id = run_id_for(config)
@@ -162,6 +164,7 @@ class Pipeline:
         self.decisions: list[Any] = []
         self.out = OutputFolder(Path(config.out))
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
+        self._preflight_done = False
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -184,9 +187,8 @@ class Pipeline:
         if self.raw:
             from carma.memory import Instance
 
-            now = time.time()
-            for obj in self.scene.objects:
-                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=now, last_seen=now))
+            for obj in self.scene.objects:  # seen at the first frame (see _objects_seen_at)
+                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id))
             return
         from carma.memory.importer import import_scene
 
@@ -200,10 +202,27 @@ class Pipeline:
         from carma.perception.sources import open_source
         from carma.perception.tracker import PersonTracker
 
-        tracker = PersonTracker(memory=self._open_memory())
-        with open_source(str(self.config.scene)) as source:
+        store = self._open_memory()
+        tracker = PersonTracker(memory=store)
+        with open_source(str(self.config.scene), **source_options(self.config)) as source:
             for index, frame in enumerate(source):
+                if index == 0:
+                    self._objects_seen_at(store, frame.timestamp)
                 yield replace(tracker.update(frame), index=index)
+
+    def _objects_seen_at(self, store: Any, t: float) -> None:
+        """The known objects were at the table when the recording started: on its clock, not
+        the run's, so that Memory's "last seen" agrees with the triplets' times."""
+        from carma.memory import Instance
+
+        for obj in self.scene.objects:
+            store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
+
+    def preflight(self) -> None:
+        """Check the reasoner's endpoint once, before the first frame (``run`` does it too)."""
+        if not self._preflight_done:
+            self.reasoner.preflight()
+            self._preflight_done = True
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
         cfg = self.config.configuration
@@ -216,6 +235,8 @@ class Pipeline:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
+        except EndpointUnavailable:
+            raise  # the endpoint is down: the run stops (what was asked is in the journal)
         except ReasonerError as e:
             return None, self._redact(f"reasoner failed: {e}")
 
@@ -250,6 +271,7 @@ class Pipeline:
 
     def _run(self, entries: list[dict[str, Any]], on_frame: Callable[[Frame, RunResult], None] | None) -> RunResult:
         config = self.config
+        self.preflight()
         journal = {(round(float(e["t"]), 6), e["person"]): e for e in entries if e.get("outcome") != "failed"}
         store = self._open_memory()
         from carma.memory import RunRecord
@@ -441,7 +463,8 @@ class Pipeline:
         from carma.perception.objects3d import ObjectDetector
         from carma.perception.sources import RGBDSource
 
-        source = RGBDSource(Path(self.config.scene))
+        options = source_options(self.config)
+        source = RGBDSource(Path(self.config.scene), fps=options.get("fps"), start_time=options.get("start_time"))
         intrinsics = source.intrinsics
         with source:
             first = next(iter(source), None)
