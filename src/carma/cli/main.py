@@ -26,7 +26,7 @@ from carma.errors import CarmaError
 logger = logging.getLogger("carma")
 
 # Subcommand modules, each with ``add_parser(subparsers)``; imported only to build the parser.
-_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory")
+_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.view")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -69,11 +69,14 @@ class PromptRecord:
     error: str | None = None
     key: str = ""
     evidence: dict[str, Any] | None = None
+    #: The prompt's image captions, in order (what ``carma view`` shows of the question).
+    captions: list[str] | None = None
 
     def to_json(self) -> dict[str, Any]:
         data = dict(self.__dict__)
-        if not data["evidence"]:
-            data.pop("evidence")
+        for optional in ("evidence", "captions"):
+            if not data[optional]:
+                data.pop(optional)
         return data
 
 
@@ -371,6 +374,7 @@ class Pipeline:
                             frame=frame.index,
                             outcome="failed",
                             key=prompt.content_key(),
+                            captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
                         )
                         answer_triplet = None
                         if answer is None:

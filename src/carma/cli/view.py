@@ -1,0 +1,76 @@
+"""``carma view``: a run as a self-contained HTML report (and a timeline picture, a video,
+a rerun recording).
+
+Example::
+
+    carma view out/demo                                  # writes out/demo/report.html
+    carma view out/demo --png timeline.png --video demo.mp4 --rerun demo.rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from carma.cli.common import console
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "view",
+        help="see a run: OUT/report.html (timeline, prompts, Memory), optionally a video, a rerun recording, a PNG",
+        description="Write OUT/report.html, one self-contained page about the run in OUT.",
+    )
+    p.add_argument("out", type=Path, metavar="OUT", help="the --out folder of a carma run")
+    p.add_argument("--scene", metavar="SCENE_DIR", help="the scene (default: the one run.json names)")
+    p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
+    p.add_argument("--html", type=Path, metavar="FILE", help="write the report here (default: OUT/report.html)")
+    p.add_argument("--video", type=Path, metavar="FILE", help="also an annotated video (.mp4, .avi)")
+    p.add_argument("--rerun", type=Path, metavar="FILE", help="also a rerun recording (.rrd; extra carma[rerun])")
+    p.add_argument("--png", type=Path, metavar="FILE", help="also the timeline against ground truth as a PNG")
+    p.set_defaults(func=cmd_view)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from carma.view import load_run, write_report
+
+    out = console()
+    started = time.perf_counter()
+    view = load_run(args.out, args.scene, args.data)
+    for problem in view.problems:
+        out.print(f"note: {problem}")
+    report = write_report(view, args.html or args.out / "report.html")
+    written = [(report, time.perf_counter() - started)]
+    if args.png:
+        from carma.view.timeline import timeline_png
+
+        t = time.perf_counter()
+        written.append((timeline_png(view, args.png), time.perf_counter() - t))
+    if args.video:
+        from carma.view.video import write_video
+
+        t = time.perf_counter()
+        written.append((write_video(view, args.video), time.perf_counter() - t))
+    if args.rerun:
+        from carma.view.recording import write_rerun
+
+        t = time.perf_counter()
+        written.append((write_rerun(view, args.rerun), time.perf_counter() - t))
+    if view.events is not None:
+        c = view.events.counts
+        out.print(
+            f"{view.name}: {len(view.prompts)} prompts, {len(view.triplets)} triplets; events vs ground truth "
+            f"(±{view.events.tolerance:g} s): F1 {c.f1:.3f} (tp {c.tp}, fp {c.fp}, fn {c.fn})"
+        )
+    else:
+        out.print(f"{view.name}: {len(view.prompts)} prompts, {len(view.triplets)} triplets; not scored")
+    for path, seconds in written:
+        out.print(f"wrote {path} ({_size(path)}, {seconds:.2f} s)")
+    return 0
+
+
+def _size(path: Path) -> str:
+    size = path.stat().st_size if path.is_file() else sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return f"{size / 2**20:.1f} MiB" if size >= 2**20 else f"{size / 2**10:.0f} KiB"

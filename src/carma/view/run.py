@@ -1,0 +1,373 @@
+"""A finished (or interrupted) ``carma run`` folder, read once for every view of it.
+
+:func:`load_run` reads ``run.json`` (or, when the run did not finish, its journal
+``prompts.jsonl``), the written ``<ts>_id_<person>.json`` triplets (as ``carma eval events
+--pred`` reads them), the prompt mosaics under ``prompts/``, Memory's end state, and, where
+the scene is found, its ground-truth timeline matched to the triplets as ``carma eval
+events`` matches them (±5 s). What is missing is listed in :attr:`RunView.problems` so the
+views can say so instead of failing; only a folder that is not a run at all is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from carma.datasets import CarmaScene, read_json, read_result_folder, resolve_scene, result_name
+from carma.errors import CarmaError, DatasetError
+from carma.evaluation.events import EventResult, events_only, flatten_timeline, score_events
+from carma.evaluation.sequence import sequence_accuracy
+from carma.types import TimedTriplet, Triplet
+
+logger = logging.getLogger(__name__)
+
+RUN_FILE = "run.json"
+JOURNAL = "prompts.jsonl"
+PROMPTS_DIR = "prompts"
+GROUNDING_FILE = "grounding.jsonl"
+TOLERANCE_S = 5.0
+
+Status = Literal["matched", "missed", "false", "unscored"]
+
+
+@dataclass(frozen=True)
+class PromptEntry:
+    """One reasoner call of the run (a ``run.json`` ``prompts`` row)."""
+
+    index: int
+    t: float
+    person: str
+    frame: int
+    outcome: str
+    latency_s: float = 0.0
+    tokens_in: int = 0
+    tokens_out: int = 0
+    images: int = 0
+    attempts: int = 0
+    cached: bool = False
+    answer: Triplet | None = None
+    error: str | None = None
+    key: str = ""
+    evidence: Mapping[str, Any] = field(default_factory=dict)
+    captions: tuple[str, ...] = ()
+    #: ``OUT/prompts/<ts>_id_<person>.jpg`` when it exists.
+    mosaic: Path | None = None
+    #: Why Memory's world state did not make the answer an event (``grounding.jsonl``).
+    grounding: str | None = None
+
+    @property
+    def confidence(self) -> float | None:
+        """The local reasoner's share of the object in the hand, where it gave one."""
+        value = self.evidence.get("share")
+        return float(value) if isinstance(value, int | float) else None
+
+
+@dataclass(frozen=True)
+class MarkedEvent:
+    """A triplet or ground-truth event with how event matching judged it."""
+
+    event: TimedTriplet
+    status: Status
+    #: The time of the matched counterpart (prediction for GT, GT for a prediction).
+    other_t: float | None = None
+    #: Index into :attr:`RunView.prompts` of the prompt that wrote a triplet.
+    prompt: int | None = None
+
+
+@dataclass(frozen=True)
+class ObjectEnd:
+    """One object as Memory has it at the end of the run."""
+
+    object_id: str
+    holder: str | None
+    support: str | None
+    last: TimedTriplet | None
+    crop_jpeg: bytes | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class MemoryEnd:
+    url: str
+    objects: tuple[ObjectEnd, ...]
+    persons: tuple[str, ...]
+    triplets: int
+
+    def held_by(self, person: str) -> list[str]:
+        return [o.object_id for o in self.objects if o.holder == person]
+
+
+@dataclass(frozen=True)
+class RunView:
+    """Everything the report, the video, the timeline and the recording show of a run."""
+
+    out: Path
+    info: Mapping[str, Any]
+    source: str  # "run.json" or "prompts.jsonl" (an unfinished run)
+    prompts: tuple[PromptEntry, ...]
+    triplets: tuple[MarkedEvent, ...]
+    ground_truth: tuple[MarkedEvent, ...]
+    events: EventResult | None
+    sequence_accuracy: float | None
+    memory: MemoryEnd | None
+    scene: CarmaScene | None
+    problems: tuple[str, ...]
+
+    @property
+    def persons(self) -> list[str]:
+        names = {p.person for p in self.prompts} | {t.event.actor for t in self.triplets}
+        names |= {g.event.actor for g in self.ground_truth}
+        return sorted(names)
+
+    @property
+    def time_range(self) -> tuple[float, float]:
+        times = [p.t for p in self.prompts] + [m.event.t for m in (*self.triplets, *self.ground_truth)]
+        if self.scene is not None and self.scene.frames:
+            times += [self.scene.frames[0].timestamp, self.scene.frames[-1].timestamp]
+        if not times:
+            return (0.0, 1.0)
+        lo, hi = min(times), max(times)
+        return (lo, hi if hi > lo else lo + 1.0)
+
+    @property
+    def name(self) -> str:
+        return str(self.info.get("run_id") or self.out.name)
+
+
+def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path | None = None) -> RunView:
+    """Read a run folder; ``scene`` overrides the scene ``run.json`` names (for ground truth
+    and frames). Raises :class:`DatasetError` when ``out`` is not a carma run folder."""
+    out = Path(out)
+    if not out.exists():
+        raise DatasetError(f"{out}: no such run folder")
+    if not out.is_dir():
+        raise DatasetError(f"{out}: not a folder (give the --out folder of a carma run)")
+    problems: list[str] = []
+    info, rows, source = _read_records(out, problems)
+    reasons = _grounding(out / GROUNDING_FILE, problems)
+    prompts = tuple(_prompt(i, row, out, reasons) for i, row in enumerate(rows))
+    if prompts and not (out / PROMPTS_DIR).is_dir():
+        problems.append(
+            f"no prompt images: {out / PROMPTS_DIR} does not exist (the run was made without --save-prompts)"
+        )
+    elif prompts:
+        missing = [p for p in prompts if p.mosaic is None]
+        if missing:
+            first = result_name(missing[0].t, missing[0].person, "jpg")
+            problems.append(
+                f"{len(missing)} of {len(prompts)} prompt images missing from {out / PROMPTS_DIR} (first: {first})"
+            )
+    try:
+        written = read_result_folder(out)
+    except CarmaError as e:
+        problems.append(f"triplet files unreadable: {e}")
+        written = []
+    scene_obj = _open_scene(info, scene, data, problems)
+    marked, gt, events, seq = _match(written, prompts, scene_obj, problems)
+    memory = _memory_end(out, info, problems)
+    return RunView(
+        out=out,
+        info=info,
+        source=source,
+        prompts=prompts,
+        triplets=marked,
+        ground_truth=gt,
+        events=events,
+        sequence_accuracy=seq,
+        memory=memory,
+        scene=scene_obj,
+        problems=tuple(problems),
+    )
+
+
+def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[Mapping[str, Any]], str]:
+    run_file, journal = out / RUN_FILE, out / JOURNAL
+    if run_file.exists():
+        info = read_json(run_file)
+        if not isinstance(info, dict) or not isinstance(info.get("prompts", []), list):
+            raise DatasetError(f"{run_file}: not a carma run.json (expected an object with a 'prompts' list)")
+        rows = [r for r in info.get("prompts", []) if isinstance(r, Mapping)]
+        return info, rows, RUN_FILE
+    if not journal.exists():
+        raise DatasetError(f"{out}: not a carma run folder (no {RUN_FILE}, no {JOURNAL})")
+    # An interrupted run has its journal but no run.json yet: show what it did so far.
+    problems.append(f"{run_file} missing: the run did not finish; prompts are read from its journal {JOURNAL}")
+    rows = []
+    for n, line in enumerate(journal.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            problems.append(f"{journal}: line {n} is not JSON (a write cut short?); skipped")
+            continue
+        if isinstance(row, Mapping):
+            rows.append(row)
+    return {"run_id": out.name}, rows, JOURNAL
+
+
+def _num(value: Any, kind: type, default: Any) -> Any:
+    try:
+        return kind(value) if value is not None else default
+    except (TypeError, ValueError):
+        return default
+
+
+def _grounding(path: Path, problems: list[str]) -> dict[tuple[float, str], str]:
+    """``(t, person) -> reason`` of every answer the grounding rule did not accept."""
+    if not path.exists():
+        return {}
+    reasons: dict[tuple[float, str], str] = {}
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            row = json.loads(line)
+            reasons[(round(float(row["t"]), 6), str(row["actor"]))] = f"{row['decision']}: {row['reason']}"
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            problems.append(f"{path}: a line is not a grounding decision; skipped")
+    return reasons
+
+
+def _prompt(index: int, row: Mapping[str, Any], out: Path, reasons: Mapping[tuple[float, str], str]) -> PromptEntry:
+    t = _num(row.get("t"), float, 0.0)
+    person = str(row.get("person", ""))
+    answer = None
+    if isinstance(row.get("answer"), Mapping):
+        try:
+            answer = Triplet.from_dict(row["answer"])
+        except ValueError:
+            answer = None
+    mosaic = None
+    try:
+        path = out / PROMPTS_DIR / result_name(t, person, "jpg")
+        mosaic = path if path.is_file() else None
+    except CarmaError:
+        mosaic = None
+    evidence = row.get("evidence")
+    captions = row.get("captions")
+    return PromptEntry(
+        index=index,
+        t=t,
+        person=person,
+        frame=_num(row.get("frame"), int, 0),
+        outcome=str(row.get("outcome", "")),
+        latency_s=_num(row.get("latency_s"), float, 0.0),
+        tokens_in=_num(row.get("tokens_in"), int, 0),
+        tokens_out=_num(row.get("tokens_out"), int, 0),
+        images=_num(row.get("images"), int, 0),
+        attempts=_num(row.get("attempts"), int, 0),
+        cached=bool(row.get("cached", False)),
+        answer=answer,
+        error=str(row["error"]) if row.get("error") else None,
+        key=str(row.get("key", "")),
+        evidence=evidence if isinstance(evidence, Mapping) else {},
+        captions=tuple(str(c) for c in captions) if isinstance(captions, list) else (),
+        mosaic=mosaic,
+        grounding=reasons.get((round(t, 6), person)),
+    )
+
+
+def _open_scene(
+    info: Mapping[str, Any], scene: str | Path | None, data: str | Path | None, problems: list[str]
+) -> CarmaScene | None:
+    candidates: list[str | Path] = []
+    if scene is not None:
+        candidates.append(scene)
+    else:
+        config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+        if config.get("scene"):
+            candidates.append(str(config["scene"]))
+        if info.get("scene"):
+            candidates.append(str(info["scene"]))
+    for candidate in candidates:
+        path = Path(candidate)
+        try:
+            root = path if path.is_dir() else resolve_scene(candidate, data)
+            return CarmaScene.open(root, need_frames=False)
+        except CarmaError as e:
+            if scene is not None:
+                raise  # the user named it: a wrong --scene is their mistake to hear about
+            logger.debug("scene %s not usable: %s", candidate, e)
+    if candidates:
+        problems.append(f"scene {candidates[-1]} not found (pass --scene): no ground truth or frames shown")
+    else:
+        problems.append("the run names no scene (pass --scene): no ground truth or frames shown")
+    return None
+
+
+def _match(
+    written: Sequence[TimedTriplet],
+    prompts: Sequence[PromptEntry],
+    scene: CarmaScene | None,
+    problems: list[str],
+) -> tuple[tuple[MarkedEvent, ...], tuple[MarkedEvent, ...], EventResult | None, float | None]:
+    by_time = {(round(p.t, 6), p.person): p.index for p in prompts if p.outcome == "written"}
+
+    def prompt_of(tt: TimedTriplet) -> int | None:
+        return by_time.get((round(tt.t, 6), tt.actor))
+
+    gt: list[TimedTriplet] = []
+    if scene is not None:
+        if (scene.root / "ground_truth.json").exists():
+            try:
+                gt = events_only(flatten_timeline(scene.timeline))
+            except CarmaError as e:
+                problems.append(f"ground truth unreadable: {e}")
+        else:
+            problems.append(f"{scene.root / 'ground_truth.json'} missing: triplets are not scored")
+    if not gt:
+        marked = tuple(MarkedEvent(t, "unscored", None, prompt_of(t)) for t in written)
+        return marked, (), None, None
+    result = score_events(gt, written, TOLERANCE_S)
+    matched_pred = {id(m.pred): m.gt.t for m in result.matches if m.pred is not None}
+    marked = tuple(
+        MarkedEvent(
+            t,
+            "matched" if id(t) in matched_pred else ("unscored" if t.triplet.is_idle else "false"),
+            matched_pred.get(id(t)),
+            prompt_of(t),
+        )
+        for t in written
+    )
+    gt_marked = tuple(
+        MarkedEvent(m.gt, "matched" if m.pred is not None else "missed", m.pred.t if m.pred else None)
+        for m in result.matches
+    )
+    seq = sequence_accuracy(gt, written).accuracy
+    return marked, tuple(sorted(gt_marked, key=lambda m: (m.event.t, m.event.actor))), result, seq
+
+
+def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str]) -> MemoryEnd | None:
+    from carma.memory import open_memory
+
+    config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+    url = str(config.get("memory") or "")
+    local = out / "memory.db"
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists() and local.exists():
+        url = f"sqlite:///{local}"  # the folder was moved since the run
+    if not url:
+        if not local.exists():
+            problems.append("no Memory: run.json names none and there is no memory.db")
+            return None
+        url = f"sqlite:///{local}"
+    run_id = str(info.get("run_id") or "")
+    try:
+        with open_memory(url, create=False) as store:
+            known_run = any(r.id == run_id for r in store.runs())
+            rid = run_id if known_run else None
+            if not known_run:
+                problems.append(f"Memory at {url} does not hold run {run_id!r}: its whole record is shown")
+            objects = []
+            for inst in store.instances(kind="object"):
+                state = store.object_state(inst.id, run_id=rid)
+                obs = store.observations(inst.id, limit=1)
+                crop = next((o.crop_jpeg for o in obs if o.crop_jpeg), None)
+                objects.append(ObjectEnd(inst.id, state.holder, state.support, state.last_triplet, crop))
+            persons = tuple(i.id for i in store.instances(kind="person"))
+            count = store.count_triplets(rid)
+    except CarmaError as e:
+        problems.append(f"Memory not readable ({e}): its end state is not shown")
+        return None
+    return MemoryEnd(url=url, objects=tuple(objects), persons=persons, triplets=count)
