@@ -1,6 +1,7 @@
 # carma: two commands do all set-up.
 #   make demo   creates .venv if missing, installs carma, runs the pipeline offline on the sample scene
-#   make test   creates .venv if missing, installs carma, starts PostgreSQL where possible, runs the tests
+#   make test   creates .venv if missing, installs carma, starts PostgreSQL and installs Chromium where
+#               possible (root), runs the tests
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
@@ -13,7 +14,7 @@ $(BIN)/carma: pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.11)"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo,view,rerun]'
 	@touch $(BIN)/carma
 
 install: $(BIN)/carma
@@ -22,6 +23,7 @@ demo: install
 	$(BIN)/carma run scene_009_PsortO --config trigger --reasoner local --out $(DEMO_OUT) --overwrite
 
 test: install
+	@if [ "$$(id -u)" = 0 ]; then bash .ci/chromium.sh; fi
 	@if [ -z "$$CARMA_TEST_POSTGRES_URL" ] && [ "$$(id -u)" = 0 ]; then \
 		eval "$$(bash .ci/postgres.sh)"; fi; \
 	$(BIN)/python -m pytest -q

@@ -206,7 +206,34 @@ def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[
             continue
         if isinstance(row, Mapping):
             rows.append(row)
-    return {"run_id": out.name}, rows, JOURNAL
+    return _info_from_memory(out, problems), rows, JOURNAL
+
+
+def _info_from_memory(out: Path, problems: list[str]) -> dict[str, Any]:
+    """What Memory recorded when the run started (its scene, configuration, backend)."""
+    from carma.memory import open_memory
+
+    local = out / "memory.db"
+    if not local.exists():
+        return {"run_id": out.name}
+    url = f"sqlite:///{local}"
+    try:
+        with open_memory(url, create=False) as store:
+            runs = store.runs()
+    except CarmaError as e:
+        problems.append(f"Memory not readable ({e})")
+        return {"run_id": out.name}
+    mine = [r for r in runs if r.meta.get("out") == str(out)] or runs
+    if not mine:
+        return {"run_id": out.name}
+    run = mine[-1]
+    return {
+        "run_id": run.id,
+        "scene": run.meta.get("scene"),
+        "backend": run.backend,
+        "detector": run.meta.get("detector"),
+        "config": {"configuration": run.configuration, "reasoner": run.backend, "memory": url},
+    }
 
 
 def _num(value: Any, kind: type, default: Any) -> Any:
@@ -345,8 +372,8 @@ def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str]) -> Memo
     config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
     url = str(config.get("memory") or "")
     local = out / "memory.db"
-    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists() and local.exists():
-        url = f"sqlite:///{local}"  # the folder was moved since the run
+    if config.get("out") and url == f"sqlite:///{Path(str(config['out'])) / 'memory.db'}":
+        url = f"sqlite:///{local}"  # the run's own default Memory, wherever the folder is now
     if not url:
         if not local.exists():
             problems.append("no Memory: run.json names none and there is no memory.db")

@@ -1,0 +1,75 @@
+"""The report in a real browser: Debian's headless Chromium, network cut off and watched."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import offline_chromium, remote, requested_urls
+
+from carma.view import build_report, load_run
+
+pytestmark = [pytest.mark.dataset, pytest.mark.slow]
+
+
+def _not_blank(png: bytes) -> tuple[float, int]:
+    """Grey-level spread and number of distinct colours of a screenshot."""
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
+    colours = np.unique(image.reshape(-1, 3)[::7], axis=0)
+    return float(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).std()), len(colours)
+
+
+def test_click_a_prompt_offline(demo_run: Path, tmp_path: Path) -> None:
+    from selenium.webdriver.common.by import By
+
+    report = build_report(demo_run)
+    view = load_run(demo_run)
+    written = next(p for p in view.prompts if p.outcome == "written")
+    missed = next(i for i, m in enumerate(view.ground_truth) if m.status == "missed")
+    with offline_chromium(tmp_path / "profile") as driver:
+        requested_urls(driver)  # the browser's own start page, before ours
+        driver.get(report.as_uri())
+        assert driver.title.startswith("carma run")
+        detail = driver.find_element(By.ID, "detail")
+        assert "Click a prompt" in detail.text
+        # the prompt's mark on the timeline
+        driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="p{written.index}"]').click()
+        text = detail.text
+        assert f"prompt #{written.index}" in text
+        assert written.answer is not None and written.answer.describe() in text
+        assert f"{written.confidence:.3f}" in text and f"{written.latency_s:.3f} s" in text
+        assert "image_3" in text  # a caption
+        mosaic = detail.find_element(By.CSS_SELECTOR, "img.mosaic")
+        # the image was decoded: it has pixels, at the mosaic's own size
+        assert driver.execute_script("return arguments[0].naturalWidth", mosaic) == 9 * 132
+        shot = tmp_path / "prompt.png"
+        driver.save_screenshot(str(shot))
+        spread, colours = _not_blank(shot.read_bytes())
+        assert spread > 20 and colours > 200
+        # a missed ground-truth event says so and offers the prompts around it
+        driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="g{missed}"]').click()
+        assert "missed" in detail.text and "prompts within ±5 s" in detail.text
+        # a written triplet leads to the prompt that wrote it
+        driver.find_element(By.CSS_SELECTOR, 'svg a[data-d="t0"]').click()
+        detail.find_element(By.PARTIAL_LINK_TEXT, "the prompt that wrote it").click()
+        assert "prompt #" in detail.text and "captions" in detail.text
+        urls = requested_urls(driver)
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert report.as_uri() in urls  # the log does see the page's requests
+    assert remote(urls) == []
+    assert errors == []
+
+
+def test_the_network_watch_can_fail(tmp_path: Path) -> None:
+    """A page that does fetch from the network is caught (so an empty list above means something)."""
+    page = tmp_path / "leaky.html"
+    page.write_text('<html><body><img src="http://example.invalid/pixel.png"><p>x</p></body></html>')
+    with offline_chromium(tmp_path / "profile") as driver:
+        requested_urls(driver)
+        driver.get(page.as_uri())
+        urls = requested_urls(driver)
+    assert remote(urls) == ["http://example.invalid/pixel.png"]
