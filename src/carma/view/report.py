@@ -23,7 +23,7 @@ import numpy as np
 
 from carma.errors import CarmaError
 from carma.files import write_private
-from carma.view.run import MarkedEvent, PromptEntry, RunView, load_run
+from carma.view.run import MarkedEvent, PromptEntry, RunView, load_run, section
 
 logger = logging.getLogger(__name__)
 
@@ -113,7 +113,8 @@ def render(view: RunView) -> str:
         '<div class="layout"><div class="left">',
         _timelines(view),
         "</div>",
-        '<aside id="detail"><p class="sub">Click a prompt, a triplet or a ground-truth event to see it here.</p></aside>',
+        '<aside id="detail"><p class="sub">Click a prompt, a triplet or a ground-truth event '
+        "to see it here.</p></aside>",
         "</div>",
         _memory(view),
         _configuration(view),
@@ -146,7 +147,7 @@ def _short(person: str) -> str:
 
 def _header(view: RunView) -> str:
     info = view.info
-    config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+    config = section(info, "config")
     scene = view.scene.name if view.scene is not None else info.get("scene", "?")
     t0, t1 = view.time_range
     bits = [
@@ -382,7 +383,10 @@ def _event_template(view: RunView, i: int, m: MarkedEvent, kind: str) -> str:
         ("event", _e(m.event.triplet.describe())),
         ("status", _tag(m.status, _STATUS_COLOURS[m.status])),
         ("time", f"{m.event.t:.3f} ({m.event.t - t0:.2f} s)"),
-        (f"matched {other}", f"{m.other_t - t0:.2f} s (Δ {abs(m.other_t - m.event.t):.2f} s)" if m.other_t is not None else "-"),
+        (
+            f"matched {other}",
+            f"{m.other_t - t0:.2f} s (Δ {abs(m.other_t - m.event.t):.2f} s)" if m.other_t is not None else "-",
+        ),
     ]
     links = []
     if m.prompt is not None:
@@ -412,9 +416,7 @@ def _memory(view: RunView) -> str:
             f'<tr class="object" data-object="{_e(o.object_id)}"><td>{crop}</td><td>{_e(o.object_id)}</td>'
             f"<td>{_e(o.holder or '-')}</td><td>{_e(o.support or '-')}</td><td>{last}</td></tr>"
         )
-    persons = "".join(
-        f"<li>{_e(p)}: holds {_e(', '.join(mem.held_by(p)) or 'nothing')}</li>" for p in mem.persons
-    )
+    persons = "".join(f"<li>{_e(p)}: holds {_e(', '.join(mem.held_by(p)) or 'nothing')}</li>" for p in mem.persons)
     return (
         f'<h2 id="memory">Memory at the end</h2><div class="sub">{_e(mem.url)} · {mem.triplets} triplets stored</div>'
         "<table><tr><th>crop</th><th>object</th><th>held by</th><th>on / in</th><th>because</th></tr>"
@@ -424,11 +426,11 @@ def _memory(view: RunView) -> str:
 
 def _configuration(view: RunView) -> str:
     info = view.info
-    config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+    config = section(info, "config")
     top = [(k, _e(info[k])) for k in ("carma_version", "run_id", "scene", "backend", "detector") if k in info]
     top.append(("read from", _e(view.source)))
-    counts = info.get("counts") if isinstance(info.get("counts"), Mapping) else {}
-    timings = info.get("timings") if isinstance(info.get("timings"), Mapping) else {}
+    counts: Mapping[str, Any] = section(info, "counts")
+    timings = section(info, "timings")
     if not counts:
         outcomes: dict[str, int] = {}
         for p in view.prompts:

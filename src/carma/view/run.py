@@ -137,6 +137,12 @@ class RunView:
         return str(self.info.get("run_id") or self.out.name)
 
 
+def section(info: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    """``info[key]`` when it is an object, else empty (a run.json written by another version)."""
+    value = info.get(key)
+    return value if isinstance(value, Mapping) else {}
+
+
 def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path | None = None) -> RunView:
     """Read a run folder; ``scene`` overrides the scene ``run.json`` names (for ground truth
     and frames). Raises :class:`DatasetError` when ``out`` is not a carma run folder."""
@@ -303,7 +309,7 @@ def _open_scene(
     if scene is not None:
         candidates.append(scene)
     else:
-        config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+        config = section(info, "config")
         if config.get("scene"):
             candidates.append(str(config["scene"]))
         if info.get("scene"):
@@ -369,7 +375,7 @@ def _match(
 def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str]) -> MemoryEnd | None:
     from carma.memory import open_memory
 
-    config = info.get("config") if isinstance(info.get("config"), Mapping) else {}
+    config = section(info, "config")
     url = str(config.get("memory") or "")
     local = out / "memory.db"
     if config.get("out") and url == f"sqlite:///{Path(str(config['out'])) / 'memory.db'}":

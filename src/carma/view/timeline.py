@@ -33,21 +33,26 @@ def timeline_png(view: RunView, path: str | Path, width_in: float = 12.0, dpi: i
     path = Path(path)
     persons = view.persons or ["-"]
     t0, t1 = view.time_range
-    fig, axes = plt.subplots(
-        len(persons), 1, figsize=(width_in, 1.0 + 2.2 * len(persons)), squeeze=False, sharex=True
-    )
+    fig, axes = plt.subplots(len(persons), 1, figsize=(width_in, 1.0 + 2.2 * len(persons)), squeeze=False, sharex=True)
     rows = {"prompts": 2.0, "triplets": 1.0, "ground truth": 0.0}
     for ax, person in zip(axes[:, 0], persons, strict=True):
         prompts = [p for p in view.prompts if p.person == person]
         for p in prompts:
             ax.vlines(
-                p.t - t0, rows["prompts"] - 0.25, rows["prompts"] + 0.25, colors=OUTCOME_COLOURS.get(p.outcome, _OTHER_OUTCOME)
+                p.t - t0,
+                rows["prompts"] - 0.25,
+                rows["prompts"] + 0.25,
+                colors=OUTCOME_COLOURS.get(p.outcome, _OTHER_OUTCOME),
             )
         gts = [g for g in view.ground_truth if g.event.actor == person]
         for g in gts:
             if g.other_t is not None:
                 ax.plot(
-                    [g.event.t - t0, g.other_t - t0], [rows["ground truth"], rows["triplets"]], "--", color="#1b7f3b", lw=0.8
+                    [g.event.t - t0, g.other_t - t0],
+                    [rows["ground truth"], rows["triplets"]],
+                    "--",
+                    color="#1b7f3b",
+                    lw=0.8,
                 )
         for i, m in enumerate(m for m in view.triplets if m.event.actor == person):
             x = m.event.t - t0
