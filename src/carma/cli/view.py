@@ -10,11 +10,13 @@ Example::
 from __future__ import annotations
 
 import argparse
+import importlib
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console
+from carma.cli.common import console, progress
 
 
 def add_parser(sub: Any) -> None:
@@ -48,16 +50,18 @@ def cmd_view(args: argparse.Namespace) -> int:
 
         t = time.perf_counter()
         written.append((timeline_png(view, args.png), time.perf_counter() - t))
-    if args.video:
-        from carma.view.video import write_video
-
+    for wanted, module, function in (
+        (args.video, "carma.view.video", "write_video"),
+        (args.rerun, "carma.view.recording", "write_rerun"),
+    ):
+        if not wanted:
+            continue
+        write = getattr(importlib.import_module(module), function)
         t = time.perf_counter()
-        written.append((write_video(view, args.video), time.perf_counter() - t))
-    if args.rerun:
-        from carma.view.recording import write_rerun
-
-        t = time.perf_counter()
-        written.append((write_rerun(view, args.rerun), time.perf_counter() - t))
+        with progress(transient=True) as bar:
+            task = bar.add_task(f"{wanted.name}", total=None, status="")
+            path = write(view, wanted, progress=partial(_advance, bar, task))
+        written.append((path, time.perf_counter() - t))
     if view.events is not None:
         c = view.events.counts
         out.print(
@@ -69,6 +73,10 @@ def cmd_view(args: argparse.Namespace) -> int:
     for path, seconds in written:
         out.print(f"wrote {path} ({_size(path)}, {seconds:.2f} s)")
     return 0
+
+
+def _advance(bar: Any, task: Any, done: int, total: int) -> None:
+    bar.update(task, completed=done, total=total)
 
 
 def _size(path: Path) -> str:

@@ -11,7 +11,7 @@ triplet and the prompt asked at that frame.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,8 +60,11 @@ def need_frames(view: RunView, what: str) -> None:
         )
 
 
-def looks(view: RunView) -> Iterator[FrameLook]:
-    """Every frame of the run's scene with what carma made of it (see the module docstring)."""
+def looks(view: RunView, progress: Callable[[int, int], None] | None = None) -> Iterator[FrameLook]:
+    """Every frame of the run's scene with what carma made of it (see the module docstring).
+
+    ``progress(done, total)`` is called after each frame.
+    """
     need_frames(view, "this view")
     assert view.scene is not None
     pose = _pose_model()
@@ -69,7 +72,8 @@ def looks(view: RunView) -> Iterator[FrameLook]:
     triplets = sorted((m.event for m in view.triplets), key=lambda tt: tt.t)
     prompts = {(round(p.t, 6), p.person): p for p in view.prompts}
     try:
-        for frame in view.scene.iter_frames():
+        total = len(view.scene.frames)
+        for done_frames, frame in enumerate(view.scene.iter_frames(), 1):
             done = [tt for tt in triplets if tt.t <= frame.timestamp + 1e-6]
             world = replay_world(done)
             persons = []
@@ -101,6 +105,8 @@ def looks(view: RunView) -> Iterator[FrameLook]:
                     )
                 )
             yield FrameLook(frame, tuple(persons))
+            if progress is not None:
+                progress(done_frames, total)
     finally:
         if pose is not None:
             pose.close()

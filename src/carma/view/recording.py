@@ -12,6 +12,7 @@ ground-truth events with how event matching judged them (``persons/<id>/prompts`
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +40,11 @@ def _path(person: str) -> str:
     return f"persons/{person}"
 
 
-def write_rerun(view: RunView, path: str | Path) -> Path:
-    """Write ``view`` as a rerun recording to ``path``; returns the path."""
+def write_rerun(view: RunView, path: str | Path, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write ``view`` as a rerun recording to ``path``; returns the path.
+
+    ``progress(done, total)`` is called after each recorded frame.
+    """
     import cv2
 
     rr = _rerun()
@@ -73,7 +77,7 @@ def write_rerun(view: RunView, path: str | Path) -> Path:
             rec.set_time(SEQUENCE, sequence=frame)
 
     if view.scene is not None and view.scene.frames:
-        for look in looks(view):
+        for look in looks(view, progress):
             at(look.frame.timestamp, look.frame.index)
             for person in look.persons:
                 base = _path(person.view.person_id)

@@ -29,6 +29,8 @@ logger = logging.getLogger(__name__)
 
 REPORT_FILE = "report.html"
 THUMB_HEIGHT = 44
+#: Timeline scale of a long run (a short one fills the page width).
+PX_PER_S = 16
 #: The prompt mosaic's layout (``carma.reasoner.prompt.Prompt.mosaic``): tile width, gap, caption band.
 _TILE, _GAP, _CAPTION = 128, 4, 72
 
@@ -59,7 +61,7 @@ th{font-weight:600;color:#3c4043}
 #detail{flex:0 0 520px;position:sticky;top:8px;max-height:96vh;overflow:auto;border:1px solid #dadce0;
  padding:8px 12px;background:#fafafa}
 #detail img{max-width:100%}
-svg.tl{width:100%;height:auto;background:#fcfcfc;border:1px solid #eee}
+.tlbox{overflow-x:auto} svg.tl{width:100%;height:auto;background:#fcfcfc;border:1px solid #eee}
 svg.tl a{cursor:pointer} svg.tl .sel{stroke:#1a73e8;stroke-width:3}
 .plist{max-height:420px;overflow:auto;border:1px solid #eee}
 .plist tr.sel{background:#e8f0fe} .plist a{color:inherit;text-decoration:none}
@@ -221,14 +223,19 @@ def _svg(
     t0: float,
     t1: float,
 ) -> str:
-    width, left, right = 1000, 110, 12
     span = t1 - t0
+    # Long runs get a wider timeline that scrolls, so marks a quarter second apart stay apart.
+    width, left, right = max(1000, round(span * PX_PER_S)), 110, 12
 
     def x(t: float) -> float:
         return round(left + (t - t0) / span * (width - left - right), 1)
 
     rows = {"prompts": 30, "triplets": 70, "ground truth": 110}
-    out = [f'<svg class="tl" viewBox="0 0 {width} 150" xmlns="http://www.w3.org/2000/svg" font-size="12">']
+    size = "" if width == 1000 else f' style="width:{width}px"'
+    out = [
+        f'<div class="tlbox"><svg class="tl" viewBox="0 0 {width} 150"{size} '
+        'xmlns="http://www.w3.org/2000/svg" font-size="12">'
+    ]
     for name, y in rows.items():
         out.append(f'<text x="4" y="{y + 4}">{name}</text>')
         out.append(f'<line x1="{left}" x2="{width - right}" y1="{y}" y2="{y}" stroke="#e0e0e0"/>')
@@ -268,7 +275,7 @@ def _svg(
             f'<path d="M{gx} {gy - 8}L{gx + 8} {gy}L{gx} {gy + 8}L{gx - 8} {gy}Z" '
             f'fill="{_STATUS_COLOURS[m.status]}"/></a>'
         )
-    out.append("</svg>")
+    out.append("</svg></div>")
     return "".join(out)
 
 

@@ -9,7 +9,7 @@ and skeletons are drawn with supervision (extra ``view``); frames are written by
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,25 +36,31 @@ def _supervision() -> Any:
     return sv
 
 
-def write_video(view: RunView, path: str | Path, fps: float | None = None) -> Path:
+def write_video(
+    view: RunView,
+    path: str | Path,
+    fps: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
     """Write the annotated video of ``view`` to ``path`` (``.mp4``/``.avi``, or a folder of PNGs).
 
-    ``fps`` defaults to the recording's own rate, so the video lasts as long as the scene.
+    ``fps`` defaults to the recording's own rate, so the video lasts as long as the scene;
+    ``progress(done, total)`` is called after each frame.
     """
     need_frames(view, "--video")
     scene = view.scene
     assert scene is not None
     if fps is None:
         fps = max(1.0, (len(scene.frames) - 1) / scene.duration) if scene.duration > 0 else 4.0
-    return _write_frames(_frames(view), path, fps=fps)
+    return _write_frames(_frames(view, progress), path, fps=fps)
 
 
-def _frames(view: RunView) -> Iterator[np.ndarray]:
+def _frames(view: RunView, progress: Callable[[int, int], None] | None) -> Iterator[np.ndarray]:
     import cv2
 
     draw = _Painter(_supervision())
     t0 = view.time_range[0]
-    for look in looks(view):
+    for look in looks(view, progress):
         panels = [draw.panel(p) for p in look.persons]
         if not panels:
             continue
