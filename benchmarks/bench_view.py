@@ -71,7 +71,7 @@ def measure(run: Path, profile: Path) -> dict[str, float]:
     with offline_chromium(profile) as driver:
         requested_urls(driver)
         t = time.perf_counter()
-        driver.get(report.as_uri())
+        driver.get(report.resolve().as_uri())
         load = time.perf_counter() - t
         t = time.perf_counter()
         driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="p{index}"]').click()
@@ -98,7 +98,7 @@ def screenshot(run: Path, path: Path, profile: Path) -> None:
     report = write_report(view, run / "report.html")
     index = next(p.index for p in view.prompts if p.outcome == "written")
     with offline_chromium(profile, width=1500, height=900) as driver:
-        driver.get(report.as_uri())
+        driver.get(report.resolve().as_uri())
         driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="p{index}"]').click()
         driver.execute_script("return document.querySelector('#detail img.mosaic').decode()")
         path.parent.mkdir(parents=True, exist_ok=True)

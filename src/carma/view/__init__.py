@@ -2,17 +2,23 @@
 
 Example::
 
-    from carma.view import build_report, load_run, timeline_png
+    from carma.view import build_report, load_run, timeline_png, write_rerun, write_video
 
     report = build_report("out/demo")                 # out/demo/report.html
-    timeline_png(load_run("out/demo"), "timeline.png")
+    view = load_run("out/demo")
+    timeline_png(view, "timeline.png")
+    write_video(view, "run.mp4")                      # extra carma[view]
+    write_rerun(view, "run.rrd")                      # extra carma[rerun]
 
 ``carma view OUT [--scene SCENE_DIR] [--video FILE.mp4] [--rerun FILE.rrd] [--png FILE.png]``
 is the same from the shell.
 """
 
+from carma.view.recording import write_rerun
 from carma.view.report import REPORT_FILE, build_report, render, write_report
 from carma.view.run import MarkedEvent, MemoryEnd, ObjectEnd, PromptEntry, RunView, load_run
+from carma.view.timeline import timeline_png
+from carma.view.video import write_video
 
 __all__ = [
     "REPORT_FILE",
@@ -24,5 +30,8 @@ __all__ = [
     "build_report",
     "load_run",
     "render",
+    "timeline_png",
     "write_report",
+    "write_rerun",
+    "write_video",
 ]

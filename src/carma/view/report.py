@@ -61,7 +61,8 @@ th{font-weight:600;color:#3c4043}
 #detail{flex:0 0 520px;position:sticky;top:8px;max-height:96vh;overflow:auto;border:1px solid #dadce0;
  padding:8px 12px;background:#fafafa}
 #detail img{max-width:100%}
-.tlbox{overflow-x:auto} svg.tl{width:100%;height:auto;background:#fcfcfc;border:1px solid #eee}
+.tlbox{overflow-x:auto}
+svg.tl{display:block;box-sizing:border-box;width:100%;height:auto;background:#fcfcfc;border:1px solid #eee}
 svg.tl a{cursor:pointer} svg.tl .sel{stroke:#1a73e8;stroke-width:3}
 .plist{max-height:420px;overflow:auto;border:1px solid #eee}
 .plist tr.sel{background:#e8f0fe} .plist a{color:inherit;text-decoration:none}
