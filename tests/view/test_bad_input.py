@@ -119,3 +119,24 @@ def test_missing_parts_are_named_in_the_report(
     assert says in problems.replace("&#x27;", "'")
     # the prompts are still all there
     assert text.count('class="pm"') == 32
+
+
+def test_odd_values_in_run_json_still_make_a_report(
+    run_copy: Callable[[], Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    run = run_copy()
+    info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+    info["prompts"][0].update(t="soon", latency_s=None, answer="grasp", evidence=[1, 2], captions="image_0")
+    info["prompts"][1]["person"] = "../../etc"  # would name a file outside prompts/
+    info["config"] = "trigger"
+    (run / "run.json").write_text(json.dumps(info), encoding="utf-8")
+    html = tmp_path / "elsewhere" / "view.html"
+    html.parent.mkdir()
+    assert cli(["view", str(run), "--html", str(html)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    text = html.read_text(encoding="utf-8")
+    assert text.count('class="pm"') == 32
+    assert "person ../../etc" in text  # shown as it is, without an image looked up outside prompts/
+    assert not (run / "report.html").exists()
