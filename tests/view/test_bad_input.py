@@ -22,8 +22,8 @@ def _not_a_run(run: Path) -> Path:
 
 
 def _no_records(run: Path) -> Path:
-    (run / "run.json").unlink()
-    (run / "prompts.jsonl").unlink()
+    for path in run.glob("*.json*"):
+        path.unlink()
     return run
 
 
@@ -48,7 +48,7 @@ def _missing(run: Path) -> Path:
 @pytest.mark.parametrize(
     ("breakage", "message"),
     [
-        (_not_a_run, "not a carma run folder (no run.json, no prompts.jsonl)"),  # any other folder
+        (_not_a_run, "not a carma run folder (no run.json, no prompts.jsonl, no triplet files)"),  # any folder
         (_no_records, "not a carma run folder"),  # a run folder emptied of its records
         (_corrupt_run_json, "run.json"),  # cut short while written by something else
         (_run_json_a_list, "not a carma run.json"),  # valid JSON of another shape

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from carma.datasets import CarmaScene, read_json, read_result_folder, resolve_scene, result_name
+from carma.datasets import CarmaScene, parse_result_name, read_json, read_result_folder, resolve_scene, result_name
 from carma.errors import CarmaError, DatasetError
 from carma.evaluation.events import EventResult, events_only, flatten_timeline, score_events
 from carma.evaluation.sequence import sequence_accuracy
@@ -171,7 +171,7 @@ def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path 
     except CarmaError as e:
         problems.append(f"triplet files unreadable: {e}")
         written = []
-    scene_obj = _open_scene(info, scene, data, problems)
+    scene_obj = _open_scene(out, info, scene, data, problems)
     marked, gt, events, seq = _match(written, prompts, scene_obj, problems)
     memory = _memory_end(out, info, problems)
     return RunView(
@@ -198,7 +198,11 @@ def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[
         rows = [r for r in info.get("prompts", []) if isinstance(r, Mapping)]
         return info, rows, RUN_FILE
     if not journal.exists():
-        raise DatasetError(f"{out}: not a carma run folder (no {RUN_FILE}, no {JOURNAL})")
+        if any(_is_result(p) for p in out.iterdir()):
+            # A published run (SCENE/runs/NAME) or another tool's output: triplets, nothing else.
+            problems.append(f"no {RUN_FILE} or {JOURNAL}: only the triplet files are shown, no prompts")
+            return {"run_id": out.name}, [], "triplet files"
+        raise DatasetError(f"{out}: not a carma run folder (no {RUN_FILE}, no {JOURNAL}, no triplet files)")
     # An interrupted run has its journal but no run.json yet: show what it did so far.
     problems.append(f"{run_file} missing: the run did not finish; prompts are read from its journal {JOURNAL}")
     rows = []
@@ -213,6 +217,14 @@ def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[
         if isinstance(row, Mapping):
             rows.append(row)
     return _info_from_memory(out, problems), rows, JOURNAL
+
+
+def _is_result(path: Path) -> bool:
+    try:
+        parse_result_name(path.name)
+    except CarmaError:
+        return False
+    return path.suffix == ".json"
 
 
 def _info_from_memory(out: Path, problems: list[str]) -> dict[str, Any]:
@@ -303,7 +315,7 @@ def _prompt(index: int, row: Mapping[str, Any], out: Path, reasons: Mapping[tupl
 
 
 def _open_scene(
-    info: Mapping[str, Any], scene: str | Path | None, data: str | Path | None, problems: list[str]
+    out: Path, info: Mapping[str, Any], scene: str | Path | None, data: str | Path | None, problems: list[str]
 ) -> CarmaScene | None:
     candidates: list[str | Path] = []
     if scene is not None:
@@ -314,6 +326,8 @@ def _open_scene(
             candidates.append(str(config["scene"]))
         if info.get("scene"):
             candidates.append(str(info["scene"]))
+        if out.parent.name == "runs":
+            candidates.append(out.parent.parent)  # SCENE/runs/NAME
     for candidate in candidates:
         path = Path(candidate)
         try:
