@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +12,20 @@ import pytest
 from carma.cli.main import cli
 from carma.view import load_run
 
-pytestmark = pytest.mark.dataset
+pytestmark = [pytest.mark.dataset, pytest.mark.slow]
+
+
+@pytest.fixture
+def usual_umask() -> Iterator[None]:
+    old = os.umask(0o022)  # files would be 0644 by default
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def _private(path: Path) -> bool:
+    return not path.stat().st_mode & 0o077
 
 
 def test_timeline_png(demo_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -26,13 +41,15 @@ def test_timeline_png(demo_run: Path, tmp_path: Path, capsys: pytest.CaptureFixt
     assert (59, 127, 27) in colours and (37, 48, 217) in colours
 
 
-def test_video_has_every_recorded_frame_annotated(demo_run: Path, tmp_path: Path) -> None:
+def test_video_has_every_recorded_frame_annotated(demo_run: Path, tmp_path: Path, usual_umask: None) -> None:
     import cv2
 
     view = load_run(demo_run)
     assert view.scene is not None
     video = tmp_path / "run.mp4"
-    assert cli(["view", str(demo_run), "--video", str(video)]) == 0
+    html = tmp_path / "report.html"
+    assert cli(["view", str(demo_run), "--html", str(html), "--video", str(video)]) == 0
+    assert _private(video) and _private(html)  # person images, as every such file carma writes
     cap = cv2.VideoCapture(str(video))
     frames = []
     while True:
@@ -72,11 +89,12 @@ def test_held_object_is_boxed_at_the_hand(demo_run: Path) -> None:
     assert boxed >= 1
 
 
-def test_rerun_recording_reads_back_with_the_triplets(demo_run: Path, tmp_path: Path) -> None:
+def test_rerun_recording_reads_back_with_the_triplets(demo_run: Path, tmp_path: Path, usual_umask: None) -> None:
     rdf = pytest.importorskip("rerun.dataframe")
     view = load_run(demo_run)
     rrd = tmp_path / "run.rrd"
     assert cli(["view", str(demo_run), "--rerun", str(rrd)]) == 0
+    assert _private(rrd)
     recording = rdf.load_recording(rrd)
     person = view.persons[0]
 

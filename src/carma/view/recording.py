@@ -12,6 +12,7 @@ ground-truth events with how event matching judged them (``persons/<id>/prompts`
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from carma.errors import CarmaError
+from carma.files import PRIVATE_MODE, create_private
 from carma.view.frames import looks
 from carma.view.run import RunView
 
@@ -53,6 +55,7 @@ def write_rerun(view: RunView, path: str | Path, progress: Callable[[int, int], 
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        create_private(path)  # person images: 0600 as every such file carma writes
     except OSError as e:
         raise CarmaError(f"{path}: cannot write ({e.strerror or e})") from e
     rec = rr.RecordingStream("carma", recording_id=view.name)
@@ -125,5 +128,6 @@ def write_rerun(view: RunView, path: str | Path, progress: Callable[[int, int], 
         )
     rec.flush(blocking=True)
     rec.disconnect()
+    os.chmod(path, PRIVATE_MODE)
     logger.info("rerun recording %s", path)
     return path

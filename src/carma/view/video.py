@@ -9,6 +9,7 @@ and skeletons are drawn with supervision (extra ``view``); frames are written by
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from carma.errors import CarmaError
-from carma.perception.visualize import color_for
+from carma.files import PRIVATE_MODE, create_private
+from carma.perception.visualize import VIDEO_SUFFIXES, color_for
 from carma.perception.visualize import write_video as _write_frames
 from carma.view.frames import PersonLook, looks, need_frames
 from carma.view.run import RunView
@@ -52,7 +54,17 @@ def write_video(
     assert scene is not None
     if fps is None:
         fps = max(1.0, (len(scene.frames) - 1) / scene.duration) if scene.duration > 0 else 4.0
-    return _write_frames(_frames(view, progress), path, fps=fps)
+    path = Path(path)
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            create_private(path)  # person images: 0600 as every such file carma writes
+        except OSError as e:
+            raise CarmaError(f"{path}: cannot write ({e.strerror or e})") from e
+    written = _write_frames(_frames(view, progress), path, fps=fps)
+    for file in [written] if written.is_file() else sorted(written.iterdir()):
+        os.chmod(file, PRIVATE_MODE)
+    return written
 
 
 def _frames(view: RunView, progress: Callable[[int, int], None] | None) -> Iterator[np.ndarray]:
