@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -117,3 +118,18 @@ def test_prompt_details_carry_the_record(demo_run: Path) -> None:
     assert written.captions and all(f"<li>{c}</li>" in template for c in written.captions)
     rejected = next(p for p in view.prompts if p.outcome == "rejected")
     assert rejected.grounding and rejected.grounding.split(": ", 1)[1] in text
+
+
+def test_a_failed_prompt_shows_its_failure(run_copy: Callable[[], Path], tmp_path: Path) -> None:
+    run = run_copy()
+    info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+    row = info["prompts"][3]
+    row.update(outcome="failed", answer=None, attempts=3, error="answer is not JSON: 'I think the person'")
+    (run / "run.json").write_text(json.dumps(info), encoding="utf-8")
+    text = build_report(run, path=tmp_path / "r.html").read_text(encoding="utf-8")
+    template = re.search(r'<template id="p3">(.*?)</template>', text, re.S).group(1)
+    assert '<span class="error">answer is not JSON: &#x27;I think the person&#x27;</span>' in template
+    assert "<th>attempts</th><td>3</td>" in template
+    # the timeline mark of a failure is red
+    mark = re.search(r'<a href="#p3" data-d="p3" class="pm">.*?</a>', text).group(0)
+    assert 'fill="#d93025"' in mark

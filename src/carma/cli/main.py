@@ -6,6 +6,7 @@ Examples::
     carma eval tsr out/trigger scene_009_PsortO/ground_truth/False-True-False --json
     carma eval events scene_009_PsortO --run trigger-label-gpt-4o-0 --json
     carma report scene_009_PsortO
+    carma view out/trigger --png timeline.png
 
 A user's mistake (a missing file, a bad value) is one line on stderr and exit code 2;
 ``--debug`` keeps the traceback.
