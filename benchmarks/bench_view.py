@@ -76,7 +76,7 @@ def measure(run: Path, profile: Path) -> dict[str, float]:
         t = time.perf_counter()
         driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="p{index}"]').click()
         driver.execute_script(
-            "var i=document.querySelector('#detail img.mosaic');return i.decode().then(()=>i.naturalWidth)"
+            "var i=document.querySelector('#detail .mosaic img.person');return i.decode().then(()=>i.naturalWidth)"
         )
         click = time.perf_counter() - t
         leaks = remote(requested_urls(driver))
@@ -100,7 +100,7 @@ def screenshot(run: Path, path: Path, profile: Path) -> None:
     with offline_chromium(profile, width=1500, height=900) as driver:
         driver.get(report.resolve().as_uri())
         driver.find_element(By.CSS_SELECTOR, f'svg a[data-d="p{index}"]').click()
-        driver.execute_script("return document.querySelector('#detail img.mosaic').decode()")
+        driver.execute_script("return document.querySelector('#detail .mosaic img.person').decode()")
         path.parent.mkdir(parents=True, exist_ok=True)
         driver.save_screenshot(str(path))
 

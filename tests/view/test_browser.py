@@ -43,9 +43,11 @@ def test_click_a_prompt_offline(demo_run: Path, tmp_path: Path) -> None:
         assert written.answer is not None and written.answer.describe() in text
         assert f"{written.confidence:.3f}" in text and f"{written.latency_s:.3f} s" in text
         assert "image_3" in text  # a caption
-        mosaic = detail.find_element(By.CSS_SELECTOR, "img.mosaic")
-        # the image was decoded: it has pixels, at the mosaic's own size
-        assert driver.execute_script("return arguments[0].naturalWidth", mosaic) == 9 * 132
+        # the object tiles (kept once in the page) and the person tiles, decoded: together the
+        # mosaic's own width, 9 tiles of 132 px
+        parts = detail.find_elements(By.CSS_SELECTOR, ".mosaic img")
+        assert [p.get_attribute("class") for p in parts] == ["strip", "person"]
+        assert sum(driver.execute_script("return arguments[0].naturalWidth", p) for p in parts) == 9 * 132
         shot = tmp_path / "prompt.png"
         driver.save_screenshot(str(shot))
         spread, colours = _not_blank(shot.read_bytes())

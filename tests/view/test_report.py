@@ -80,13 +80,40 @@ def test_report_is_self_contained(demo_run: Path) -> None:
 def test_mosaics_wait_in_templates_and_thumbnails_are_small(demo_run: Path) -> None:
     report = build_report(demo_run)
     tags = _parse(report).tags
-    mosaics = [a for t, a, inside in tags if t == "img" and a.get("class") == "mosaic"]
-    assert len(mosaics) == len(list((demo_run / "prompts").glob("*.jpg")))
-    assert all(inside for t, a, inside in tags if t == "img" and a.get("class") == "mosaic")
+    persons = [(a, inside) for t, a, inside in tags if t == "img" and a.get("class") == "person"]
+    assert len(persons) == len(list((demo_run / "prompts").glob("*.jpg")))
+    assert all(inside for _, inside in persons)
+    # the object tiles are the same in every prompt of the run: kept once per mosaic height
+    # (the tiles' height follows the person crops')
+    import cv2
+
+    heights = {cv2.imread(str(f)).shape[0] for f in (demo_run / "prompts").glob("*.jpg")}
+    strips = [(a, inside) for t, a, inside in tags if t == "img" and a.get("class") == "strip"]
+    assert 1 <= len(strips) <= len(heights) < len(persons) and all(inside for _, inside in strips)
+    assert len([a for t, a, _ in tags if t == "span" and a.get("data-strip")]) == len(persons)
     thumbs = [a["src"] for t, a, inside in tags if t == "img" and not inside and a.get("loading") == "lazy"]
-    assert len(thumbs) == len(mosaics)
+    assert len(thumbs) == len(persons)
     # a thumbnail is the newest crop, a few kB, not the mosaic again
-    assert max(len(s) for s in thumbs) < min(len(m["src"]) for m in mosaics) / 4
+    assert max(len(s) for s in thumbs) < min(len(a["src"]) for a, _ in persons) / 4
+
+
+def test_a_mosaic_without_captions_is_kept_whole(run_copy: Callable[[], Path], tmp_path: Path) -> None:
+    run = run_copy()
+    info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+    for row in info["prompts"]:
+        row.pop("captions")  # as a run from before captions were recorded
+    (run / "run.json").write_text(json.dumps(info), encoding="utf-8")
+    tags = _parse(build_report(run, path=tmp_path / "r.html")).tags
+    assert not [a for t, a, _ in tags if t == "img" and a.get("class") == "strip"]
+    whole = [a["src"] for t, a, _ in tags if t == "img" and a.get("class") == "person"]
+    mosaic = sorted((run / "prompts").glob("*.jpg"))[0].read_bytes()
+    assert _data_uri_bytes(whole[0]) == mosaic  # the file's bytes as they are
+
+
+def _data_uri_bytes(uri: str) -> bytes:
+    import base64
+
+    return base64.b64decode(uri.split(",", 1)[1])
 
 
 def test_memory_at_the_end_is_memorys_answer(demo_run: Path) -> None:

@@ -4,8 +4,9 @@ Everything is in the file: images are ``data:`` URIs, the style and the few line
 are inline, and a Content-Security-Policy forbids the page any other source, so it opens
 offline and never asks the network for anything. It stays quick with thousands of prompts:
 the timeline is one SVG per person, the prompt list shows small thumbnails that the browser
-decodes lazily, and each prompt's full mosaic and record sit in an inert ``<template>`` that
-is only turned into page content when the prompt is clicked.
+decodes lazily, and each prompt's mosaic and record sit in an inert ``<template>`` that is
+only turned into page content when the prompt is clicked. The mosaic's object tiles, the same
+in every prompt of a run, are kept once and joined to the prompt's person tiles on display.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import logging
 import time
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +63,7 @@ th{font-weight:600;color:#3c4043}
 #detail{flex:0 0 520px;position:sticky;top:8px;max-height:96vh;overflow:auto;border:1px solid #dadce0;
  padding:8px 12px;background:#fafafa}
 #detail img{max-width:100%}
+.mosaic{display:flex;align-items:flex-start} .mosaic img{display:block} .mosaic span img{width:100%}
 .tlbox{overflow-x:auto}
 svg.tl{display:block;box-sizing:border-box;width:100%;height:auto;background:#fcfcfc;border:1px solid #eee}
 svg.tl a{cursor:pointer} svg.tl .sel{stroke:#1a73e8;stroke-width:3}
@@ -77,6 +80,8 @@ pre{white-space:pre-wrap;word-break:break-word;background:#f1f3f4;padding:6px;fo
 _SCRIPT = """
 function show(id){var t=document.getElementById(id);if(!t||t.tagName!=='TEMPLATE')return;
 var d=document.getElementById('detail');d.replaceChildren(t.content.cloneNode(true));d.dataset.shown=id;
+d.querySelectorAll('[data-strip]').forEach(function(s){var k=document.getElementById(s.dataset.strip);
+if(k){s.appendChild(k.content.cloneNode(true));}});
 document.querySelectorAll('.sel').forEach(function(e){e.classList.remove('sel')});
 document.querySelectorAll('[data-d="'+id+'"]').forEach(function(e){e.classList.add('sel')});}
 document.addEventListener('click',function(e){var a=e.target.closest('[data-d]');if(a){show(a.dataset.d);}});
@@ -105,6 +110,8 @@ def write_report(view: RunView, path: str | Path) -> Path:
 
 def render(view: RunView) -> str:
     """The report as one HTML string."""
+    cutter = _MosaicCutter()
+    images = {p.index: cutter.cut(p) for p in view.prompts}
     parts = [
         "<!doctype html><html lang=en><head><meta charset=utf-8>",
         f'<meta http-equiv="Content-Security-Policy" content="{_CSP}">',
@@ -114,14 +121,15 @@ def render(view: RunView) -> str:
         _problems(view),
         _scores(view),
         '<div class="layout"><div class="left">',
-        _timelines(view),
+        _timelines(view, images),
         "</div>",
         '<aside id="detail"><p class="sub">Click a prompt, a triplet or a ground-truth event '
         "to see it here.</p></aside>",
         "</div>",
         _memory(view),
         _configuration(view),
-        "\n".join(_prompt_template(view, p) for p in view.prompts),
+        "\n".join(cutter.templates()),
+        "\n".join(_prompt_template(view, p, images[p.index]) for p in view.prompts),
         "\n".join(_event_template(view, i, m, "t") for i, m in enumerate(view.triplets)),
         "\n".join(_event_template(view, i, m, "g") for i, m in enumerate(view.ground_truth)),
         f"</main><script>{_SCRIPT}</script></body></html>\n",
@@ -188,7 +196,7 @@ def _scores(view: RunView) -> str:
     )
 
 
-def _timelines(view: RunView) -> str:
+def _timelines(view: RunView, images: Mapping[int, _Images]) -> str:
     t0, t1 = view.time_range
     legend = (
         '<div class="legend sub">'
@@ -212,7 +220,7 @@ def _timelines(view: RunView) -> str:
             f"{_e(held)}</div>"
         )
         sections.append(_svg(view, prompts, trips, gts, t0, t1))
-        sections.append(_prompt_list(view, prompts))
+        sections.append(_prompt_list(view, prompts, images))
     return "\n".join(sections)
 
 
@@ -287,11 +295,11 @@ def _tick_step(span: float) -> float:
     return span / 10
 
 
-def _prompt_list(view: RunView, prompts: list[PromptEntry]) -> str:
+def _prompt_list(view: RunView, prompts: list[PromptEntry], images: Mapping[int, _Images]) -> str:
     t0 = view.time_range[0]
     rows = []
     for p in prompts:
-        thumb = _thumbnail(p)
+        thumb = images[p.index].thumb
         img = (
             f'<img loading="lazy" alt="image_{max(0, p.images - 1)}" src="{thumb}">'
             if thumb
@@ -309,40 +317,101 @@ def _prompt_list(view: RunView, prompts: list[PromptEntry]) -> str:
     )
 
 
-def _thumbnail(p: PromptEntry) -> str | None:
-    """The prompt's newest person image, cut from its mosaic and shrunk (a few kB)."""
-    import cv2
+@dataclass(frozen=True)
+class _Images:
+    """A prompt's pictures as the page carries them."""
 
-    if p.mosaic is None:
-        return None
-    try:
-        data = np.frombuffer(p.mosaic.read_bytes(), np.uint8)
-    except OSError:
-        return None
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR)
-    if image is None:
-        return None
-    h, w = image.shape[:2]
-    if p.images > 0 and w == p.images * (_TILE + _GAP) and h > _CAPTION:
-        x = (p.images - 1) * (_TILE + _GAP)
-        image = image[: h - _CAPTION, x : x + _TILE]
-    scale = THUMB_HEIGHT / image.shape[0]
-    small = cv2.resize(image, (max(1, round(image.shape[1] * scale)), THUMB_HEIGHT), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
-    return _data_uri(buf.tobytes()) if ok else None
+    thumb: str | None = None  # data URI of the newest person crop, small
+    person: str | None = None  # data URI of the mosaic's person tiles (or of the whole mosaic)
+    strip: str | None = None  # id of the shared template with the object tiles, when split off
+    widths: tuple[int, int] = (0, 0)  # natural widths of strip and person part
+    problem: str | None = None
+
+
+class _MosaicCutter:
+    """Cuts each prompt mosaic into the object tiles, the same in every prompt of a run and so
+    kept once in the page, and the person tiles, kept per prompt; and a thumbnail.
+
+    A mosaic whose layout is not the pipeline's, or whose number of object tiles is unknown
+    (a run that did not record captions), is kept whole.
+    """
+
+    def __init__(self) -> None:
+        self.strips: list[tuple[np.ndarray, str, str]] = []  # (small grey copy, id, data URI)
+
+    def templates(self) -> list[str]:
+        return [
+            f'<template id="{sid}"><img class="strip" alt="object tiles" src="{uri}"></template>'
+            for _, sid, uri in self.strips
+        ]
+
+    def cut(self, p: PromptEntry) -> _Images:
+        import cv2
+
+        if p.mosaic is None:
+            return _Images()
+        try:
+            raw = p.mosaic.read_bytes()
+        except OSError as e:
+            return _Images(problem=f"prompt image unreadable: {p.mosaic} ({e.strerror or e})")
+        image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            return _Images(problem=f"prompt image does not decode: {p.mosaic}")
+        h, w = image.shape[:2]
+        laid_out = p.images > 0 and w == p.images * (_TILE + _GAP) and h > _CAPTION
+        thumb = image
+        if laid_out:
+            x = (p.images - 1) * (_TILE + _GAP)
+            thumb = image[: h - _CAPTION, x : x + _TILE]
+        scale = THUMB_HEIGHT / thumb.shape[0]
+        small = cv2.resize(thumb, (max(1, round(thumb.shape[1] * scale)), THUMB_HEIGHT), interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
+        thumb_uri = _data_uri(buf.tobytes()) if ok else None
+        objects = sum(1 for c in p.captions if not c.startswith("image_"))
+        if not laid_out or not p.captions or not 0 < objects < p.images:
+            return _Images(thumb=thumb_uri, person=_data_uri(raw), widths=(0, w))
+        cut = objects * (_TILE + _GAP)
+        strip_id = self._strip(image[:, :cut])
+        ok, buf = cv2.imencode(".jpg", image[:, cut:], [cv2.IMWRITE_JPEG_QUALITY, 92])
+        if not ok:
+            return _Images(thumb=thumb_uri, person=_data_uri(raw), widths=(0, w))
+        return _Images(thumb=thumb_uri, person=_data_uri(buf.tobytes()), strip=strip_id, widths=(cut, w - cut))
+
+    def _strip(self, part: np.ndarray) -> str:
+        """The id of a stored strip showing the same tiles as ``part`` (JPEG noise aside), or a new one."""
+        import cv2
+
+        grey = cv2.resize(cv2.cvtColor(part, cv2.COLOR_BGR2GRAY), None, fx=0.25, fy=0.25).astype(np.float32)
+        for known, sid, _ in self.strips:
+            if known.shape == grey.shape and float(np.abs(known - grey).mean()) < 3.0:
+                return sid
+        ok, buf = cv2.imencode(".jpg", part, [cv2.IMWRITE_JPEG_QUALITY, 92])
+        if not ok:
+            raise CarmaError("JPEG encoding of the object tiles failed")
+        sid = f"s{len(self.strips)}"
+        self.strips.append((grey, sid, _data_uri(buf.tobytes())))
+        return sid
 
 
 def _rows(pairs: Iterable[tuple[str, Any]]) -> str:
     return "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in pairs)
 
 
-def _prompt_template(view: RunView, p: PromptEntry) -> str:
+def _prompt_template(view: RunView, p: PromptEntry, images: _Images) -> str:
     t0 = view.time_range[0]
-    if p.mosaic is not None:
-        try:
-            mosaic = f'<img class="mosaic" alt="prompt mosaic" src="{_data_uri(p.mosaic.read_bytes())}">'
-        except OSError as e:
-            mosaic = f'<p class="problems">prompt image unreadable: {_e(p.mosaic)} ({_e(e)})</p>'
+    if images.person is not None:
+        total = sum(images.widths)
+        strip = (
+            f'<span data-strip="{images.strip}" style="width:{100 * images.widths[0] / total:.3f}%"></span>'
+            if images.strip
+            else ""
+        )
+        mosaic = (
+            f'<div class="mosaic">{strip}<img class="person" alt="prompt mosaic" '
+            f'style="width:{100 * images.widths[1] / total:.3f}%" src="{images.person}"></div>'
+        )
+    elif images.problem:
+        mosaic = f'<p class="problems">{_e(images.problem)}</p>'
     else:
         mosaic = '<p class="sub missing">prompt image missing (run with --save-prompts to keep it)</p>'
     written = [m for m in view.triplets if m.prompt == p.index]
