@@ -23,7 +23,7 @@ demo: install
 	$(BIN)/carma run scene_009_PsortO --config trigger --reasoner local --out $(DEMO_OUT) --overwrite
 
 test: install
-	@if [ "$$(id -u)" = 0 ]; then bash .ci/chromium.sh; fi
+	@if [ "$$(id -u)" = 0 ]; then bash .ci/chromium.sh || echo "make: chromium not installed: the browser tests will skip"; fi
 	@if [ -z "$$CARMA_TEST_POSTGRES_URL" ] && [ "$$(id -u)" = 0 ]; then \
 		eval "$$(bash .ci/postgres.sh)"; fi; \
 	$(BIN)/python -m pytest -q

@@ -337,7 +337,10 @@ def _open_scene(
             if scene is not None:
                 raise  # the user named it: a wrong --scene is their mistake to hear about
             logger.debug("scene %s not usable: %s", candidate, e)
-    if candidates:
+    raw = next((Path(c) for c in candidates if Path(c).is_file() or str(c).startswith("camera:")), None)
+    if raw is not None:
+        problems.append(f"the run's input {raw} is not a dataset scene: no ground truth or recorded frames shown")
+    elif candidates:
         problems.append(f"scene {candidates[-1]} not found (pass --scene): no ground truth or frames shown")
     else:
         problems.append("the run names no scene (pass --scene): no ground truth or frames shown")
