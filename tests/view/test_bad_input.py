@@ -96,6 +96,16 @@ def _scene_moved(run: Path) -> None:
     (run / "run.json").write_text(text.replace("scene_009_PsortO", "scene_999_gone"), encoding="utf-8")
 
 
+def _raw_input(run: Path) -> None:
+    import json
+
+    clip = run.parent / "clip.mp4"
+    clip.write_bytes(b"")  # a run on a video: its frames are not kept
+    info = json.loads((run / "run.json").read_text(encoding="utf-8"))
+    info["scene"], info["config"]["scene"] = "clip", str(clip)
+    (run / "run.json").write_text(json.dumps(info), encoding="utf-8")
+
+
 @pytest.mark.parametrize(
     ("breakage", "says"),
     [
@@ -104,6 +114,7 @@ def _scene_moved(run: Path) -> None:
         (_some_prompt_images, "3 of 32 prompt images missing"),
         (_no_memory, "Memory not readable"),
         (_scene_moved, "scene_999_gone not found (pass --scene)"),
+        (_raw_input, "clip.mp4 is not a dataset scene: no ground truth or recorded frames shown"),
     ],
 )
 def test_missing_parts_are_named_in_the_report(
