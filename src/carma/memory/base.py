@@ -17,7 +17,7 @@ import json
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import TracebackType
 from typing import Any
 from urllib.parse import urlsplit
@@ -302,6 +302,77 @@ def make_triplet(
         relation=relation or "on",
     )
     return TimedTriplet(t=float(t), actor=actor, triplet=triplet, meta=meta)
+
+
+# -- the merge rules, once: backends only store what these decide ------------------------
+
+
+def _earliest(a: float | None, b: float | None) -> float | None:
+    return b if a is None else a if b is None else min(a, b)
+
+
+def _latest(a: float | None, b: float | None) -> float | None:
+    return b if a is None else a if b is None else max(a, b)
+
+
+def merge_instance(old: Instance | None, new: Instance) -> Instance:
+    """``new`` stored over ``old``: the kind is the new one, an empty label keeps the old,
+    the seen-interval widens, and ``meta`` keys are merged (new wins)."""
+    if old is None:
+        return new
+    return Instance(
+        id=new.id,
+        kind=new.kind,
+        label=new.label or old.label,
+        first_seen=_earliest(old.first_seen, new.first_seen),
+        last_seen=_latest(old.last_seen, new.last_seen),
+        meta={**old.meta, **new.meta},
+    )
+
+
+def observation_batch(observations: Sequence[Observation]) -> dict[str, Observation]:
+    """The observations keyed by :attr:`Observation.obs_key`, duplicates dropped (first wins)."""
+    batch: dict[str, Observation] = {}
+    for obs in observations:
+        if not isinstance(obs, Observation):
+            raise MemoryStoreError(f"add_observations takes Observation objects, got {type(obs).__name__}")
+        batch.setdefault(obs.obs_key, obs)
+    return batch
+
+
+@dataclass(frozen=True)
+class InstanceUpdate:
+    """What new observations change on their instance (:func:`observed`)."""
+
+    first_seen: float | None
+    last_seen: float | None
+    embedding: np.ndarray | None
+    embedding_count: int
+    #: The newest position and its time, when it is newer than the stored one.
+    position: tuple[float, float, float] | None = None
+    position_t: float | None = None
+
+
+def observed(
+    first_seen: float | None,
+    last_seen: float | None,
+    embedding: np.ndarray | None,
+    embedding_count: int,
+    position_t: float | None,
+    group: Sequence[Observation],
+) -> InstanceUpdate:
+    """An instance's stored values after new observations ``group`` of it: the seen-interval
+    widens, the appearance prototype absorbs the new embeddings, and the position is the
+    newest observed one unless a newer one is stored."""
+    ts = [o.t for o in group]
+    emb, n = merge_prototype(embedding, embedding_count, [o.embedding for o in group if o.embedding is not None])
+    update = InstanceUpdate(_earliest(first_seen, min(ts)), _latest(last_seen, max(ts)), emb, n)
+    placed = [o for o in group if o.position is not None]
+    if placed:
+        newest = max(placed, key=lambda o: o.t)
+        if newest.position is not None and (position_t is None or newest.t >= float(position_t)):
+            update = replace(update, position=newest.position, position_t=newest.t)
+    return update
 
 
 def dumps(value: Any) -> str:

@@ -27,7 +27,9 @@ from carma.memory.base import (
     embedding_from_bytes,
     embedding_to_bytes,
     make_triplet,
-    merge_prototype,
+    merge_instance,
+    observation_batch,
+    observed,
     split_triplet_meta,
     triplet_keys,
 )
@@ -110,14 +112,6 @@ def _triplet(doc: Mapping[str, Any]) -> TimedTriplet:
         columns=columns,
         meta_json=dumps(meta) if meta else None,
     )
-
-
-def _min(a: float | None, b: float | None) -> float | None:
-    return b if a is None else a if b is None else min(a, b)
-
-
-def _max(a: float | None, b: float | None) -> float | None:
-    return b if a is None else a if b is None else max(a, b)
 
 
 class MongoStore(MemoryStore):
@@ -207,18 +201,7 @@ class MongoStore(MemoryStore):
     def upsert_instance(self, instance: Instance) -> Instance:
         def run() -> Instance:
             old_doc = self._col("instances").find_one({"_id": instance.id})
-            if old_doc is None:
-                stored = instance
-            else:
-                old = _instance(old_doc)
-                stored = Instance(
-                    id=instance.id,
-                    kind=instance.kind,
-                    label=instance.label or old.label,
-                    first_seen=_min(old.first_seen, instance.first_seen),
-                    last_seen=_max(old.last_seen, instance.last_seen),
-                    meta={**old.meta, **instance.meta},
-                )
+            stored = merge_instance(None if old_doc is None else _instance(old_doc), instance)
             dumps(dict(stored.meta))  # refuse what JSON cannot hold, as the SQL backends do
             self._col("instances").update_one(
                 {"_id": stored.id},
@@ -250,11 +233,7 @@ class MongoStore(MemoryStore):
 
     # -- observations ------------------------------------------------------------------------
     def add_observations(self, observations: Sequence[Observation]) -> int:
-        batch: dict[str, Observation] = {}
-        for obs in observations:
-            if not isinstance(obs, Observation):
-                raise MemoryStoreError(f"add_observations takes Observation objects, got {type(obs).__name__}")
-            batch.setdefault(obs.obs_key, obs)
+        batch = observation_batch(observations)
         if not batch:
             return 0
 
@@ -293,24 +272,23 @@ class MongoStore(MemoryStore):
                 groups.setdefault(o.instance_id, []).append(o)
             for inst_id, group in groups.items():
                 doc = known[inst_id]
-                ts = [o.t for o in group]
-                emb, n = merge_prototype(
+                up = observed(
+                    doc.get("first_seen"),
+                    doc.get("last_seen"),
                     embedding_from_bytes(doc.get("emb")),
                     int(doc.get("emb_n") or 0),
-                    [o.embedding for o in group if o.embedding is not None],
+                    doc.get("pos_t"),
+                    group,
                 )
                 update: dict[str, Any] = {
-                    "first_seen": _min(doc.get("first_seen"), min(ts)),
-                    "last_seen": _max(doc.get("last_seen"), max(ts)),
-                    "emb": embedding_to_bytes(emb),
-                    "emb_n": n,
+                    "first_seen": up.first_seen,
+                    "last_seen": up.last_seen,
+                    "emb": embedding_to_bytes(up.embedding),
+                    "emb_n": up.embedding_count,
                 }
-                placed = [o for o in group if o.position is not None]
-                if placed:
-                    latest = max(placed, key=lambda o: o.t)
-                    if latest.position is not None and (doc.get("pos_t") is None or latest.t >= doc["pos_t"]):
-                        update["pos"] = list(latest.position)
-                        update["pos_t"] = latest.t
+                if up.position is not None:
+                    update["pos"] = list(up.position)
+                    update["pos_t"] = up.position_t
                 self._col("instances").update_one({"_id": inst_id}, {"$set": update})
             return len(new)
 

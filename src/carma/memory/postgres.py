@@ -15,7 +15,6 @@ from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from carma.errors import MemoryStoreError
-from carma.memory.base import SCHEMA_VERSION
 from carma.memory.sql import Dialect, SqlStore, _one_line
 
 logger = logging.getLogger(__name__)
@@ -96,16 +95,12 @@ class PostgresStore(SqlStore):
         with self._conn.transaction(), self._conn.cursor() as cur:
             yield cur
 
-    def _migrate(self) -> None:
-        current = self._read_version()
-        if current is not None:
-            self._refuse_newer(current)
-            if current == SCHEMA_VERSION:
-                return
+    @contextmanager
+    def _migration_guard(self) -> Iterator[None]:
         # Serialise first-use schema creation between processes opening a fresh database.
         with self._lock, self._guard(), self._conn.transaction():
             self._conn.execute("SELECT pg_advisory_xact_lock(hashtext(%s))", (f"carma-memory:{self.schema or ''}",))
-            self._apply_migrations()
+            yield
 
     def _close_connection(self) -> None:
         self._conn.close()

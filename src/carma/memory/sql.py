@@ -8,6 +8,7 @@ stored whole or not at all, so a process killed mid-run leaves a consistent stor
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -30,7 +31,9 @@ from carma.memory.base import (
     embedding_from_bytes,
     embedding_to_bytes,
     make_triplet,
-    merge_prototype,
+    merge_instance,
+    observation_batch,
+    observed,
     split_triplet_meta,
     stored_json,
     triplet_keys,
@@ -195,14 +198,6 @@ def _row_run(row: Sequence[Any]) -> RunRecord:
     )
 
 
-def _min(a: float | None, b: float | None) -> float | None:
-    return b if a is None else a if b is None else min(a, b)
-
-
-def _max(a: float | None, b: float | None) -> float | None:
-    return b if a is None else a if b is None else max(a, b)
-
-
 def _chunks(items: Sequence[Any], n: int = CHUNK) -> Iterator[Sequence[Any]]:
     for i in range(0, len(items), n):
         yield items[i : i + n]
@@ -311,7 +306,12 @@ class SqlStore(MemoryStore):
             self._refuse_newer(current)
             if current == SCHEMA_VERSION:
                 return
-        self._apply_migrations()
+        with self._migration_guard():
+            self._apply_migrations()
+
+    def _migration_guard(self) -> contextlib.AbstractContextManager[Any]:
+        """Held while migrating; a server backend serialises first use between processes."""
+        return contextlib.nullcontext()
 
     def _apply_migrations(self) -> None:
         with self._write() as cur:
@@ -340,42 +340,14 @@ class SqlStore(MemoryStore):
             row = self._exec(
                 cur, "SELECT id, kind, label, first_seen, last_seen, meta FROM instances WHERE id = ?", (instance.id,)
             ).fetchone()
-            if row is None:
-                stored = instance
-                self._exec(
-                    cur,
-                    "INSERT INTO instances (id, kind, label, first_seen, last_seen, meta) VALUES (?, ?, ?, ?, ?, ?)",
-                    (
-                        instance.id,
-                        instance.kind,
-                        instance.label,
-                        instance.first_seen,
-                        instance.last_seen,
-                        dumps(dict(instance.meta)),
-                    ),
-                )
-            else:
-                old = _row_instance(row)
-                stored = Instance(
-                    id=instance.id,
-                    kind=instance.kind,
-                    label=instance.label or old.label,
-                    first_seen=_min(old.first_seen, instance.first_seen),
-                    last_seen=_max(old.last_seen, instance.last_seen),
-                    meta={**old.meta, **instance.meta},
-                )
-                self._exec(
-                    cur,
-                    "UPDATE instances SET kind = ?, label = ?, first_seen = ?, last_seen = ?, meta = ? WHERE id = ?",
-                    (
-                        stored.kind,
-                        stored.label,
-                        stored.first_seen,
-                        stored.last_seen,
-                        dumps(dict(stored.meta)),
-                        stored.id,
-                    ),
-                )
+            stored = merge_instance(None if row is None else _row_instance(row), instance)
+            self._exec(
+                cur,
+                "INSERT INTO instances (id, kind, label, first_seen, last_seen, meta) VALUES (?, ?, ?, ?, ?, ?) "
+                "ON CONFLICT (id) DO UPDATE SET kind = excluded.kind, label = excluded.label, "
+                "first_seen = excluded.first_seen, last_seen = excluded.last_seen, meta = excluded.meta",
+                (stored.id, stored.kind, stored.label, stored.first_seen, stored.last_seen, dumps(dict(stored.meta))),
+            )
         return stored
 
     def get_instance(self, instance_id: str) -> Instance:
@@ -396,11 +368,7 @@ class SqlStore(MemoryStore):
 
     # -- observations ------------------------------------------------------------------------
     def add_observations(self, observations: Sequence[Observation]) -> int:
-        batch: dict[str, Observation] = {}
-        for obs in observations:
-            if not isinstance(obs, Observation):
-                raise MemoryStoreError(f"add_observations takes Observation objects, got {type(obs).__name__}")
-            batch.setdefault(obs.obs_key, obs)
+        batch = observation_batch(observations)
         if not batch:
             return 0
         with self._write() as cur:
@@ -468,18 +436,12 @@ class SqlStore(MemoryStore):
             pos_rows = []
             for inst_id, group in by_instance.items():
                 _id, first_seen, last_seen, emb, emb_n, pos_t = known[inst_id]
-                ts = [o.t for o in group]
-                emb_new, n = merge_prototype(
-                    embedding_from_bytes(emb), int(emb_n or 0), [o.embedding for o in group if o.embedding is not None]
-                )
+                up = observed(first_seen, last_seen, embedding_from_bytes(emb), int(emb_n or 0), pos_t, group)
                 seen_rows.append(
-                    (_min(first_seen, min(ts)), _max(last_seen, max(ts)), embedding_to_bytes(emb_new), n, inst_id)
+                    (up.first_seen, up.last_seen, embedding_to_bytes(up.embedding), up.embedding_count, inst_id)
                 )
-                placed = [o for o in group if o.position is not None]
-                if placed:
-                    latest = max(placed, key=lambda o: o.t)
-                    if latest.position is not None and (pos_t is None or latest.t >= float(pos_t)):
-                        pos_rows.append((*latest.position, latest.t, inst_id))
+                if up.position is not None:
+                    pos_rows.append((*up.position, up.position_t, inst_id))
             self._execmany(
                 cur, "UPDATE instances SET first_seen = ?, last_seen = ?, emb = ?, emb_n = ? WHERE id = ?", seen_rows
             )
