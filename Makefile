@@ -11,7 +11,7 @@ DEMO_OUT ?= out/demo
 .PHONY: install demo test lint bench clean
 
 $(BIN)/carma: pyproject.toml
-	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.11)"; exit 2; }
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.10 to 3.12: make PYTHON=python3.12 ...)"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev,perception,ros,postgres,mongo,view,rerun]'
