@@ -32,7 +32,7 @@ from rich.table import Table
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import VARIANTS, VariantPipeline
+from carma.pipeline.variants import VARIANTS, variant_pipeline
 from carma.types import TimedTriplet
 
 
@@ -49,7 +49,7 @@ def run_variant(scene_dir: Path, detector: str, variant: str) -> tuple[list[Time
             concurrency=1,
         )
         start = time.perf_counter()
-        pipeline = VariantPipeline(config, VARIANTS[variant])
+        pipeline = variant_pipeline(config, VARIANTS[variant])
         try:
             result = pipeline.run()
         finally:

@@ -17,7 +17,7 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import VARIANTS, Variant, VariantPipeline
+from carma.pipeline.variants import VARIANTS, Variant, variant_pipeline
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
@@ -35,7 +35,7 @@ def _run(scene_dir: Path, out: Path, detector: str = "recorded", variant: Varian
         detector=detector,
         concurrency=1,
     )
-    pipeline = VariantPipeline(config, variant)
+    pipeline = variant_pipeline(config, variant)
     try:
         return list(pipeline.run().triplets)
     finally:

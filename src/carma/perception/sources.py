@@ -447,13 +447,16 @@ class RGBDSource(FrameSource):
 class DatasetSource(FrameSource):
     """A CARMA dataset scene's person crops (``person_actions/``), as the scene reader gives them."""
 
-    def __init__(self, scene: str | Path) -> None:
+    def __init__(self, scene: Any) -> None:
         from carma.datasets import CarmaScene
 
-        try:
-            self.scene = CarmaScene.open(scene)
-        except DatasetError as e:
-            raise PerceptionError(str(e)) from e
+        if isinstance(scene, CarmaScene):  # already open (the pipeline read its objects)
+            self.scene = scene
+        else:
+            try:
+                self.scene = CarmaScene.open(scene)
+            except DatasetError as e:
+                raise PerceptionError(str(e)) from e
         self.name = str(self.scene.root)
 
     def _frames(self) -> Iterator[Frame]:

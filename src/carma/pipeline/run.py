@@ -25,11 +25,13 @@ import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from carma import __version__
 from carma.config import RunConfig
@@ -124,7 +126,10 @@ class Pipeline:
     """One run of CARMA over a scene; build with a :class:`RunConfig`, call :meth:`run`.
 
     ``reasoner``, ``detector`` and ``memory`` may be passed in (tests, notebooks); by
-    default they are built from the config's strings.
+    default they are built from the config's strings. ``transforms`` (``frame -> frame``)
+    change every frame before perception, e.g. the variants of
+    :mod:`carma.pipeline.variants`; ``reference_transform`` changes the objects' reference
+    crops the same way (a camera whose every image is changed).
     """
 
     def __init__(
@@ -134,7 +139,10 @@ class Pipeline:
         reasoner: Reasoner | None = None,
         detector: ActionDetector | None = None,
         memory: Any = None,
+        transforms: Sequence[Callable[[Frame], Frame]] = (),
+        reference_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
+        self.transforms = tuple(transforms)
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
         self.scene = _open_scene(config)
         self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
@@ -155,6 +163,8 @@ class Pipeline:
             from carma.datasets.carma import read_image
 
             objects.append(("robot_hand", read_image(self.scene.robot_hand)))
+        if reference_transform is not None:
+            objects = [(i, reference_transform(im)) for i, im in objects]
         self.gallery = ObjectGallery(objects, config.image_width)
         # RGB-D input without reference crops: the Object Detector finds the objects at
         # start-up and again after every interaction (event-driven, paper section III).
@@ -198,20 +208,29 @@ class Pipeline:
         import_scene(store, self.scene)
 
     def frames(self) -> Iterator[Frame]:
-        """Dataset scenes: the recorded crops. Anything else: a source + the person tracker."""
-        if not self.raw:
-            yield from self.scene.iter_frames()
-            return
-        from carma.perception.sources import open_source
-        from carma.perception.tracker import PersonTracker
+        """The run's one frame stream: the source :func:`~carma.perception.sources.open_source`
+        picks (a dataset scene's recorded crops included), whole images through the Person
+        Tracker, then each of ``transforms`` (e.g. :mod:`carma.pipeline.variants`)."""
+        from carma.perception.sources import DatasetSource, open_source
 
         store = self._open_memory()
-        tracker = PersonTracker(memory=store)
-        with open_source(str(self.config.scene), **source_options(self.config)) as source:
+        tracker: Any = None
+        if self.raw:
+            source = open_source(str(self.config.scene), **source_options(self.config))
+        else:
+            source = DatasetSource(self.scene)
+        with source:
             for index, frame in enumerate(source):
-                if index == 0:
-                    self._objects_seen_at(store, frame.timestamp)
-                yield replace(tracker.update(frame), index=index)
+                if frame.image is not None and not frame.persons:
+                    if tracker is None:
+                        from carma.perception.tracker import PersonTracker
+
+                        tracker = PersonTracker(memory=store)
+                        self._objects_seen_at(store, frame.timestamp)
+                    frame = replace(tracker.update(frame), index=index)
+                for transform in self.transforms:
+                    frame = transform(frame)
+                yield frame
 
     def _objects_seen_at(self, store: Any, t: float) -> None:
         """The known objects were at the table when the recording started: on its clock, not

@@ -3,29 +3,30 @@
 A *variant* is a named :class:`Variant`: a transform of every person crop and, optionally,
 of the objects' reference crops (a mirror, or another camera's white balance, changes
 those too; a camera moved farther away does not, since the references were taken once).
-:class:`VariantPipeline` runs the real pipeline over the changed frames, nothing else
-differs. The transforms are plain functions ``BGR uint8 -> BGR uint8`` and compose with
+:func:`variant_pipeline` runs the real pipeline with the variant as one more stage of its
+frame stream (:meth:`Variant.transform_frame`), nothing else differs. The transforms are
+plain functions ``BGR uint8 -> BGR uint8`` and compose with
 :func:`compose`; noise is seeded by the image's content, so every run is reproducible.
 
 :data:`VARIANTS` is the catalogue the local reasoner's tests and
 ``benchmarks/bench_local.py`` use (the changes of issue 9 and combinations of them)::
 
-    from carma.pipeline.variants import VARIANTS, VariantPipeline
-    pipeline = VariantPipeline(config, VARIANTS["warm white balance"])
+    from carma.pipeline.variants import VARIANTS, variant_pipeline
+    pipeline = variant_pipeline(config, VARIANTS["warm white balance"])
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from carma.config import RunConfig
 from carma.pipeline.run import Pipeline
-from carma.reasoner.prompt import ObjectGallery
 from carma.types import Frame
 
 Transform = Callable[[np.ndarray], np.ndarray]
@@ -140,6 +141,15 @@ class Variant:
     crops: Transform | None = None
     references: Transform | None = None
 
+    def transform_frame(self, frame: Frame) -> Frame:
+        """``frame`` with every person crop changed (a pipeline stage)."""
+        if self.crops is None:
+            return frame
+        crops = self.crops
+        return dataclasses.replace(
+            frame, persons=tuple(dataclasses.replace(p, crop=crops(p.crop)) for p in frame.persons)
+        )
+
 
 _WARM = white_balance(0.8, 1.0, 1.15)
 _COOL = white_balance(1.15, 1.0, 0.85)
@@ -177,21 +187,13 @@ VARIANTS: dict[str, Variant] = _variants(
 )
 
 
-class VariantPipeline(Pipeline):
-    """The real pipeline over a scene whose crops (and optionally references) are changed."""
-
-    def __init__(self, config: RunConfig, variant: Variant | None = None) -> None:
-        super().__init__(config)
-        self.variant = variant or Variant("original")
-        ref = self.variant.references
-        if ref is not None:
-            self.gallery = ObjectGallery([(o.id, ref(o.image)) for o in self.scene.objects], config.image_width)
-
-    def frames(self) -> Iterator[Frame]:
-        transform = self.variant.crops
-        for frame in super().frames():
-            if transform is None:
-                yield frame
-                continue
-            persons = tuple(dataclasses.replace(p, crop=transform(p.crop)) for p in frame.persons)
-            yield dataclasses.replace(frame, persons=persons)
+def variant_pipeline(config: RunConfig, variant: Variant | None = None, **components: Any) -> Pipeline:
+    """The real pipeline over a scene whose crops (and optionally references) ``variant``
+    changes: its transform is one more stage of the frame stream, nothing else differs."""
+    variant = variant or Variant("original")
+    return Pipeline(
+        config,
+        transforms=[variant.transform_frame] if variant.crops is not None else [],
+        reference_transform=variant.references,
+        **components,
+    )
