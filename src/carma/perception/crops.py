@@ -28,6 +28,7 @@ reports ``hands.found = False``.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import threading
@@ -158,6 +159,16 @@ class CropMeasurement:
     locations: dict[str, ObjectLocation]
     hsv: np.ndarray = field(repr=False)
     lab: np.ndarray = field(repr=False)
+    #: The canonical crop itself (resampled, lighting normalised, BGR).
+    image: np.ndarray | None = field(default=None, repr=False)
+    #: Factor the crop was resampled by to bring the shoulders to CANONICAL_SCALE; the
+    #: person's shoulder width in the crop as given is ``hands.scale / resample``.
+    resample: float = 1.0
+
+    @property
+    def person_px(self) -> float | None:
+        """The person's shoulder width in pixels of the crop as given (``None``: no pose)."""
+        return self.hands.scale / self.resample if self.hands.found else None
 
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
         """``point`` in shoulder widths from the shoulders' mid-point (y grows downwards)."""
@@ -315,7 +326,7 @@ class CropMeasurer:
             hit = self._cache.get(key)
             if hit is not None:
                 return hit
-        crop, obs = self._canonical(crop)
+        crop, obs, factor = self._canonical(crop)
         crop = normalise_lighting(crop)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
@@ -425,14 +436,14 @@ class CropMeasurer:
                         if counts[o] < DOMINANT_SHARE * most:
                             shares[o] = 0.0
             contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
-        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab)
+        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, factor)
         with self._lock:
             self._cache[key] = result
             if len(self._cache) > 64:
                 self._cache.popitem(last=False)
         return result
 
-    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation]:
+    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation, float]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
         wide, with its pose: every pixel count below then means the same whatever the camera's
         resolution or distance."""
@@ -440,17 +451,17 @@ class CropMeasurer:
 
         obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
-            return crop, obs
+            return crop, obs, 1.0
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
         if abs(np.log(f)) < np.log(1.2):
-            return crop, obs
+            return crop, obs, 1.0
         h, w = crop.shape[:2]
         size = (max(8, round(w * f)), max(8, round(h * f)))
         resized = cv2.resize(crop, size, interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
         kp = np.array(obs.keypoints, dtype=np.float64, copy=True)
         kp[:, 0] *= size[0] / w
         kp[:, 1] *= size[1] / h
-        return resized, observation_from_keypoints(kp, size)
+        return resized, observation_from_keypoints(kp, size), f
 
     @staticmethod
     def _skin_histogram(bins: np.ndarray, hsv: np.ndarray, obs: HandObservation) -> np.ndarray | None:
@@ -537,6 +548,37 @@ class CropMeasurer:
         if shares[best] >= SUPPORT_SHARE:
             return best, shares[best], shares
         return "", shares[""], shares
+
+    def locate_near(
+        self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius: float
+    ) -> ObjectLocation | None:
+        """``obj`` looked for at its known scale only within ``radius`` shoulder widths of
+        ``point`` (shoulder-relative, as :meth:`CropMeasurement.rel` gives): where it was
+        last seen, a small neighbourhood, so a weaker match means more than one anywhere in
+        the crop. ``None`` when the object's scale is unknown or the window is empty."""
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        if localizer is None or image is None or known is None:
+            return None
+        scale = analysis.hands.scale
+        sx, sy = analysis.hands.shoulders or (analysis.hands.image_size[0] / 2.0, 0.0)
+        cx, cy = sx + point[0] * scale, sy + point[1] * scale
+        h, w = image.shape[:2]
+        r = int(radius * scale)
+        x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
+        y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        found = localizer.locate(image[y0:y1, x0:x1], object_ids=[obj], scales=(known / 1.16, known, known * 1.16))
+        loc = found.get(obj)
+        if loc is None:
+            return None
+        shift = (float(x0), float(y0), float(x0), float(y0))
+        return dataclasses.replace(
+            loc,
+            box=tuple(a + b for a, b in zip(loc.box, shift, strict=True)),  # type: ignore[arg-type]
+            object_box=tuple(a + b for a, b in zip(loc.object_box, shift, strict=True)),  # type: ignore[arg-type]
+            centre=(loc.centre[0] + x0, loc.centre[1] + y0),
+        )
 
     @staticmethod
     def robot_near(a: CropMeasurement) -> float | None:

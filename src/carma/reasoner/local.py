@@ -91,6 +91,9 @@ RELEASE_DISTANCE = 0.4
 #: ... and it must lie within this distance of where it was last seen in the hand.
 RELEASE_NEAR_LAST = 0.6
 
+#: ... or found this well when looked for only within RELEASE_NEAR_LAST of that place.
+NEAR_LAST_SCORE = 0.45
+
 #: An object seen within this distance (shoulder widths) of where it last lay has not moved.
 REST_TOLERANCE = 0.35
 
@@ -101,9 +104,31 @@ REST_SCORE = 0.5
 #: A hand this close (shoulder widths) to where an object lay has reached it.
 REACH_DISTANCE = 0.4
 
+#: A person's shoulder width does not change by more than this factor between crops a
+#: fraction of a second apart: a crop whose pose says otherwise (a mis-detected, tiny or
+#: huge skeleton) is measured as showing nothing.
+POSE_SCALE_JUMP = 1.5
+
 #: A held object not seen in any hand for this long (seconds) while the hands are in view is
 #: no longer held (its release was missed).
 HOLD_DECAY_S = 3.0
+
+
+def _consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
+    """The measurements with those whose pose is implausible next to the others' (shoulder
+    width off by more than :data:`POSE_SCALE_JUMP` from the window's median) emptied: no hands,
+    no locations (their positions relative to a wrong skeleton mean nothing)."""
+    sizes = [a.person_px for a in analyses]
+    known = [v for v in sizes if v]
+    if len(known) < 3:
+        return analyses
+    median = float(np.median(known))
+    return [
+        dataclasses.replace(a, contents=(), locations={})
+        if v and abs(np.log(v / median)) > np.log(POSE_SCALE_JUMP)
+        else a
+        for a, v in zip(analyses, sizes, strict=True)
+    ]
 
 
 @dataclass
@@ -141,7 +166,7 @@ class LocalReasoner(Reasoner):
         ids = prompt.object_ids
         crops = [img.array for img in prompt.person_images]
         self.measurer.set_references([(img.caption, img.array) for img in prompt.objects])
-        analyses = [self.measurer.measure(c) for c in crops]
+        analyses = _consistent_poses([self.measurer.measure(c) for c in crops])
         views = prompt.context.get("views") or ()
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())
@@ -444,6 +469,18 @@ class LocalReasoner(Reasoner):
         in_hand = [any(c.shares.get(held, 0.0) >= IN_HAND_SHARE for c in a.contents) for a in analyses]
         # Released: out of every hand in the last two crops and seen lying away from the hands.
         loc = last.locations.get(held)
+        if n >= 2 and not in_hand[-1] and not in_hand[-2] and state.last_pos is not None:
+            lp = state.last_pos
+            if loc is None or loc.score < RELEASE_SCORE or float(
+                np.hypot(last.rel(loc.centre)[0] - lp[0], last.rel(loc.centre)[1] - lp[1])
+            ) > RELEASE_NEAR_LAST:
+                # Not clearly seen anywhere: look where it was last held (a weaker match near
+                # a known place means more than one anywhere in the crop).
+                near = self.measurer.locate_near(last, held, lp, RELEASE_NEAR_LAST)
+                if near is not None:
+                    evidence["near_last_score"] = round(near.score, 3)
+                    if near.score >= NEAR_LAST_SCORE:
+                        loc = near
         if n >= 2 and not in_hand[-1] and not in_hand[-2] and loc is not None and loc.score >= RELEASE_SCORE:
             far = (
                 min(
@@ -488,6 +525,11 @@ class LocalReasoner(Reasoner):
             if depth < TABLE_DEPTH:
                 evidence["reason"] = f"{held} still in the {c.side} hand above the table"
                 return keep, 0.7, evidence
+            if i != n - 1:
+                # What is under the object is read where it is now: an older crop shows it
+                # on its way (over whatever it passed), not where it came to rest.
+                evidence["reason"] = f"{held} at table height in an earlier crop; not placed yet"
+                return keep, 0.5, evidence
             placed = self._place(a, centre, held, ids, evidence, "down at table height")
             if placed is not None:
                 return placed
