@@ -135,6 +135,14 @@ MAX_RESAMPLE = 4.0
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
+#: An object has a measurable orientation when its silhouette is this elongated (ratio of
+#: its principal axes): a cup, a bottle, a jug. A round one (fruit, a bowl from the front)
+#: has none, so its tilt is never measured.
+ELONGATED = 1.5
+
+#: Fewest pixels of the object's colour at a hand for its orientation to be measured.
+TILT_MIN_PIXELS = 12
+
 
 @dataclass(frozen=True)
 class HandContent:
@@ -580,6 +588,52 @@ class CropMeasurer:
             centre=(loc.centre[0] + x0, loc.centre[1] + y0),
         )
 
+    def tilt(self, analysis: CropMeasurement, obj: str, centre: tuple[float, float]) -> tuple[float, float] | None:
+        """How far (degrees, 0-90) the held ``obj`` near ``centre`` (pixels) is turned from
+        its pose in the reference crop, and how elongated its visible part is.
+
+        Measured from the principal axis of the pixels of the object's colour within two
+        object radii of ``centre`` (the person's skin, sampled from the face, left out),
+        against the reference silhouette's axis. ``None`` when the object is achromatic,
+        round (its reference less than :data:`ELONGATED`), or too little of it is seen: then
+        there is no evidence of tilt either way."""
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        if localizer is None or ref is None or not ref.chromatic:
+            return None
+        ref_axis = _principal_axis(ref.mask > 0)
+        if ref_axis is None or ref_axis[1] < ELONGATED:
+            return None
+        hsv = analysis.hsv
+        h, w = hsv.shape[:2]
+        r = int(2.0 * self.object_radius(obj, analysis))
+        x0, x1 = max(0, int(centre[0]) - r), min(w, int(centre[0]) + r + 1)
+        y0, y1 = max(0, int(centre[1]) - r), min(h, int(centre[1]) + r + 1)
+        if x1 - x0 < 4 or y1 - y0 < 4:
+            return None
+        sub = hsv[y0:y1, x0:x1]
+        colour = localizer.backproject(sub, obj) > 0.5
+        skin = self._skin_histogram(localizer.bins(hsv), hsv, analysis.hands)
+        if skin is not None:
+            sub_bins = localizer.bins(sub)
+            colour &= localizer.histogram(obj).reshape(-1)[sub_bins] >= skin[sub_bins]
+        seen = _principal_axis(colour)
+        if seen is None or seen[1] < ELONGATED:
+            return None
+        diff = abs(seen[0] - ref_axis[0]) % 180.0
+        return float(min(diff, 180.0 - diff)), float(seen[1])
+
+    def locate_known(self, analysis: CropMeasurement, obj: str) -> ObjectLocation | None:
+        """``obj`` looked for in the whole crop at its known (or the scene's typical) scale,
+        achromatic objects included (the per-crop localisation covers coloured ones only)."""
+        loc = analysis.locations.get(obj)
+        if loc is not None:
+            return loc
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        if localizer is None or image is None or known is None:
+            return None
+        return localizer.locate(image, object_ids=[obj], scales=(known / 1.16, known, known * 1.16)).get(obj)
+
     @staticmethod
     def robot_near(a: CropMeasurement) -> float | None:
         """Distance (shoulder widths) from the robot's hand, when it is clearly seen, to the
@@ -615,6 +669,19 @@ class CropMeasurer:
         if not area:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
+
+
+def _principal_axis(mask: np.ndarray) -> tuple[float, float] | None:
+    """Direction (degrees, 0-180, image axes) of the longer principal axis of the set pixels
+    and the ratio of the axes' lengths; ``None`` for fewer than :data:`TILT_MIN_PIXELS`."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) < TILT_MIN_PIXELS:
+        return None
+    cov = np.cov(np.stack([xs.astype(np.float64), ys.astype(np.float64)]))
+    evals, evecs = np.linalg.eigh(cov)
+    major = evecs[:, 1]
+    angle = float(np.degrees(np.arctan2(major[1], major[0]))) % 180.0
+    return angle, float(np.sqrt(max(evals[1], 1e-9) / max(evals[0], 1e-9)))
 
 
 __all__ = ["CropMeasurement", "CropMeasurer", "HandContent", "grasp_point"]

@@ -109,6 +109,21 @@ REACH_DISTANCE = 0.4
 #: huge skeleton) is measured as showing nothing.
 POSE_SCALE_JUMP = 1.5
 
+#: A held object (one with a measurable orientation, see
+#: :data:`carma.perception.crops.ELONGATED`) turned at least this far (degrees) from its
+#: reference pose in the last two crops ...
+POUR_TILT = 50.0
+#: ... with another known object below it, at most this far to the side (shoulder widths),
+#: is being poured into that object.
+POUR_OVER = 0.6
+
+#: An object seen in this person's hand and in another person's hand in crops at most this
+#: far apart (seconds) is in both hands: being handed over.
+HANDOVER_SYNC = 0.5
+
+#: How long (seconds of crop time) what a person's hands held is remembered for that.
+SIGHTINGS_S = 10.0
+
 #: A held object not seen in any hand for this long (seconds) while the hands are in view is
 #: no longer held (its release was missed).
 HOLD_DECAY_S = 3.0
@@ -146,6 +161,11 @@ class _PersonState:
     let_go: dict[str, float] = field(default_factory=dict)
     #: The person's last placement, the state of the table it left until the next grasp.
     last_place: Triplet | None = None
+    #: [object, target] of the pour being answered (answered once per pouring).
+    pouring: list[str] | None = None
+    #: What this person's hands held, per crop: [crop time, time of the prompt that measured
+    #: it, objects in a hand]; other people's prompts read it (handover).
+    sightings: list[tuple[float, float, list[str]]] = field(default_factory=list)
 
 
 class LocalReasoner(Reasoner):
@@ -186,6 +206,7 @@ class LocalReasoner(Reasoner):
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
                 state.last_place = triplet if triplet.action == Action.PLACE_DOWN.value else None
+            self._record_sightings(state, analyses, times, prompt.timestamp)
         evidence["crop_times"] = times
         robot = self.measurer.robot_near(analyses[-1]) if prompt.has_robot else None
         if robot is not None:
@@ -204,6 +225,38 @@ class LocalReasoner(Reasoner):
             confidence=confidence,
             evidence=evidence,
         )
+
+    @staticmethod
+    def _record_sightings(
+        state: _PersonState, analyses: Sequence[CropMeasurement], times: Sequence[float], now: float
+    ) -> None:
+        if len(times) != len(analyses):
+            return
+        known = {t for t, _, _ in state.sightings}
+        for t, a in zip(times, analyses, strict=True):
+            if t in known or not a.contents:
+                continue
+            objs = sorted({o for c in a.contents for o, v in c.shares.items() if v >= IN_HAND_SHARE})
+            state.sightings.append((t, now, objs))
+        latest = max((t for t, _, _ in state.sightings), default=0.0)
+        state.sightings = sorted(e for e in state.sightings if e[0] >= latest - SIGHTINGS_S)
+
+    def _others_seen(self, actor: str, obj: str, around: float, now: float) -> dict[str, bool]:
+        """Per other person measured by an earlier prompt (so the answer does not depend on
+        which of two people of one frame is asked first) in a crop within
+        :data:`HANDOVER_SYNC` of ``around``: whether ``obj`` was in one of their hands."""
+        out: dict[str, bool] = {}
+        for person in sorted(self._state):
+            if person == actor:
+                continue
+            near = [
+                obj in objs
+                for t, asked, objs in self._state[person].sightings
+                if asked < now - 1e-6 and abs(t - around) <= HANDOVER_SYNC
+            ]
+            if near:
+                out[person] = any(near)
+        return out
 
     def _decide(
         self,
@@ -320,6 +373,9 @@ class LocalReasoner(Reasoner):
         state: _PersonState,
     ) -> tuple[Triplet, float, dict[str, Any]]:
         n = len(analyses)
+        taking = self._receiving(prompt, analyses, ids, world, times)
+        if taking is not None:
+            return taking
         best: tuple[float, str, str, dict[str, Any]] | None = None
         for obj in ids:
             if world is not None and world.holder(obj) not in (None, prompt.person_id):
@@ -379,6 +435,48 @@ class LocalReasoner(Reasoner):
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
+
+    def _receiving(
+        self,
+        prompt: Prompt,
+        analyses: Sequence[CropMeasurement],
+        ids: Sequence[str],
+        world: Any,
+        times: Sequence[float],
+    ) -> tuple[Triplet, float, dict[str, Any]] | None:
+        """The receiving side of a handover: an object another person holds, in this person's
+        hand in the last two crops. While the giver's hand is seen on it too, it is in both
+        hands (the giver answers the handover): idle, waiting. Once the giver's hand is seen
+        without it, this person has taken it."""
+        n = len(analyses)
+        if n < 2 or len(times) != n:
+            return None
+        actor = prompt.person_id
+        for obj in ids:
+            holder = world.holder(obj) if world is not None else None
+            if holder is None:
+                holder = next((p for p in sorted(self._state) if p != actor and self._state[p].held == obj), None)
+            if holder is None or holder in (actor, "robot_hand"):
+                continue
+            mine = [any(c.shares.get(obj, 0.0) >= IN_HAND_SHARE for c in a.contents) for a in analyses[-2:]]
+            if not all(mine):
+                continue
+            giver = self._others_seen(actor, obj, times[-1], prompt.timestamp).get(holder)
+            ev = {"giver": holder, "giver_hand_has_it": giver}
+            if giver is None:
+                continue  # the giver's hands not seen at that moment: no evidence either way
+            if giver:
+                return (
+                    Triplet.idle(),
+                    0.3,
+                    {"reason": f"{obj} in this person's and {holder}'s hands: being handed over", **ev},
+                )
+            return (
+                Triplet(action=Action.GRASP.value, object=obj),
+                0.55,
+                {"reason": f"{obj} taken from {holder}: in this hand, no longer in theirs", **ev},
+            )
+        return None
 
     def _left_rest(
         self, state: _PersonState, analyses: Sequence[CropMeasurement], ids: Sequence[str], world: Any, actor: str
@@ -453,6 +551,46 @@ class LocalReasoner(Reasoner):
             return Triplet(action=Action.PLACE_DOWN.value, object=held, on=support), min(0.9, 0.4 + share), evidence
         return None
 
+    def _pouring(
+        self, analyses: Sequence[CropMeasurement], held: str, ids: Sequence[str], in_hand: Sequence[bool]
+    ) -> tuple[str, dict[str, Any]] | None:
+        """The object ``held`` is being poured into: ``held`` in a hand and turned at least
+        :data:`POUR_TILT` from its reference pose in the last two crops, with another known
+        object lying below it (within :data:`POUR_OVER` to the side) in the last one. Only
+        objects with a measurable orientation qualify (never a round fruit)."""
+        n = len(analyses)
+        if n < 2 or not (in_hand[-1] and in_hand[-2]):
+            return None
+        tilts: list[float] = []
+        centre: tuple[float, float] = (0.0, 0.0)
+        for a in analyses[-2:]:
+            c = max(a.contents, key=lambda c: c.shares.get(held, 0.0))
+            centre = c.centroids.get(held, c.grasp)
+            tilt = self.measurer.tilt(a, held, centre)
+            if tilt is None or tilt[0] < POUR_TILT:
+                return None
+            tilts.append(tilt[0])
+        last = analyses[-1]
+        hx, hy = last.rel(centre)
+        best: tuple[float, str, float] | None = None
+        for obj in ids:
+            if obj in (held, "robot_hand"):
+                continue
+            loc = self.measurer.locate_known(last, obj)
+            if loc is None or loc.score < REST_SCORE:
+                continue
+            ox, oy = last.rel(loc.centre)
+            side = abs(ox - hx)
+            if oy > hy and side <= POUR_OVER and (best is None or side < best[0]):
+                best = (side, obj, loc.score)
+        if best is None:
+            return None
+        return best[1], {
+            "tilt_deg": round(min(tilts), 1),
+            "target_side_sw": round(best[0], 3),
+            "target_score": round(best[2], 3),
+        }
+
     def _while_holding(
         self,
         prompt: Prompt,
@@ -471,9 +609,11 @@ class LocalReasoner(Reasoner):
         loc = last.locations.get(held)
         if n >= 2 and not in_hand[-1] and not in_hand[-2] and state.last_pos is not None:
             lp = state.last_pos
-            if loc is None or loc.score < RELEASE_SCORE or float(
-                np.hypot(last.rel(loc.centre)[0] - lp[0], last.rel(loc.centre)[1] - lp[1])
-            ) > RELEASE_NEAR_LAST:
+            if (
+                loc is None
+                or loc.score < RELEASE_SCORE
+                or float(np.hypot(last.rel(loc.centre)[0] - lp[0], last.rel(loc.centre)[1] - lp[1])) > RELEASE_NEAR_LAST
+            ):
                 # Not clearly seen anywhere: look where it was last held (a weaker match near
                 # a known place means more than one anywhere in the crop).
                 near = self.measurer.locate_near(last, held, lp, RELEASE_NEAR_LAST)
@@ -510,6 +650,30 @@ class LocalReasoner(Reasoner):
                     return placed
                 evidence["reason"] = f"{held} left lying on the table"
                 return Triplet(action=Action.PLACE_DOWN.value, object=held), 0.5, evidence
+        if len(times) == n:
+            # Handover: in this person's hand and, at the same moment, in another's.
+            for i in (n - 1, n - 2):
+                if i < 0 or not in_hand[i]:
+                    continue
+                takers = [
+                    p for p, has in self._others_seen(prompt.person_id, held, times[i], prompt.timestamp).items() if has
+                ]
+                if takers:
+                    evidence.update({"crop": i, "receiver": takers[0]})
+                    evidence["reason"] = f"{held} in this person's hand and in {takers[0]}'s at once: handed over"
+                    return Triplet(action=Action.HANDOVER.value, object=held, receiver=takers[0]), 0.6, evidence
+        pour = self._pouring(analyses, held, ids, in_hand)
+        if pour is None:
+            state.pouring = None
+        else:
+            target, ev = pour
+            evidence.update(ev)
+            if state.pouring == [held, target]:
+                evidence["reason"] = f"{held} still tilted over {target} (its pour already answered)"
+                return keep, 0.6, evidence
+            state.pouring = [held, target]
+            evidence["reason"] = f"{held} tilted {ev['tilt_deg']:.0f} deg over {target}"
+            return Triplet(action=Action.POUR.value, object=held, on=target), 0.6, evidence
         # Where is the held object now? In whichever hand has most of its colour.
         for i in range(n - 1, max(-1, n - 3), -1):
             a = analyses[i]
