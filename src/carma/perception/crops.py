@@ -428,11 +428,24 @@ class CropMeasurer:
                     known = self.object_scale(o)
                     if window.shape[0] < 8 or window.shape[1] < 8 or known is None:
                         continue
-                    found = localizer.locate(window, object_ids=[o], scales=(known / 1.16, known, known * 1.16)).get(o)
+                    probe_scales = (known / 1.16, known, known * 1.16)
+                    found = localizer.locate(window, object_ids=[o], scales=probe_scales).get(o)
                     if found is not None:
                         # The match must be at the hand, not a neighbour lying next to it.
                         off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
                         matches[o] = found.score if off <= LOCAL_OFFSET else 0.0
+                    turned = self._upright(window, hsv[wy0:wy1, wx0:wx1], o)
+                    if turned is not None:
+                        # An elongated object held turned (a cup being poured) is matched
+                        # turned back to its reference pose; the window's centre stays put.
+                        again = localizer.locate(turned, object_ids=[o], scales=probe_scales).get(o)
+                        if again is not None:
+                            cx, cy = (turned.shape[1] - 1) / 2.0, (turned.shape[0] - 1) / 2.0
+                            off = np.hypot(again.centre[0] - cx, again.centre[1] - cy) / obs.scale
+                            gx, gy = g[0] - wx0 - (window.shape[1] - 1) / 2.0, g[1] - wy0 - (window.shape[0] - 1) / 2.0
+                            off = max(0.0, off - np.hypot(gx, gy) / obs.scale)
+                            if off <= LOCAL_OFFSET:
+                                matches[o] = max(matches.get(o, 0.0), again.score)
                 if matches:
                     best = max(matches, key=lambda o: matches[o])
                     for o in candidates:
@@ -450,6 +463,28 @@ class CropMeasurer:
             if len(self._cache) > 64:
                 self._cache.popitem(last=False)
         return result
+
+    def _upright(self, window: np.ndarray, hsv: np.ndarray, obj: str) -> np.ndarray | None:
+        """``window`` rotated about its centre so that the pixels of ``obj``'s colour line up
+        with the reference silhouette's principal axis; ``None`` when the object has no
+        measurable orientation (see :data:`ELONGATED`) or is already within 20 degrees."""
+        import cv2
+
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        if localizer is None or ref is None or not ref.chromatic:
+            return None
+        ref_axis = _principal_axis(ref.mask > 0)
+        seen = _principal_axis(localizer.backproject(hsv, obj) > 0.5)
+        if ref_axis is None or seen is None or ref_axis[1] < ELONGATED or seen[1] < ELONGATED:
+            return None
+        turn = ((seen[0] - ref_axis[0]) + 90.0) % 180.0 - 90.0
+        if abs(turn) < 20.0:
+            return None
+        h, w = window.shape[:2]
+        # Image y grows downwards: turning the seen axis back is a positive OpenCV angle.
+        m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), turn, 1.0)
+        return cv2.warpAffine(window, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation, float]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels

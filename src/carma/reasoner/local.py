@@ -445,7 +445,7 @@ class LocalReasoner(Reasoner):
         times: Sequence[float],
     ) -> tuple[Triplet, float, dict[str, Any]] | None:
         """The receiving side of a handover: an object another person holds, in this person's
-        hand in the last two crops. While the giver's hand is seen on it too, it is in both
+        hand in the last crop. While the giver's hand is seen on it too, it is in both
         hands (the giver answers the handover): idle, waiting. Once the giver's hand is seen
         without it, this person has taken it."""
         n = len(analyses)
@@ -458,8 +458,7 @@ class LocalReasoner(Reasoner):
                 holder = next((p for p in sorted(self._state) if p != actor and self._state[p].held == obj), None)
             if holder is None or holder in (actor, "robot_hand"):
                 continue
-            mine = [any(c.shares.get(obj, 0.0) >= IN_HAND_SHARE for c in a.contents) for a in analyses[-2:]]
-            if not all(mine):
+            if not any(c.shares.get(obj, 0.0) >= IN_HAND_SHARE for c in analyses[-1].contents):
                 continue
             giver = self._others_seen(actor, obj, times[-1], prompt.timestamp).get(holder)
             ev = {"giver": holder, "giver_hand_has_it": giver}
@@ -557,7 +556,8 @@ class LocalReasoner(Reasoner):
         """The object ``held`` is being poured into: ``held`` in a hand and turned at least
         :data:`POUR_TILT` from its reference pose in the last two crops, with another known
         object lying below it (within :data:`POUR_OVER` to the side) in the last one. Only
-        objects with a measurable orientation qualify (never a round fruit)."""
+        objects with a measurable orientation qualify (never a round fruit). ``None`` when
+        it is not tilted; an empty target when it is, over nothing known."""
         n = len(analyses)
         if n < 2 or not (in_hand[-1] and in_hand[-2]):
             return None
@@ -584,7 +584,7 @@ class LocalReasoner(Reasoner):
             if oy > hy and side <= POUR_OVER and (best is None or side < best[0]):
                 best = (side, obj, loc.score)
         if best is None:
-            return None
+            return "", {"tilt_deg": round(min(tilts), 1)}  # tilted over nothing known
         return best[1], {
             "tilt_deg": round(min(tilts), 1),
             "target_side_sw": round(best[0], 3),
@@ -664,8 +664,8 @@ class LocalReasoner(Reasoner):
                     return Triplet(action=Action.HANDOVER.value, object=held, receiver=takers[0]), 0.6, evidence
         pour = self._pouring(analyses, held, ids, in_hand)
         if pour is None:
-            state.pouring = None
-        else:
+            state.pouring = None  # not tilted: a later tilt is a new pour
+        elif pour[0]:
             target, ev = pour
             evidence.update(ev)
             if state.pouring == [held, target]:
