@@ -39,8 +39,21 @@ What it assumes about a scene, and what happens when an assumption fails:
   sizes measured in the scene count), and one scene scale serves every object;
 * the objects differ in colour or shape from each other and from skin; two objects of the
   same colour and size cannot be told apart;
-* one object per hand; handover and pour are never answered (there is no rule for them
-  yet, so they are never guessed); a person's grasp is judged from that person's crops only.
+* one object per hand; a person's grasp is judged from that person's crops only;
+* **pour** only for a held object with a measurable orientation (a cup, a bottle: its
+  reference silhouette elongated, coloured) seen turned at least :data:`POUR_TILT` from its
+  reference pose in two crops, with another known object below it; answered once per
+  tilting (then the hold repeats). A round or achromatic object is never poured (no tilt
+  can be measured: no evidence, no answer);
+* **handover** only when the held object is seen in this person's hand and, in a crop at
+  most :data:`HANDOVER_SYNC` apart, in another person's (both hands on it), as measured by
+  an earlier prompt of that person (so the answer does not depend on who of one frame is
+  asked first); the receiver answers idle while both hands are on it, and holds it once the
+  giver's hand is seen without it. With one person in view neither is ever answered;
+* a crop whose pose gives a shoulder width more than :data:`POSE_SCALE_JUMP` off the
+  window's other crops is a failed pose and is measured as showing nothing;
+* a placement's support is read in the newest crop (an older one shows the object on its
+  way); a released object not seen clearly anywhere is looked for where it was last held.
 
 The numbers below are physical (lengths in shoulder widths, times in seconds) and were
 checked on scene_009 under the changes of :data:`carma.pipeline.variants.VARIANTS` (other
