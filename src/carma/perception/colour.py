@@ -27,9 +27,10 @@ MAX_GAIN = 1.6
 MEDIAN_LEVEL = 0.38
 
 
-def white_gains(image: np.ndarray) -> np.ndarray:
-    """Per-channel (B, G, R) gains that make the table in ``image`` neutral."""
-    f = image.reshape(-1, 3).astype(np.float32)
+def white_gains(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Per-channel (B, G, R) gains that make the table in ``image`` neutral (read only where
+    ``mask``, HxW bool, is true when given: padding is no surface)."""
+    f = (image[mask] if _usable(mask) else image.reshape(-1, 3)).astype(np.float32)
     lum = f.mean(axis=1)
     # The white patch: pixels nearly as bright as the brightest surface in view (a few
     # highlights excluded). Clipped pixels stay in: a table burnt out to white is white.
@@ -41,21 +42,30 @@ def white_gains(image: np.ndarray) -> np.ndarray:
     return np.clip(gains, 1.0 / MAX_GAIN, MAX_GAIN).astype(np.float32)
 
 
-def balance(image: np.ndarray) -> np.ndarray:
+def _usable(mask: np.ndarray | None) -> bool:
+    return mask is not None and int(mask.sum()) >= 0.1 * mask.size
+
+
+def balance(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """``image`` with its white balance corrected so that the table is neutral."""
-    gains = white_gains(image)
+    gains = white_gains(image, mask)
     if np.allclose(gains, 1.0, atol=0.01):
         return image
     return np.clip(image.astype(np.float32) * gains, 0, 255).astype(np.uint8)
 
 
-def normalise_lighting(image: np.ndarray, median_level: float | None = MEDIAN_LEVEL) -> np.ndarray:
+def normalise_lighting(
+    image: np.ndarray, median_level: float | None = MEDIAN_LEVEL, mask: np.ndarray | None = None
+) -> np.ndarray:
     """White balance, then levels and gamma: the darkest and brightest percent span the
-    full range and the median lands on ``median_level`` (``None``: stretch only)."""
+    full range and the median lands on ``median_level`` (``None``: stretch only). With
+    ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding)."""
     import cv2
 
-    image = balance(image)
+    image = balance(image, mask)
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if _usable(mask):
+        gray = gray[mask]
     lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
     if hi - lo < 20:
         return image

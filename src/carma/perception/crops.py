@@ -156,6 +156,19 @@ class HandContent:
     centroids: dict[str, tuple[float, float]] = field(default_factory=dict)
     #: Appearance match score of each candidate object right at the hand.
     matches: dict[str, float] = field(default_factory=dict)
+    #: The colour shares before one hand was given one thing (``shares`` keeps only the
+    #: winner of the appearance match).
+    colour_shares: dict[str, float] = field(default_factory=dict)
+
+    def share_of(self, obj: str) -> float:
+        """Evidence that ``obj`` is in this hand when it is known to have been: its colour
+        share, also when another object's appearance matched better, provided its own
+        appearance matches at the hand (:data:`LOCAL_SCORE`)."""
+        share = self.shares.get(obj, 0.0)
+        raw = self.colour_shares.get(obj, 0.0)
+        if share < IN_HAND_SHARE <= raw and self.matches.get(obj, 0.0) >= LOCAL_SCORE:
+            return raw
+        return share
 
 
 @dataclass(frozen=True)
@@ -169,6 +182,9 @@ class CropMeasurement:
     lab: np.ndarray = field(repr=False)
     #: The canonical crop itself (resampled, lighting normalised, BGR).
     image: np.ndarray | None = field(default=None, repr=False)
+    #: HxW bool, false where the crop is padding (rows or columns copied from the edge, or
+    #: flat): a crop cut at the camera frame's border carries no scene there.
+    content: np.ndarray | None = field(default=None, repr=False)
     #: Factor the crop was resampled by to bring the shoulders to CANONICAL_SCALE; the
     #: person's shoulder width in the crop as given is ``hands.scale / resample``.
     resample: float = 1.0
@@ -335,7 +351,8 @@ class CropMeasurer:
             if hit is not None:
                 return hit
         crop, obs, factor = self._canonical(crop)
-        crop = normalise_lighting(crop)
+        content = content_mask(crop)
+        crop = normalise_lighting(crop, mask=content)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
         h, w = crop.shape[:2]
@@ -397,6 +414,7 @@ class CropMeasurer:
                     # more typical of this person's face than of the object.
                     obj_hist = localizer.histogram(t.object_id).reshape(-1)
                     colour &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                colour &= content[y0:y1, x0:x1]
                 hit = colour & disc
                 count = float(hit.sum())
                 expected = self.expected_area(t.object_id, obs)
@@ -418,6 +436,7 @@ class CropMeasurer:
             # of its colour too: the whole appearance (shape, colour, and no such colour
             # around it) right at the hand decides, and one hand holds one thing.
             matches: dict[str, float] = {}
+            colour_shares = dict(shares)
             candidates = [o for o, v in shares.items() if v >= IN_HAND_SHARE]
             if candidates:
                 rr = int(LOCAL_WINDOW * obs.scale)
@@ -456,8 +475,8 @@ class CropMeasurer:
                     for o in candidates:
                         if counts[o] < DOMINANT_SHARE * most:
                             shares[o] = 0.0
-            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
-        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, factor)
+            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches, colour_shares))
+        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
         with self._lock:
             self._cache[key] = result
             if len(self._cache) > 64:
@@ -562,10 +581,14 @@ class CropMeasurer:
         yy, xx = np.mgrid[0:h, 0:w]
         d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
         ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1]) & ~self._arms(analysis)
+        if analysis.content is not None:
+            ring &= analysis.content  # padding is no support
         total = int(ring.sum())
         if total < 10:
             return "", 0.0, {}
         lower = lab[int(h * 0.5) :, :, 0]
+        if analysis.content is not None and analysis.content[int(h * 0.5) :].any():
+            lower = lower[analysis.content[int(h * 0.5) :]]
         table_l = float(np.percentile(lower, 95)) if lower.size else 255.0
         pix = lab[ring].astype(np.float32)
         feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
@@ -704,6 +727,43 @@ class CropMeasurer:
         if not area:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
+
+
+#: Consecutive rows (columns) differing by less than this (mean absolute, grey levels) are
+#: copies: padding, not scene (a real surface has sensor noise).
+PADDING_DIFF = 1.0
+
+
+def content_mask(image: np.ndarray) -> np.ndarray:
+    """HxW bool: false on the rows and columns at the border that are padding (each a copy of
+    its inner neighbour, as edge replication or a flat fill gives), true elsewhere."""
+    h, w = image.shape[:2]
+    mask = np.ones((h, w), bool)
+    img = image.astype(np.int16)
+    rows = np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF  # row r+1 vs r
+    cols = np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF
+    top = 0
+    while top < h - 1 and rows[top]:
+        top += 1
+    bottom = h - 1
+    while bottom > top and rows[bottom - 1]:
+        bottom -= 1
+    left = 0
+    while left < w - 1 and cols[left]:
+        left += 1
+    right = w - 1
+    while right > left and cols[right - 1]:
+        right -= 1
+    # Two rows copied from the edge are normal (a crop's last row resampled); more are padding.
+    if top > 2:
+        mask[:top] = False
+    if bottom < h - 3:
+        mask[bottom + 1 :] = False
+    if left > 2:
+        mask[:, :left] = False
+    if right < w - 3:
+        mask[:, right + 1 :] = False
+    return mask
 
 
 def _principal_axis(mask: np.ndarray) -> tuple[float, float] | None:

@@ -577,7 +577,7 @@ class LocalReasoner(Reasoner):
         tilts: list[float] = []
         centre: tuple[float, float] = (0.0, 0.0)
         for a in analyses[-2:]:
-            c = max(a.contents, key=lambda c: c.shares.get(held, 0.0))
+            c = max(a.contents, key=lambda c: c.share_of(held))
             centre = c.centroids.get(held, c.grasp)
             tilt = self.measurer.tilt(a, held, centre)
             if tilt is None or tilt[0] < POUR_TILT:
@@ -604,6 +604,20 @@ class LocalReasoner(Reasoner):
             "target_score": round(best[2], 3),
         }
 
+    @staticmethod
+    def _at_rest_in_hand(analyses: Sequence[CropMeasurement], i: int, held: str, centre: tuple[float, float]) -> bool:
+        """Whether ``held``, at ``centre`` in crop ``i``, was in a hand at about the same
+        place (less than :data:`CARRY_DISTANCE`) in the crop before: it had stopped."""
+        if i < 1:
+            return False
+        prev = analyses[i - 1]
+        cands = [c for c in prev.contents if c.share_of(held) >= IN_HAND_SHARE]
+        if not cands:
+            return False
+        c = max(cands, key=lambda c: c.share_of(held))
+        p0, p1 = prev.rel(c.centroids.get(held, c.grasp)), analyses[i].rel(centre)
+        return float(np.hypot(p1[0] - p0[0], p1[1] - p0[1])) < CARRY_DISTANCE
+
     def _while_holding(
         self,
         prompt: Prompt,
@@ -617,7 +631,8 @@ class LocalReasoner(Reasoner):
         keep = Triplet(action=Action.GRASP.value, object=held)
         n = len(analyses)
         last = analyses[-1]
-        in_hand = [any(c.shares.get(held, 0.0) >= IN_HAND_SHARE for c in a.contents) for a in analyses]
+        # The object known to be held needs only to be there, not to beat its neighbours.
+        in_hand = [any(c.share_of(held) >= IN_HAND_SHARE for c in a.contents) for a in analyses]
         # Released: out of every hand in the last two crops and seen lying away from the hands.
         loc = last.locations.get(held)
         if n >= 2 and not in_hand[-1] and not in_hand[-2] and state.last_pos is not None:
@@ -690,22 +705,24 @@ class LocalReasoner(Reasoner):
         # Where is the held object now? In whichever hand has most of its colour.
         for i in range(n - 1, max(-1, n - 3), -1):
             a = analyses[i]
-            cands = [c for c in a.contents if c.shares.get(held, 0.0) >= IN_HAND_SHARE]
+            cands = [c for c in a.contents if c.share_of(held) >= IN_HAND_SHARE]
             if not cands:
                 continue
-            c = max(cands, key=lambda c: c.shares[held])
+            c = max(cands, key=lambda c: c.share_of(held))
             centre = c.centroids.get(held, c.grasp)
             state.last_pos = a.rel(centre)
             state.seen_held = max(state.seen_held, times[i] if len(times) == n else prompt.timestamp)
             depth = a.rel(centre)[1]
-            evidence.update({"hand": c.side, "share": round(c.shares[held], 3), "depth_sw": round(depth, 3), "crop": i})
+            evidence.update(
+                {"hand": c.side, "share": round(c.share_of(held), 3), "depth_sw": round(depth, 3), "crop": i}
+            )
             if depth < TABLE_DEPTH:
                 evidence["reason"] = f"{held} still in the {c.side} hand above the table"
                 return keep, 0.7, evidence
-            if i != n - 1:
-                # What is under the object is read where it is now: an older crop shows it
-                # on its way (over whatever it passed), not where it came to rest.
-                evidence["reason"] = f"{held} at table height in an earlier crop; not placed yet"
+            if i != n - 1 and not self._at_rest_in_hand(analyses, i, held, centre):
+                # What is under the object is read where it came to rest: an older crop that
+                # shows it moving shows it on its way (over whatever it passed).
+                evidence["reason"] = f"{held} at table height in an earlier crop, moving; not placed yet"
                 return keep, 0.5, evidence
             placed = self._place(a, centre, held, ids, evidence, "down at table height")
             if placed is not None:
