@@ -61,3 +61,43 @@ def test_a_warmer_camera_finds_the_same_hand_contents(scene_dir: Path) -> None:
         return max(right.shares, key=lambda o: right.shares[o])
 
     assert held(plain) == held(warm) == "object_2"
+
+
+@pytest.mark.parametrize(
+    ("change", "scene_share"),
+    [
+        (None, (0.85, 1.0)),  # the recorded crop: a few rows at its border may be padding
+        (farther(0.5), (0.2, 0.3)),  # shrunk to half, flat grey around: a quarter is scene
+        (farther(0.5, "replicate"), (0.2, 0.3)),  # edges replicated: streaks are no scene
+        (farther(0.7), (0.4, 0.6)),
+    ],
+    ids=["recorded", "2x far flat", "2x far replicated", "1/0.7 far"],
+)
+def test_padding_is_told_from_the_scene(scene_dir: Path, change, scene_share: tuple[float, float]) -> None:  # type: ignore[no-untyped-def]
+    from carma.perception.crops import content_mask
+
+    crop = _crop(scene_dir, 1742756727.2)
+    if change is not None:
+        crop = change(crop)
+    lo, hi = scene_share
+    assert lo <= content_mask(crop).mean() <= hi
+
+
+def test_lighting_is_normalised_from_the_scene_not_the_padding(scene_dir: Path) -> None:
+    """The same crop with and without a wide grey border: the scene's pixels come out alike."""
+    import cv2
+
+    from carma.perception.colour import normalise_lighting
+    from carma.perception.crops import content_mask
+
+    crop = _crop(scene_dir, 1742756727.2)
+    h, w = crop.shape[:2]
+    padded = cv2.copyMakeBorder(crop, h // 2, h // 2, w // 2, w // 2, cv2.BORDER_CONSTANT, value=(127, 127, 127))
+    mask = content_mask(padded)
+    inner = normalise_lighting(padded, mask=mask)[h // 2 : h // 2 + h, w // 2 : w // 2 + w]
+    plain = normalise_lighting(crop, mask=content_mask(crop))
+    assert float(np.abs(inner.astype(int) - plain.astype(int)).mean()) < 6.0
+    unmasked = normalise_lighting(padded)[h // 2 : h // 2 + h, w // 2 : w // 2 + w]
+    assert float(np.abs(unmasked.astype(int) - plain.astype(int)).mean()) > float(
+        np.abs(inner.astype(int) - plain.astype(int)).mean()
+    )

@@ -236,3 +236,23 @@ def test_a_held_object_not_seen_for_a_while_is_let_go(scene_dir: Path) -> None:
     assert answers[let_go].triplet is not None and answers[let_go].triplet.is_idle
     assert answers[let_go].confidence is not None and answers[let_go].confidence < 0.5
     assert all(a.triplet is not None and a.triplet.object != "object_9" for a in answers[let_go:])
+
+
+def test_a_crop_whose_pose_has_another_size_is_measured_as_showing_nothing() -> None:
+    """Shoulders 110 px wide in three crops and 28 px in one, a quarter second apart: the
+    odd pose is a failed detection, not the person shrinking."""
+    from carma.perception.crops import CropMeasurement, HandContent
+    from carma.perception.hands import HandObservation
+    from carma.reasoner.local import _consistent_poses
+
+    def measured(person_px: float) -> CropMeasurement:
+        resample = 120.0 / person_px
+        hands = HandObservation(image_size=(200, 200), scale=120.0, shoulders=(100.0, 50.0), found=True)
+        content = HandContent("right", (90.0, 150.0), {"object_2": 1.0}, 0.9)
+        empty = np.zeros((200, 200, 3), np.uint8)
+        return CropMeasurement(hands, (content,), {}, empty, empty, resample=resample)
+
+    window = [measured(v) for v in (110.0, 108.0, 28.0, 112.0)]
+    kept = _consistent_poses(window)
+    assert [bool(a.contents) for a in kept] == [True, True, False, True]
+    assert _consistent_poses(window[:2]) == window[:2]  # too few crops to judge
