@@ -6,8 +6,12 @@ decision in it:
 * **scale**: the person's pose (:class:`~carma.perception.hands.HandDetector`) gives the
   shoulder width; the crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so
   every size below means the same at any camera resolution or distance;
+* **padding** (:func:`content_mask`): rows and columns at the border that copy their
+  neighbour (edge replication, a flat fill: a crop cut at the camera frame's border) are no
+  scene; they are left out of the lighting statistics, the hand colours and the support ring;
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
-  and gamma, for the crop and the reference crops alike;
+  and gamma (statistics from the scene pixels only), for the crop and the reference crops
+  alike;
 * **object scale**: each object's size relative to the person is learnt from confident
   localisations on the table (below the shoulders, 0.1-1.2 shoulder widths across), two
   crops agreeing; coloured objects set the scene's scale, plain ones are looked for near
@@ -17,7 +21,11 @@ decision in it:
   face, taken out), then the whole appearance in a window at the hand decides which one;
 * **object locations**: where each coloured object (and the robot's hand) is;
 * **support**: which larger object (or the table) is under a point, from the colours of a
-  ring around it.
+  ring around it;
+* **tilt** (:meth:`CropMeasurer.tilt`): how far a held elongated, coloured object (a cup) is
+  turned from its reference pose, from the principal axis of its colour at the hand; such
+  an object held turned is matched at the hand turned back upright. Round or achromatic
+  objects have no measurable tilt (``None``).
 
 Lengths are in shoulder widths, colour shares in [0, 1]. Assumptions: a person seen from
 the front at a table, the table top the brightest surface in view, reference crops taken
