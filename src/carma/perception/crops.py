@@ -742,35 +742,29 @@ class CropMeasurer:
 PADDING_DIFF = 1.0
 
 
+def _scene_span(same: np.ndarray) -> tuple[int, int]:
+    """First and last index of the scene along one axis, given ``same[i]`` (line ``i + 1``
+    copies line ``i``); runs of more than two copied lines at either end are padding (one or
+    two are a crop's resampled last line)."""
+    n = len(same) + 1
+    first = 0
+    while first < n - 1 and same[first]:
+        first += 1
+    last = n - 1
+    while last > first and same[last - 1]:
+        last -= 1
+    return (first if first > 2 else 0), (last if last < n - 3 else n - 1)
+
+
 def content_mask(image: np.ndarray) -> np.ndarray:
     """HxW bool: false on the rows and columns at the border that are padding (each a copy of
     its inner neighbour, as edge replication or a flat fill gives), true elsewhere."""
     h, w = image.shape[:2]
-    mask = np.ones((h, w), bool)
     img = image.astype(np.int16)
-    rows = np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF  # row r+1 vs r
-    cols = np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF
-    top = 0
-    while top < h - 1 and rows[top]:
-        top += 1
-    bottom = h - 1
-    while bottom > top and rows[bottom - 1]:
-        bottom -= 1
-    left = 0
-    while left < w - 1 and cols[left]:
-        left += 1
-    right = w - 1
-    while right > left and cols[right - 1]:
-        right -= 1
-    # Two rows copied from the edge are normal (a crop's last row resampled); more are padding.
-    if top > 2:
-        mask[:top] = False
-    if bottom < h - 3:
-        mask[bottom + 1 :] = False
-    if left > 2:
-        mask[:, :left] = False
-    if right < w - 3:
-        mask[:, right + 1 :] = False
+    top, bottom = _scene_span(np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF)
+    left, right = _scene_span(np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF)
+    mask = np.zeros((h, w), bool)
+    mask[top : bottom + 1, left : right + 1] = True
     return mask
 
 
