@@ -6,8 +6,12 @@ decision in it:
 * **scale**: the person's pose (:class:`~carma.perception.hands.HandDetector`) gives the
   shoulder width; the crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so
   every size below means the same at any camera resolution or distance;
+* **padding** (:func:`content_mask`): rows and columns at the border that copy their
+  neighbour (edge replication, a flat fill: a crop cut at the camera frame's border) are no
+  scene; they are left out of the lighting statistics, the hand colours and the support ring;
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
-  and gamma, for the crop and the reference crops alike;
+  and gamma (statistics from the scene pixels only), for the crop and the reference crops
+  alike;
 * **object scale**: each object's size relative to the person is learnt from confident
   localisations on the table (below the shoulders, 0.1-1.2 shoulder widths across), two
   crops agreeing; coloured objects set the scene's scale, plain ones are looked for near
@@ -17,7 +21,11 @@ decision in it:
   face, taken out), then the whole appearance in a window at the hand decides which one;
 * **object locations**: where each coloured object (and the robot's hand) is;
 * **support**: which larger object (or the table) is under a point, from the colours of a
-  ring around it.
+  ring around it;
+* **tilt** (:meth:`CropMeasurer.tilt`): how far a held elongated, coloured object (a cup) is
+  turned from its reference pose, from the principal axis of its colour at the hand; such
+  an object held turned is matched at the hand turned back upright. Round or achromatic
+  objects have no measurable tilt (``None``).
 
 Lengths are in shoulder widths, colour shares in [0, 1]. Assumptions: a person seen from
 the front at a table, the table top the brightest surface in view, reference crops taken
@@ -28,6 +36,7 @@ reports ``hands.found = False``.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import threading
@@ -134,6 +143,14 @@ MAX_RESAMPLE = 4.0
 #: Minimum pose visibility of a hand that is reasoned about.
 HAND_VISIBILITY = 0.25
 
+#: An object has a measurable orientation when its silhouette is this elongated (ratio of
+#: its principal axes): a cup, a bottle, a jug. A round one (fruit, a bowl from the front)
+#: has none, so its tilt is never measured.
+ELONGATED = 1.5
+
+#: Fewest pixels of the object's colour at a hand for its orientation to be measured.
+TILT_MIN_PIXELS = 12
+
 
 @dataclass(frozen=True)
 class HandContent:
@@ -147,6 +164,19 @@ class HandContent:
     centroids: dict[str, tuple[float, float]] = field(default_factory=dict)
     #: Appearance match score of each candidate object right at the hand.
     matches: dict[str, float] = field(default_factory=dict)
+    #: The colour shares before one hand was given one thing (``shares`` keeps only the
+    #: winner of the appearance match).
+    colour_shares: dict[str, float] = field(default_factory=dict)
+
+    def share_of(self, obj: str) -> float:
+        """Evidence that ``obj`` is in this hand when it is known to have been: its colour
+        share, also when another object's appearance matched better, provided its own
+        appearance matches at the hand (:data:`LOCAL_SCORE`)."""
+        share = self.shares.get(obj, 0.0)
+        raw = self.colour_shares.get(obj, 0.0)
+        if share < IN_HAND_SHARE <= raw and self.matches.get(obj, 0.0) >= LOCAL_SCORE:
+            return raw
+        return share
 
 
 @dataclass(frozen=True)
@@ -158,6 +188,19 @@ class CropMeasurement:
     locations: dict[str, ObjectLocation]
     hsv: np.ndarray = field(repr=False)
     lab: np.ndarray = field(repr=False)
+    #: The canonical crop itself (resampled, lighting normalised, BGR).
+    image: np.ndarray | None = field(default=None, repr=False)
+    #: HxW bool, false where the crop is padding (rows or columns copied from the edge, or
+    #: flat): a crop cut at the camera frame's border carries no scene there.
+    content: np.ndarray | None = field(default=None, repr=False)
+    #: Factor the crop was resampled by to bring the shoulders to CANONICAL_SCALE; the
+    #: person's shoulder width in the crop as given is ``hands.scale / resample``.
+    resample: float = 1.0
+
+    @property
+    def person_px(self) -> float | None:
+        """The person's shoulder width in pixels of the crop as given (``None``: no pose)."""
+        return self.hands.scale / self.resample if self.hands.found else None
 
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
         """``point`` in shoulder widths from the shoulders' mid-point (y grows downwards)."""
@@ -315,8 +358,9 @@ class CropMeasurer:
             hit = self._cache.get(key)
             if hit is not None:
                 return hit
-        crop, obs = self._canonical(crop)
-        crop = normalise_lighting(crop)
+        crop, obs, factor = self._canonical(crop)
+        content = content_mask(crop)
+        crop = normalise_lighting(crop, mask=content)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
         h, w = crop.shape[:2]
@@ -378,6 +422,7 @@ class CropMeasurer:
                     # more typical of this person's face than of the object.
                     obj_hist = localizer.histogram(t.object_id).reshape(-1)
                     colour &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+                colour &= content[y0:y1, x0:x1]
                 hit = colour & disc
                 count = float(hit.sum())
                 expected = self.expected_area(t.object_id, obs)
@@ -399,6 +444,7 @@ class CropMeasurer:
             # of its colour too: the whole appearance (shape, colour, and no such colour
             # around it) right at the hand decides, and one hand holds one thing.
             matches: dict[str, float] = {}
+            colour_shares = dict(shares)
             candidates = [o for o, v in shares.items() if v >= IN_HAND_SHARE]
             if candidates:
                 rr = int(LOCAL_WINDOW * obs.scale)
@@ -409,11 +455,24 @@ class CropMeasurer:
                     known = self.object_scale(o)
                     if window.shape[0] < 8 or window.shape[1] < 8 or known is None:
                         continue
-                    found = localizer.locate(window, object_ids=[o], scales=(known / 1.16, known, known * 1.16)).get(o)
+                    probe_scales = (known / 1.16, known, known * 1.16)
+                    found = localizer.locate(window, object_ids=[o], scales=probe_scales).get(o)
                     if found is not None:
                         # The match must be at the hand, not a neighbour lying next to it.
                         off = np.hypot(found.centre[0] + wx0 - g[0], found.centre[1] + wy0 - g[1]) / obs.scale
                         matches[o] = found.score if off <= LOCAL_OFFSET else 0.0
+                    turned = self._upright(window, hsv[wy0:wy1, wx0:wx1], o)
+                    if turned is not None:
+                        # An elongated object held turned (a cup being poured) is matched
+                        # turned back to its reference pose; the window's centre stays put.
+                        again = localizer.locate(turned, object_ids=[o], scales=probe_scales).get(o)
+                        if again is not None:
+                            cx, cy = (turned.shape[1] - 1) / 2.0, (turned.shape[0] - 1) / 2.0
+                            off = np.hypot(again.centre[0] - cx, again.centre[1] - cy) / obs.scale
+                            gx, gy = g[0] - wx0 - (window.shape[1] - 1) / 2.0, g[1] - wy0 - (window.shape[0] - 1) / 2.0
+                            off = max(0.0, off - np.hypot(gx, gy) / obs.scale)
+                            if off <= LOCAL_OFFSET:
+                                matches[o] = max(matches.get(o, 0.0), again.score)
                 if matches:
                     best = max(matches, key=lambda o: matches[o])
                     for o in candidates:
@@ -424,15 +483,37 @@ class CropMeasurer:
                     for o in candidates:
                         if counts[o] < DOMINANT_SHARE * most:
                             shares[o] = 0.0
-            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches))
-        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab)
+            contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches, colour_shares))
+        result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
         with self._lock:
             self._cache[key] = result
             if len(self._cache) > 64:
                 self._cache.popitem(last=False)
         return result
 
-    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation]:
+    def _upright(self, window: np.ndarray, hsv: np.ndarray, obj: str) -> np.ndarray | None:
+        """``window`` rotated about its centre so that the pixels of ``obj``'s colour line up
+        with the reference silhouette's principal axis; ``None`` when the object has no
+        measurable orientation (see :data:`ELONGATED`) or is already within 20 degrees."""
+        import cv2
+
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        if localizer is None or ref is None or not ref.chromatic:
+            return None
+        ref_axis = _principal_axis(ref.mask > 0)
+        seen = _principal_axis(localizer.backproject(hsv, obj) > 0.5)
+        if ref_axis is None or seen is None or ref_axis[1] < ELONGATED or seen[1] < ELONGATED:
+            return None
+        turn = ((seen[0] - ref_axis[0]) + 90.0) % 180.0 - 90.0
+        if abs(turn) < 20.0:
+            return None
+        h, w = window.shape[:2]
+        # Image y grows downwards: turning the seen axis back is a positive OpenCV angle.
+        m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), turn, 1.0)
+        return cv2.warpAffine(window, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation, float]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
         wide, with its pose: every pixel count below then means the same whatever the camera's
         resolution or distance."""
@@ -440,17 +521,17 @@ class CropMeasurer:
 
         obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
-            return crop, obs
+            return crop, obs, 1.0
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
         if abs(np.log(f)) < np.log(1.2):
-            return crop, obs
+            return crop, obs, 1.0
         h, w = crop.shape[:2]
         size = (max(8, round(w * f)), max(8, round(h * f)))
         resized = cv2.resize(crop, size, interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
         kp = np.array(obs.keypoints, dtype=np.float64, copy=True)
         kp[:, 0] *= size[0] / w
         kp[:, 1] *= size[1] / h
-        return resized, observation_from_keypoints(kp, size)
+        return resized, observation_from_keypoints(kp, size), f
 
     @staticmethod
     def _skin_histogram(bins: np.ndarray, hsv: np.ndarray, obs: HandObservation) -> np.ndarray | None:
@@ -508,10 +589,14 @@ class CropMeasurer:
         yy, xx = np.mgrid[0:h, 0:w]
         d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
         ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1]) & ~self._arms(analysis)
+        if analysis.content is not None:
+            ring &= analysis.content  # padding is no support
         total = int(ring.sum())
         if total < 10:
             return "", 0.0, {}
         lower = lab[int(h * 0.5) :, :, 0]
+        if analysis.content is not None and analysis.content[int(h * 0.5) :].any():
+            lower = lower[analysis.content[int(h * 0.5) :]]
         table_l = float(np.percentile(lower, 95)) if lower.size else 255.0
         pix = lab[ring].astype(np.float32)
         feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
@@ -537,6 +622,83 @@ class CropMeasurer:
         if shares[best] >= SUPPORT_SHARE:
             return best, shares[best], shares
         return "", shares[""], shares
+
+    def locate_near(
+        self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius: float
+    ) -> ObjectLocation | None:
+        """``obj`` looked for at its known scale only within ``radius`` shoulder widths of
+        ``point`` (shoulder-relative, as :meth:`CropMeasurement.rel` gives): where it was
+        last seen, a small neighbourhood, so a weaker match means more than one anywhere in
+        the crop. ``None`` when the object's scale is unknown or the window is empty."""
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        if localizer is None or image is None or known is None:
+            return None
+        scale = analysis.hands.scale
+        sx, sy = analysis.hands.shoulders or (analysis.hands.image_size[0] / 2.0, 0.0)
+        cx, cy = sx + point[0] * scale, sy + point[1] * scale
+        h, w = image.shape[:2]
+        r = int(radius * scale)
+        x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
+        y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        found = localizer.locate(image[y0:y1, x0:x1], object_ids=[obj], scales=(known / 1.16, known, known * 1.16))
+        loc = found.get(obj)
+        if loc is None:
+            return None
+        shift = (float(x0), float(y0), float(x0), float(y0))
+        return dataclasses.replace(
+            loc,
+            box=tuple(a + b for a, b in zip(loc.box, shift, strict=True)),  # type: ignore[arg-type]
+            object_box=tuple(a + b for a, b in zip(loc.object_box, shift, strict=True)),  # type: ignore[arg-type]
+            centre=(loc.centre[0] + x0, loc.centre[1] + y0),
+        )
+
+    def tilt(self, analysis: CropMeasurement, obj: str, centre: tuple[float, float]) -> tuple[float, float] | None:
+        """How far (degrees, 0-90) the held ``obj`` near ``centre`` (pixels) is turned from
+        its pose in the reference crop, and how elongated its visible part is.
+
+        Measured from the principal axis of the pixels of the object's colour within two
+        object radii of ``centre`` (the person's skin, sampled from the face, left out),
+        against the reference silhouette's axis. ``None`` when the object is achromatic,
+        round (its reference less than :data:`ELONGATED`), or too little of it is seen: then
+        there is no evidence of tilt either way."""
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        if localizer is None or ref is None or not ref.chromatic:
+            return None
+        ref_axis = _principal_axis(ref.mask > 0)
+        if ref_axis is None or ref_axis[1] < ELONGATED:
+            return None
+        hsv = analysis.hsv
+        h, w = hsv.shape[:2]
+        r = int(2.0 * self.object_radius(obj, analysis))
+        x0, x1 = max(0, int(centre[0]) - r), min(w, int(centre[0]) + r + 1)
+        y0, y1 = max(0, int(centre[1]) - r), min(h, int(centre[1]) + r + 1)
+        if x1 - x0 < 4 or y1 - y0 < 4:
+            return None
+        sub = hsv[y0:y1, x0:x1]
+        colour = localizer.backproject(sub, obj) > 0.5
+        skin = self._skin_histogram(localizer.bins(hsv), hsv, analysis.hands)
+        if skin is not None:
+            sub_bins = localizer.bins(sub)
+            colour &= localizer.histogram(obj).reshape(-1)[sub_bins] >= skin[sub_bins]
+        seen = _principal_axis(colour)
+        if seen is None or seen[1] < ELONGATED:
+            return None
+        diff = abs(seen[0] - ref_axis[0]) % 180.0
+        return float(min(diff, 180.0 - diff)), float(seen[1])
+
+    def locate_known(self, analysis: CropMeasurement, obj: str) -> ObjectLocation | None:
+        """``obj`` looked for in the whole crop at its known (or the scene's typical) scale,
+        achromatic objects included (the per-crop localisation covers coloured ones only)."""
+        loc = analysis.locations.get(obj)
+        if loc is not None:
+            return loc
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        if localizer is None or image is None or known is None:
+            return None
+        return localizer.locate(image, object_ids=[obj], scales=(known / 1.16, known, known * 1.16)).get(obj)
 
     @staticmethod
     def robot_near(a: CropMeasurement) -> float | None:
@@ -573,6 +735,50 @@ class CropMeasurer:
         if not area:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
+
+
+#: Consecutive rows (columns) differing by less than this (mean absolute, grey levels) are
+#: copies: padding, not scene (a real surface has sensor noise).
+PADDING_DIFF = 1.0
+
+
+def _scene_span(same: np.ndarray) -> tuple[int, int]:
+    """First and last index of the scene along one axis, given ``same[i]`` (line ``i + 1``
+    copies line ``i``); runs of more than two copied lines at either end are padding (one or
+    two are a crop's resampled last line)."""
+    n = len(same) + 1
+    first = 0
+    while first < n - 1 and same[first]:
+        first += 1
+    last = n - 1
+    while last > first and same[last - 1]:
+        last -= 1
+    return (first if first > 2 else 0), (last if last < n - 3 else n - 1)
+
+
+def content_mask(image: np.ndarray) -> np.ndarray:
+    """HxW bool: false on the rows and columns at the border that are padding (each a copy of
+    its inner neighbour, as edge replication or a flat fill gives), true elsewhere."""
+    h, w = image.shape[:2]
+    img = image.astype(np.int16)
+    top, bottom = _scene_span(np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF)
+    left, right = _scene_span(np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF)
+    mask = np.zeros((h, w), bool)
+    mask[top : bottom + 1, left : right + 1] = True
+    return mask
+
+
+def _principal_axis(mask: np.ndarray) -> tuple[float, float] | None:
+    """Direction (degrees, 0-180, image axes) of the longer principal axis of the set pixels
+    and the ratio of the axes' lengths; ``None`` for fewer than :data:`TILT_MIN_PIXELS`."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) < TILT_MIN_PIXELS:
+        return None
+    cov = np.cov(np.stack([xs.astype(np.float64), ys.astype(np.float64)]))
+    evals, evecs = np.linalg.eigh(cov)
+    major = evecs[:, 1]
+    angle = float(np.degrees(np.arctan2(major[1], major[0]))) % 180.0
+    return angle, float(np.sqrt(max(evals[1], 1e-9) / max(evals[0], 1e-9)))
 
 
 __all__ = ["CropMeasurement", "CropMeasurer", "HandContent", "grasp_point"]
