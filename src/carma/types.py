@@ -16,6 +16,9 @@ from typing import Any
 
 from carma.errors import CarmaError
 
+#: The dataset's id of the robot's hand (a reference crop, a holder, a receiver).
+ROBOT_HAND = "robot_hand"
+
 
 class Action(str, Enum):
     """The actions of the CARMA task vocabulary (paper Fig. 2)."""

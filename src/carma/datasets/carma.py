@@ -31,7 +31,7 @@ import numpy as np
 from carma.config import Configuration
 from carma.datasets.safe_pickle import MAX_DEPTH, load_pickle, read_regular_file
 from carma.errors import DatasetError
-from carma.types import DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
+from carma.types import ROBOT_HAND, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
 
@@ -614,7 +614,7 @@ class CarmaScene:
         return None
 
     def object_ids(self) -> list[str]:
-        return [o.id for o in self.objects if o.id != "robot_hand"]
+        return [o.id for o in self.objects if o.id != ROBOT_HAND]
 
     # -- ground truth -------------------------------------------------------------
     @cached_property

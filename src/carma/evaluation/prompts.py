@@ -79,7 +79,7 @@ from carma.errors import ConfigError, DatasetError, ReasonerError
 from carma.evaluation.tsr import same_action
 from carma.reasoner.base import Reasoner, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, build_prompt, encode_image
-from carma.types import PersonView, TimedTriplet, Triplet, eval_action
+from carma.types import ROBOT_HAND, PersonView, TimedTriplet, Triplet, eval_action
 
 logger = logging.getLogger(__name__)
 
@@ -441,7 +441,7 @@ class _Person:
 
 def _objects(scene: CarmaScene) -> list[str]:
     ids = scene.object_ids()
-    return [*ids, "robot_hand"] if scene.robot_hand is not None else ids
+    return [*ids, ROBOT_HAND] if scene.robot_hand is not None else ids
 
 
 def score_prompts(

@@ -26,11 +26,9 @@ import numpy as np
 from carma.datasets.carma import CarmaScene, read_image
 from carma.errors import DatasetError
 from carma.memory.base import Instance, MemoryStore, Observation, RunRecord
-from carma.types import TimedTriplet
+from carma.types import ROBOT_HAND, TimedTriplet
 
 logger = logging.getLogger(__name__)
-
-ROBOT_HAND = "robot_hand"
 
 
 def _jpeg_file(path: Path) -> bytes:

@@ -18,9 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from carma.types import Action, TimedTriplet, Triplet, parse_action
-
-ROBOT_HAND = "robot_hand"
+from carma.types import ROBOT_HAND, Action, TimedTriplet, Triplet, parse_action
 
 
 def _action(triplet: Triplet) -> Action | None:

@@ -63,6 +63,7 @@ from carma.perception.hands import (
     observation_from_keypoints,
 )
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
+from carma.types import ROBOT_HAND
 
 logger = logging.getLogger(__name__)
 
@@ -312,7 +313,7 @@ class CropMeasurer:
             t
             for t in localizer.templates
             if t.object_id not in self._calibration
-            and t.object_id != "robot_hand"
+            and t.object_id != ROBOT_HAND
             and self._attempts.get(t.object_id, 0) < CALIBRATION_ATTEMPTS
         ]
         if not any(t.chromatic for t in localizer.templates if t.object_id in self._calibration):
@@ -376,7 +377,7 @@ class CropMeasurer:
         locations: dict[str, ObjectLocation] = {}
         for t in localizer.templates:
             obj = t.object_id
-            if not t.chromatic or obj == "robot_hand":
+            if not t.chromatic or obj == ROBOT_HAND:
                 continue
             if obj not in self._calibration and self._attempts.get(obj, 0) < CALIBRATION_ATTEMPTS:
                 continue
@@ -384,10 +385,10 @@ class CropMeasurer:
             if sc is None:
                 continue
             locations.update(localizer.locate(crop, object_ids=[obj], scales=(sc / 1.16, sc, sc * 1.16), suppress=face))
-        robot = next((t for t in localizer.templates if t.object_id == "robot_hand"), None)
+        robot = next((t for t in localizer.templates if t.object_id == ROBOT_HAND), None)
         if robot is not None:
             scales = self._plausible_scales(robot, obs)
-            locations.update(localizer.locate(crop, object_ids=["robot_hand"], suppress=face, scales=scales))
+            locations.update(localizer.locate(crop, object_ids=[ROBOT_HAND], suppress=face, scales=scales))
         bins = localizer.bins(hsv)
         skin_hist = self._skin_histogram(bins, hsv, obs)
         contents: list[HandContent] = []
@@ -413,7 +414,7 @@ class CropMeasurer:
             sub = hsv[y0:y1, x0:x1]
             sub_bins = bins[y0:y1, x0:x1]
             for t in localizer.templates:
-                if t.object_id == "robot_hand" or not t.chromatic:
+                if t.object_id == ROBOT_HAND or not t.chromatic:
                     continue  # hue says nothing about black, white or grey things
                 prob = localizer.backproject(sub, t.object_id)
                 colour = prob > 0.5
@@ -704,7 +705,7 @@ class CropMeasurer:
     def robot_near(a: CropMeasurement) -> float | None:
         """Distance (shoulder widths) from the robot's hand, when it is clearly seen, to the
         person's nearest visible hand; ``None`` when it is not seen."""
-        loc = a.locations.get("robot_hand")
+        loc = a.locations.get(ROBOT_HAND)
         if loc is None or loc.score < ROBOT_SCORE or not a.contents:
             return None
         return float(

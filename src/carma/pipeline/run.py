@@ -158,11 +158,11 @@ class Pipeline:
         self._memory = memory
         self._owns_memory = memory is None
         self.run_id = run_id_for(config)
-        objects = [(o.id, o.image) for o in self.scene.objects if o.id != "robot_hand"]
+        objects = [(o.id, o.image) for o in self.scene.objects if o.id != ROBOT_HAND]
         if self.scene.robot_hand is not None:
             from carma.datasets.carma import read_image
 
-            objects.append(("robot_hand", read_image(self.scene.robot_hand)))
+            objects.append((ROBOT_HAND, read_image(self.scene.robot_hand)))
         if reference_transform is not None:
             objects = [(i, reference_transform(im)) for i, im in objects]
         self.gallery = ObjectGallery(objects, config.image_width)

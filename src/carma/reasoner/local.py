@@ -85,7 +85,7 @@ from carma.perception.crops import (
 )
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.prompt import Prompt
-from carma.types import Action, Triplet, eval_action
+from carma.types import ROBOT_HAND, Action, Triplet, eval_action
 
 #: How far (shoulder widths, relative to the shoulders) a hand must travel with the object
 #: in it between two crops of the window for the object to count as taken.
@@ -473,7 +473,7 @@ class LocalReasoner(Reasoner):
             holder = world.holder(obj) if world is not None else None
             if holder is None:
                 holder = next((p for p in sorted(self._state) if p != actor and self._state[p].held == obj), None)
-            if holder is None or holder in (actor, "robot_hand"):
+            if holder is None or holder in (actor, ROBOT_HAND):
                 continue
             if not any(c.shares.get(obj, 0.0) >= IN_HAND_SHARE for c in analyses[-1].contents):
                 continue
@@ -591,7 +591,7 @@ class LocalReasoner(Reasoner):
         hx, hy = last.rel(centre)
         best: tuple[float, str, float] | None = None
         for obj in ids:
-            if obj in (held, "robot_hand"):
+            if obj in (held, ROBOT_HAND):
                 continue
             loc = self.measurer.locate_known(last, obj)
             if loc is None or loc.score < REST_SCORE:

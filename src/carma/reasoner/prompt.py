@@ -21,7 +21,7 @@ import numpy as np
 
 from carma.config import Configuration
 from carma.errors import CarmaError
-from carma.types import Action, Triplet
+from carma.types import ROBOT_HAND, Action, Triplet
 
 INTRODUCTION = (
     "You are the action reasoner of a robot that observes people working at a table. "
@@ -140,11 +140,11 @@ class Prompt:
 
     @property
     def object_ids(self) -> tuple[str, ...]:
-        return tuple(img.caption for img in self.objects if img.caption != "robot_hand")
+        return tuple(img.caption for img in self.objects if img.caption != ROBOT_HAND)
 
     @property
     def has_robot(self) -> bool:
-        return any(img.caption == "robot_hand" for img in self.objects)
+        return any(img.caption == ROBOT_HAND for img in self.objects)
 
     @property
     def task(self) -> str:
@@ -250,7 +250,7 @@ class ObjectGallery:
 
     @property
     def ids(self) -> tuple[str, ...]:
-        return tuple(img.caption for img in self.images if img.caption != "robot_hand")
+        return tuple(img.caption for img in self.images if img.caption != ROBOT_HAND)
 
 
 def build_prompt(
