@@ -9,7 +9,7 @@ written triplets against ``ground_truth.json``: event F1 (5 s tolerance), its di
 the unchanged scene's (the robustness criterion: within 0.1), sequence accuracy, and the
 real-time factor (wall time of the run / the scene's duration; < 1 is faster than real
 time; only meaningful with ``--jobs 1``). The variants are
-:data:`carma.pipeline.variants.VARIANTS`: the same recording as another camera or room would
+:data:`carma.testing.variants.VARIANTS`: the same recording as another camera or room would
 give it (resolution, distance, white balance, gamma, brightness, JPEG, noise, blur, mirror,
 and combinations). For the pose detector it also reports trigger recall: the share of
 non-idle ground-truth events with a trigger within +-1.0 s, and the trigger count.
@@ -32,7 +32,7 @@ from rich.table import Table
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import VARIANTS, variant_pipeline
+from carma.testing.variants import VARIANTS, variant_pipeline
 from carma.types import TimedTriplet
 
 

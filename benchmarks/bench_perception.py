@@ -95,7 +95,7 @@ def bench_pose(
 
 def bench_objects(seeds: list[int]) -> dict[str, float]:
     from carma.perception.objects3d import ObjectDetector
-    from carma.perception.synthetic import TableScene
+    from carma.testing.synthetic import TableScene
     from carma.types import Frame
 
     rendered = [TableScene.random(s).render(s) for s in seeds]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from carma.perception.colour import MAX_GAIN, balance, normalise_lighting, white_gains
-from carma.pipeline.variants import white_balance
+from carma.testing.variants import white_balance
 
 
 def _table_scene() -> np.ndarray:

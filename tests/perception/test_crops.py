@@ -10,7 +10,7 @@ import pytest
 from carma.datasets import CarmaScene
 from carma.errors import PerceptionError
 from carma.perception.crops import CANONICAL_SCALE, CropMeasurer
-from carma.pipeline.variants import farther, resolution
+from carma.testing.variants import farther, resolution
 
 pytestmark = pytest.mark.dataset
 
@@ -45,7 +45,7 @@ def test_every_crop_is_measured_at_the_persons_scale(scene_dir: Path, change) ->
 
 
 def test_a_warmer_camera_finds_the_same_hand_contents(scene_dir: Path) -> None:
-    from carma.pipeline.variants import white_balance
+    from carma.testing.variants import white_balance
 
     scene = CarmaScene.open(scene_dir)
     crop = _crop(scene_dir, 1742756709.35)

@@ -55,13 +55,10 @@ def test_scale_is_shoulder_width_with_floor(
     assert obs.found
 
 
-def test_palm_is_mean_of_wrist_index_pinky_and_flip_swaps_sides() -> None:
+def test_palm_is_mean_of_wrist_index_pinky() -> None:
     obs = observation_from_keypoints(_keypoints(120, (160, 200)), (200, 300))
     left = obs.hand("left")
     assert left is not None and left.palm == pytest.approx((160, 200))
-    flipped = obs.flipped()
-    right = flipped.hand("right")
-    assert right is not None and right.palm == pytest.approx((200 - 1 - 160, 200))
 
 
 @pytest.mark.parametrize(

@@ -1,7 +1,7 @@
 """Object Detector on synthetic RGB-D table scenes with exact ground truth.
 
 Ground truth centroid = centroid of each object's *visible surface* (noise-free points of the
-pixels where it is the nearest surface; see carma.perception.synthetic): what one depth image
+pixels where it is the nearest surface; see carma.testing.synthetic): what one depth image
 can reveal. Depth noise: sigma = 1.5 mm * z^2, 1 mm quantisation, 1 % dropouts.
 """
 
@@ -13,7 +13,7 @@ from scipy.optimize import linear_sum_assignment
 
 from carma.errors import PerceptionError
 from carma.perception.objects3d import ObjectDetector, fit_plane_ransac
-from carma.perception.synthetic import TableScene
+from carma.testing.synthetic import TableScene
 from carma.types import Frame
 
 SEEDS = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]

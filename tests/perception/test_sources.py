@@ -21,7 +21,7 @@ from carma.perception.sources import (
     open_source,
     write_rgbd_recording,
 )
-from carma.perception.synthetic import TableScene
+from carma.testing.synthetic import TableScene
 
 
 def _video(path: Path, n: int = 5, size: tuple[int, int] = (64, 48)) -> Path:

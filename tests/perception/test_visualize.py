@@ -8,9 +8,9 @@ import pytest
 from person_composites import scripted_frames
 
 from carma.perception.objects3d import ObjectDetector
-from carma.perception.synthetic import TableScene
 from carma.perception.tracker import PersonTracker
 from carma.perception.visualize import annotate, write_video
+from carma.testing.synthetic import TableScene
 from carma.types import Frame
 
 

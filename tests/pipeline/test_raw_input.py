@@ -63,7 +63,7 @@ def test_raw_input_without_object_crops_is_one_line_error(tmp_path: Path, capsys
 def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """No reference crops: the Object Detector finds the objects at start and they go to Memory."""
     from carma.perception.sources import write_rgbd_recording
-    from carma.perception.synthetic import TableScene
+    from carma.testing.synthetic import TableScene
 
     table = TableScene.random(3)
     views = [table.render(seed) for seed in range(3)]

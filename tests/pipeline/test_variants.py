@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from carma.pipeline.variants import (
+from carma.testing.variants import (
     VARIANTS,
     blur,
     compose,

@@ -17,10 +17,10 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import VARIANTS, Variant, variant_pipeline
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
+from carma.testing.variants import VARIANTS, Variant, variant_pipeline
 from carma.types import PersonView, TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset

@@ -44,7 +44,6 @@ _EXPORTS: dict[str, str] = {
     "ObjectDetections": "objects3d",
     "backproject": "objects3d",
     "fit_plane_ransac": "objects3d",
-    "TableScene": "synthetic",
     # drawing
     "annotate": "visualize",
     "draw_pose": "visualize",

@@ -75,21 +75,6 @@ class HandObservation:
                 return h
         return None
 
-    def flipped(self) -> HandObservation:
-        """The same observation for the horizontally mirrored crop (used by tests)."""
-        w = self.image_size[0]
-
-        def fx(p: tuple[float, float]) -> tuple[float, float]:
-            return (w - 1 - p[0], p[1])
-
-        hands = tuple(
-            Hand("left" if h.side == "right" else "right", fx(h.palm), fx(h.wrist), fx(h.tip), h.visibility)
-            for h in self.hands
-        )
-        return HandObservation(
-            self.image_size, hands, self.scale, fx(self.shoulders) if self.shoulders else None, self.found
-        )
-
 
 #: Crops smaller than this (pixels, longer side) without a pose are searched again, enlarged,
 #: whole and in their middle part (this share of width and height).

@@ -128,7 +128,7 @@ class Pipeline:
     ``reasoner``, ``detector`` and ``memory`` may be passed in (tests, notebooks); by
     default they are built from the config's strings. ``transforms`` (``frame -> frame``)
     change every frame before perception, e.g. the variants of
-    :mod:`carma.pipeline.variants`; ``reference_transform`` changes the objects' reference
+    :mod:`carma.testing.variants`; ``reference_transform`` changes the objects' reference
     crops the same way (a camera whose every image is changed).
     """
 
@@ -210,7 +210,7 @@ class Pipeline:
     def frames(self) -> Iterator[Frame]:
         """The run's one frame stream: the source :func:`~carma.perception.sources.open_source`
         picks (a dataset scene's recorded crops included), whole images through the Person
-        Tracker, then each of ``transforms`` (e.g. :mod:`carma.pipeline.variants`)."""
+        Tracker, then each of ``transforms`` (e.g. :mod:`carma.testing.variants`)."""
         from carma.perception.sources import DatasetSource, open_source
 
         store = self._open_memory()

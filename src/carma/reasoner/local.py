@@ -56,7 +56,7 @@ What it assumes about a scene, and what happens when an assumption fails:
   way); a released object not seen clearly anywhere is looked for where it was last held.
 
 The numbers below are physical (lengths in shoulder widths, times in seconds) and were
-checked on scene_009 under the changes of :data:`carma.pipeline.variants.VARIANTS` (other
+checked on scene_009 under the changes of :data:`carma.testing.variants.VARIANTS` (other
 resolution, distance, white balance, lighting, compression, noise, blur, mirror).
 """
 

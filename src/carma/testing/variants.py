@@ -11,7 +11,7 @@ plain functions ``BGR uint8 -> BGR uint8`` and compose with
 :data:`VARIANTS` is the catalogue the local reasoner's tests and
 ``benchmarks/bench_local.py`` use (the changes of issue 9 and combinations of them)::
 
-    from carma.pipeline.variants import VARIANTS, variant_pipeline
+    from carma.testing.variants import VARIANTS, variant_pipeline
     pipeline = variant_pipeline(config, VARIANTS["warm white balance"])
 """
 
