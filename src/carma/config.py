@@ -80,7 +80,9 @@ class RunConfig:
         image_width: width the prompt's images are downscaled to.
         base_url: OpenAI-compatible server for ``openai:`` backends.
         resume: continue a run whose ``out`` folder already exists.
-        concurrency: reasoner calls in flight for different persons at one frame.
+        concurrency: reasoner calls in flight: persons of one frame, and (for backends whose answer
+            depends only on the prompt) prompts of later frames the configuration lets be asked
+            ahead (:mod:`carma.pipeline.dispatch`).
         write_rule: what turns answers into events: ``grounded`` (Memory's world state decides,
             :mod:`carma.memory.grounding`) or ``answer-changes`` (the paper's: an answer that
             differs from the person's previous one and is not idle).

@@ -233,6 +233,7 @@ class FakeOpenAIServer:
             the way servers without that feature do.
         echo_key_in_errors: put the received Authorization header in 401 bodies, like
             real APIs that quote the key they refused (tests that it never leaks on).
+        delay_s: seconds every answer takes (a model's latency), requests served in parallel.
     """
 
     def __init__(
@@ -244,6 +245,7 @@ class FakeOpenAIServer:
         reject_json_schema: bool = False,
         reject_json_object: bool = False,
         echo_key_in_errors: bool = True,
+        delay_s: float = 0.0,
     ) -> None:
         self.expected_key = expected_key
         self.expected_model = expected_model
@@ -251,6 +253,10 @@ class FakeOpenAIServer:
         self.reject_json_schema = reject_json_schema
         self.reject_json_object = reject_json_object
         self.echo_key_in_errors = echo_key_in_errors
+        self.delay_s = delay_s
+        #: Most chat requests that were being answered at one time.
+        self.max_in_flight = 0
+        self._in_flight = 0
         self.default: Callable[[RecordedRequest], Scripted] = lambda req: Reply(valid_answer(req))
         self.requests: list[RecordedRequest] = []
         self._script: deque[Scripted] = deque()
@@ -383,7 +389,15 @@ class FakeOpenAIServer:
             return
         with self._lock:
             scripted = self._script.popleft() if self._script else None
-        self._respond(handler, record, scripted if scripted is not None else self.default(record))
+            self._in_flight += 1
+            self.max_in_flight = max(self.max_in_flight, self._in_flight)
+        try:
+            if self.delay_s:
+                self._release.wait(self.delay_s)
+            self._respond(handler, record, scripted if scripted is not None else self.default(record))
+        finally:
+            with self._lock:
+                self._in_flight -= 1
 
     def _respond(self, handler: BaseHTTPRequestHandler, record: RecordedRequest, scripted: Scripted) -> None:
         record.response = type(scripted).__name__

@@ -48,7 +48,10 @@ def test_scene_completes_through_faults(scene_dir: Path, tmp_path: Path, monkeyp
         )
         reasoner = get_reasoner(f"openai:{MODEL}", base_url=server.base_url, timeout_s=1.0, sleep=waits.append)
         out = tmp_path / "run"
-        config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}", out=out)
+        # One prompt at a time: the script is consumed in request order (concurrency: test_concurrent_prompts).
+        config = RunConfig(
+            scene=scene_dir, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}", out=out, concurrency=1
+        )
         result = run_pipeline(config, reasoner=reasoner)
         assert not server.problems, server.problems
         requests = len(server.requests)

@@ -48,7 +48,12 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
     p.add_argument("--sampling-interval", type=int, default=4, help="configuration 1 asks every N-th frame (4)")
-    p.add_argument("--concurrency", type=int, default=4, help="reasoner calls in flight for persons of one frame")
+    p.add_argument(
+        "--concurrency",
+        type=int,
+        default=4,
+        help="reasoner calls in flight: persons of one frame, and later prompts where the configuration allows",
+    )
     p.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")
     p.add_argument(
         "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"

@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -27,7 +28,6 @@ import shutil
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from carma.files import open_private_append, write_private
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
+from carma.pipeline.dispatch import Answered, Ask, Dispatcher
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
@@ -317,11 +318,19 @@ class Pipeline:
         t0 = time.perf_counter()
         reasoner_time = 0.0
         journal_file = open_private_append(out / JOURNAL)
-        pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-reasoner")
+        # Prompts of later frames are asked before earlier ones are answered where the
+        # configuration and the reasoner allow (carma.pipeline.dispatch); answers are applied
+        # here, in frame and person order, so the output never depends on who answered first.
+        dispatcher = Dispatcher(
+            self._ask,
+            workers=config.concurrency,
+            look_ahead=self._can_look_ahead(),
+            chained=config.configuration.use_previous,
+        )
         try:
             for frame in self.frames():
                 result.frames += 1
-                asks: list[tuple[PersonView, Prompt]] = []
+                asks: list[Ask] = []
                 for raw_view in frame.persons:
                     view = self.detector.update(raw_view)
                     state = persons.setdefault(view.person_id, _PersonState(config.window))
@@ -329,13 +338,13 @@ class Pipeline:
                     state.views.append(view)
                     if not self._should_prompt(frame, view):
                         continue
-                    prompt = build_prompt(
+                    build = functools.partial(
+                        build_prompt,
                         person_id=view.person_id,
                         timestamp=frame.timestamp,
                         configuration=config.configuration,
                         gallery=self.gallery,
                         person_images=list(state.images),
-                        previous=state.previous,
                         label=view.label,
                         frame_index=frame.index,
                         context={
@@ -344,66 +353,14 @@ class Pipeline:
                             "frame_index": frame.index,
                         },
                     )
-                    asks.append((view, prompt))
-                    if config.extra.get("save_prompts"):
-                        self._save_mosaic(prompt)
-                # Different persons of one frame are asked concurrently; results are taken
-                # in person order, so the output never depends on who answered first.
-                futures = []
-                for view, prompt in asks:
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
-                    futures.append((view, prompt, done, None if done else pool.submit(self._ask, prompt)))
-                for view, prompt, done, future in futures:
-                    state = persons[view.person_id]
-                    if done is not None:
-                        record = PromptRecord(
-                            **{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__}
-                        )
-                        answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
-                        resumed = True
-                    else:
-                        assert future is not None
-                        answer, error = future.result()
-                        resumed = False
-                        record = PromptRecord(
-                            t=frame.timestamp,
-                            person=view.person_id,
-                            frame=frame.index,
-                            outcome="failed",
-                            key=prompt.content_key(),
-                        )
-                        answer_triplet = None
-                        if answer is None:
-                            record.error = error
-                            logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
-                        else:
-                            reasoner_time += answer.latency_s
-                            answer_triplet = answer.triplet
-                            record = replace(
-                                record,
-                                latency_s=round(answer.latency_s, 6),
-                                tokens_in=answer.tokens_in,
-                                tokens_out=answer.tokens_out,
-                                images=answer.images,
-                                attempts=answer.attempts,
-                                cached=answer.cached,
-                                answer=answer.triplet.to_dict() if answer.triplet else None,
-                                evidence=answer.evidence or None,
-                            )
-                    if record.error is None:
-                        record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
-                    result.prompts.append(record)
-                    if not resumed:
-                        journal_file.write(json.dumps(record.to_json()) + "\n")
-                        journal_file.flush()
-                if self.object_detector is not None and any(
-                    r.outcome == "written" for r in result.prompts[-len(asks) :]
-                ):
-                    self._redetect(frame)
-                if on_frame is not None:
-                    on_frame(frame, result)
+                    asks.append(Ask(view.person_id, lambda prev, b=build: b(previous=prev), done, view))
+                for done_frame, answered in dispatcher.submit(frame, asks):
+                    reasoner_time += self._record(done_frame, answered, persons, result, store, journal_file, on_frame)
+            for done_frame, answered in dispatcher.drain():
+                reasoner_time += self._record(done_frame, answered, persons, result, store, journal_file, on_frame)
         finally:
-            pool.shutdown(wait=True)
+            dispatcher.close()
             journal_file.close()
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
@@ -416,6 +373,71 @@ class Pipeline:
         store.finish_run(self.run_id, counts=result.counts, timings=result.timings)
         self._write_run_file(result, started)
         return result
+
+    def _can_look_ahead(self) -> bool:
+        # Re-detected objects change later prompts' galleries: those wait for every answer.
+        return self.config.concurrency > 1 and self.reasoner.order_independent and self.object_detector is None
+
+    def _record(
+        self,
+        frame: Frame,
+        answered: list[Answered],
+        persons: dict[str, _PersonState],
+        result: RunResult,
+        store: Any,
+        journal_file: Any,
+        on_frame: Callable[[Frame, RunResult], None] | None,
+    ) -> float:
+        """Apply one frame's answers in person order; returns the reasoner time they took."""
+        reasoner_time = 0.0
+        for item in answered:
+            view, prompt, done = item.ask.payload, item.prompt, item.ask.done
+            if self.config.extra.get("save_prompts"):
+                self._save_mosaic(prompt)
+            state = persons[view.person_id]
+            if done is not None:
+                record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
+                answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
+                resumed = True
+            else:
+                answer, error = item.answer, item.error
+                resumed = False
+                record = PromptRecord(
+                    t=frame.timestamp,
+                    person=view.person_id,
+                    frame=frame.index,
+                    outcome="failed",
+                    key=prompt.content_key(),
+                )
+                answer_triplet = None
+                if answer is None:
+                    record.error = error
+                    logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
+                else:
+                    reasoner_time += answer.latency_s
+                    answer_triplet = answer.triplet
+                    record = replace(
+                        record,
+                        latency_s=round(answer.latency_s, 6),
+                        tokens_in=answer.tokens_in,
+                        tokens_out=answer.tokens_out,
+                        images=answer.images,
+                        attempts=answer.attempts,
+                        cached=answer.cached,
+                        answer=answer.triplet.to_dict() if answer.triplet else None,
+                        evidence=answer.evidence or None,
+                    )
+            if record.error is None:
+                record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
+            result.prompts.append(record)
+            if not resumed:
+                journal_file.write(json.dumps(record.to_json()) + "\n")
+                journal_file.flush()
+        if self.object_detector is not None and any(r.outcome == "written" for r in result.prompts[-len(answered) :]):
+            self._redetect(frame)
+        if on_frame is not None:
+            on_frame(frame, result)
+        return reasoner_time
 
     def _apply(
         self,

@@ -67,6 +67,12 @@ class Reasoner(ABC):
     #: error and log line before anything stores or shows them (:meth:`redact`).
     secrets: tuple[str, ...] = ()
 
+    #: The answer depends on nothing but the prompt's content (images, captions, label,
+    #: previous triplet): not on ``Prompt.context`` nor on which prompts came before. The
+    #: pipeline then asks prompts of later frames before earlier ones are answered
+    #: (:mod:`carma.pipeline.dispatch`). A backend that keeps state across calls leaves it off.
+    order_independent: bool = False
+
     def redact(self, text: str) -> str:
         """``text`` without this backend's secrets (and anything shaped like a key)."""
         from carma.reasoner.transport import redact
@@ -99,6 +105,9 @@ class TextReasoner(Reasoner):
     there. Here an answer that does not validate (not JSON, unknown object id, unknown
     action) is asked again up to ``invalid_retries`` times, then raised.
     """
+
+    #: A model sees only the prompt's content.
+    order_independent = True
 
     def __init__(self, invalid_retries: int = 2) -> None:
         self.invalid_retries = invalid_retries

@@ -48,6 +48,9 @@ def _resolve(arg: str, scene: Path | None) -> Path:
 class ReplayReasoner(Reasoner):
     """Answers recorded for (person, timestamp); everything else is "no change"."""
 
+    #: Keyed by person and time only.
+    order_independent = True
+
     def __init__(self, folder: Path) -> None:
         self.folder = folder
         self._answers: dict[str, list[tuple[float, str]]] = {}

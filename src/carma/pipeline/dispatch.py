@@ -1,0 +1,214 @@
+"""Overlapping reasoner calls within one run, with results identical to asking one at a time.
+
+A VLM answers in a second or more; asking one prompt after the other leaves the run waiting
+on the network. What a prompt depends on says how far ahead one may ask:
+
+* configuration 3 (``trigger``) carries no previous triplet: every prompt is built from the
+  frame alone, so all of them may be in flight at once;
+* the other configurations carry the person's previous answer: a person's next prompt
+  waits for that person's last answer, other persons' prompts do not.
+
+The :class:`Dispatcher` takes the prompts of each frame as they come (``submit``), starts
+them as soon as their dependencies allow with at most ``workers`` calls in flight, and
+hands frames back strictly in frame order, each with its answers in the order the prompts
+were submitted. The caller applies answers (grounding, Memory, files) only from what it is
+handed back, in the thread that called: so the written files, journal and Memory are the
+ones a sequential run writes, whatever order the answers arrived in.
+
+Asking ahead is only for reasoners whose answer depends on nothing but the prompt's content
+(:attr:`carma.reasoner.base.Reasoner.order_independent`): the ``local`` reasoner keeps
+state across calls and reads the run's history from the prompt's context, so it is asked
+frame by frame (``look_ahead=False``), persons of one frame still concurrently.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+from carma.reasoner.base import ReasonerAnswer
+from carma.reasoner.prompt import Prompt
+from carma.types import Triplet
+
+#: Frames held back at most while their answers are pending (bounds the crops kept in memory).
+MAX_BUFFERED_FRAMES = 512
+
+AskFn = Callable[[Prompt], tuple[ReasonerAnswer | None, str | None]]
+
+
+@dataclass
+class Ask:
+    """One prompt to ask: ``build(previous)`` makes it from the person's previous answer.
+
+    ``done`` is the journal entry of a resumed run (the answer is known: not asked again);
+    ``payload`` is the caller's (the person's view), handed back untouched.
+    """
+
+    person: str
+    build: Callable[[Triplet | None], Prompt]
+    done: Mapping[str, Any] | None = None
+    payload: Any = None
+
+
+@dataclass
+class Answered:
+    """An :class:`Ask` with its prompt and the outcome of the call (answer or error text)."""
+
+    ask: Ask
+    prompt: Prompt
+    answer: ReasonerAnswer | None = None
+    error: str | None = None
+
+
+@dataclass
+class _Item:
+    ask: Ask
+    finished: bool = False
+    result: Answered | None = None
+    exception: BaseException | None = None
+
+
+@dataclass
+class _Frame:
+    frame: Any
+    items: list[_Item] = field(default_factory=list)
+
+
+def next_previous(previous: Triplet | None, item: Answered) -> Triplet | None:
+    """The person's previous triplet after ``item``: its answer, unless it gave none.
+
+    This is the pipeline's rule (:meth:`carma.pipeline.run.Pipeline._apply` sets the
+    previous triplet to every answer that is not "no change"; a failed call leaves it).
+    """
+    if item.ask.done is not None:
+        answer = item.ask.done.get("answer")
+        return Triplet.from_dict(answer) if answer else previous
+    if item.error is None and item.answer is not None and item.answer.triplet is not None:
+        return item.answer.triplet
+    return previous
+
+
+class Dispatcher:
+    """Asks the prompts of a run's frames, ahead where allowed; see the module docstring.
+
+    Args:
+        ask: one reasoner call, returning ``(answer, None)`` or ``(None, error text)``.
+        workers: calls in flight at most.
+        look_ahead: start prompts of later frames before earlier frames are answered.
+        chained: prompts carry the person's previous answer (configurations 1, 2, 4).
+    """
+
+    def __init__(self, ask: AskFn, *, workers: int, look_ahead: bool, chained: bool) -> None:
+        self._ask = ask
+        self.workers = max(1, workers)
+        self.look_ahead = look_ahead
+        self.chained = chained
+        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="carma-reasoner")
+        self._cond = threading.Condition()
+        self._frames: deque[_Frame] = deque()
+        self._previous: dict[str, Triplet | None] = {}
+        # Per person: asks waiting for that person's running ask (chained configurations).
+        self._waiting: dict[str, deque[_Item]] = {}
+        self._busy: set[str] = set()
+        self._outstanding = 0
+        #: Most calls that were ever in flight at once (for tests and run statistics).
+        self.max_in_flight = 0
+        self._in_flight = 0
+
+    # -- the caller's side ------------------------------------------------------------
+    def submit(self, frame: Any, asks: list[Ask]) -> list[tuple[Any, list[Answered]]]:
+        """Queue one frame's prompts; returns the frames now complete, oldest first."""
+        entry = _Frame(frame, [_Item(a) for a in asks])
+        with self._cond:
+            self._frames.append(entry)
+            for item in entry.items:
+                self._outstanding += 1
+                self._start_or_queue(item)
+        if not self.look_ahead:
+            return self.drain()
+        with self._cond:
+            # Back-pressure: keep at most ``workers`` asks outstanding, and a bounded backlog.
+            self._cond.wait_for(
+                lambda: (
+                    (self._outstanding < self.workers and len(self._frames) <= MAX_BUFFERED_FRAMES)
+                    or self._head_ready()
+                )
+            )
+        return self._collect(block=False)
+
+    def drain(self) -> list[tuple[Any, list[Answered]]]:
+        """Wait for every queued prompt; returns the remaining frames in order."""
+        return self._collect(block=True)
+
+    def close(self) -> None:
+        """Stop: asks not started yet are dropped, running ones are waited for."""
+        with self._cond:
+            self._waiting.clear()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    # -- internals ----------------------------------------------------------------------
+    def _head_ready(self) -> bool:
+        return bool(self._frames) and all(i.finished for i in self._frames[0].items)
+
+    def _collect(self, block: bool) -> list[tuple[Any, list[Answered]]]:
+        ready: list[tuple[Any, list[Answered]]] = []
+        while True:
+            with self._cond:
+                if not self._frames:
+                    return ready
+                if block:
+                    self._cond.wait_for(self._head_ready)
+                elif not self._head_ready():
+                    return ready
+                entry = self._frames.popleft()
+            for item in entry.items:
+                if item.exception is not None:
+                    raise item.exception  # a bug, not a reasoner failure: end the run as before
+            ready.append((entry.frame, [i.result for i in entry.items if i.result is not None]))
+
+    def _start_or_queue(self, item: _Item) -> None:
+        # Called with the lock held.
+        person = item.ask.person
+        if self.chained and person in self._busy:
+            self._waiting.setdefault(person, deque()).append(item)
+            return
+        if self.chained:
+            self._busy.add(person)
+        previous = self._previous.get(person) if self.chained else None
+        self._pool.submit(self._run, item, previous)
+
+    def _run(self, item: _Item, previous: Triplet | None) -> None:
+        try:
+            prompt = item.ask.build(previous)
+            answered = Answered(item.ask, prompt)
+            if item.ask.done is None:
+                with self._cond:
+                    self._in_flight += 1
+                    self.max_in_flight = max(self.max_in_flight, self._in_flight)
+                try:
+                    answered.answer, answered.error = self._ask(prompt)
+                finally:
+                    with self._cond:
+                        self._in_flight -= 1
+            item.result = answered
+        except BaseException as e:  # handed to the caller's thread by _collect
+            item.exception = e
+        with self._cond:
+            person = item.ask.person
+            if item.result is not None:
+                self._previous[person] = next_previous(self._previous.get(person), item.result)
+            item.finished = True
+            self._outstanding -= 1
+            if self.chained:
+                self._busy.discard(person)
+                queue = self._waiting.get(person)
+                if queue:
+                    self._start_or_queue(queue.popleft())
+            self._cond.notify_all()
+
+
+__all__ = ["Answered", "Ask", "Dispatcher", "next_previous"]
