@@ -40,6 +40,7 @@ from carma.config import redact_url, url_secrets
 from carma.errors import ConfigError
 from carma.reasoner.base import Completion, ReasonerAnswer, TextReasoner, register_backend
 from carma.reasoner.cache import ResponseCache
+from carma.reasoner.limits import Budget, current_budget
 from carma.reasoner.prompt import ANSWER_SCHEMA, Prompt
 from carma.reasoner.transport import (
     BadResponse,
@@ -111,6 +112,8 @@ class OpenAIBackend(TextReasoner):
         invalid_retries: re-asks when an answer does not validate.
         max_response_bytes: larger response bodies are refused unread (not retried).
         retry_policy: backoff parameters (overrides ``max_retries`` when given).
+        budget: the endpoint's requests-per-minute and in-flight budget shared with other
+            workers (:mod:`carma.reasoner.limits`); default: the one installed in this process.
         sleep, clock: injectable time, for tests.
     """
 
@@ -134,6 +137,7 @@ class OpenAIBackend(TextReasoner):
         invalid_retries: int = 2,
         max_response_bytes: int = MAX_RESPONSE_BYTES,
         retry_policy: RetryPolicy | None = None,
+        budget: Budget | None = None,
         sleep: Callable[[float], None] = time.sleep,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -174,7 +178,14 @@ class OpenAIBackend(TextReasoner):
         policy = retry_policy or RetryPolicy(max_retries=max_retries)
         self._secrets = ((key,) if key != PLACEHOLDER_KEY else ()) + url_secrets(self.base_url)
         self.secrets = self._secrets
-        self.transport = Transport(policy, sleep=sleep, clock=clock, secrets=self._secrets)
+        self.transport = Transport(
+            policy,
+            sleep=sleep,
+            clock=clock,
+            secrets=self._secrets,
+            budget=budget or current_budget(),
+            endpoint=self.endpoint,
+        )
         self._format = response_format
         self._lock = threading.Lock()
         self._usage = Usage()
@@ -359,6 +370,7 @@ _OPTION_TYPES: dict[str, Callable[[Any], Any]] = {
     "invalid_retries": int,
     "max_response_bytes": int,
     "retry_policy": lambda v: v,
+    "budget": lambda v: v,
     "sleep": lambda v: v,
     "clock": lambda v: v,
 }

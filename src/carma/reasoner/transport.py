@@ -37,6 +37,7 @@ from typing import Any, TypeVar
 from urllib.parse import urlsplit
 
 from carma.errors import ConfigError, ReasonerError
+from carma.reasoner.limits import Budget
 
 logger = logging.getLogger(__name__)
 
@@ -310,8 +311,14 @@ class Transport:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         secrets: Iterable[str] = (),
+        budget: Budget | None = None,
+        endpoint: str = "",
     ) -> None:
         self.policy = policy or RetryPolicy()
+        # A budget shared with other workers (carma.reasoner.limits): every attempt holds a
+        # lease of it, and a 429 pauses the endpoint for all of them, not just this thread.
+        self.budget = budget
+        self.endpoint = endpoint
         self._classify = classify or (lambda e: classify_openai_error(e, now=self._wall()))
         self._sleep = sleep
         self._clock = clock
@@ -375,7 +382,11 @@ class Transport:
             while True:
                 stats.attempts += 1
                 try:
-                    result = fn()
+                    if self.budget is None:
+                        result = fn()
+                    else:
+                        with self.budget.slot(self.endpoint):
+                            result = fn()
                 except Exception as exc:
                     failure = self._classify(exc)
                     if failure is None:
@@ -392,6 +403,8 @@ class Transport:
                 error = self._next_wait_or_error(failure, stats, what)
                 if isinstance(error, TransportError):
                     raise error from cause
+                if failure.status == 429 and self.budget is not None:
+                    self.budget.pause(self.endpoint, error)
                 self._sleep(error)
                 stats.waited_s += error
         finally:
