@@ -116,6 +116,7 @@ class RecordedRequest:
     image_digests: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
     response: str = ""
+    received_at: float = field(default_factory=time.monotonic)
 
     @property
     def object_ids(self) -> list[str]:

@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import pickle
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from carma.config import Configuration, RunConfig
@@ -24,6 +22,7 @@ from carma.pipeline import run_pipeline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import MODEL, FakeOpenAIServer, RecordedRequest, Reply
+from fakes.scenes import two_person_scene
 
 #: Fields of a prompt record that measure time, not what was asked or answered.
 _TIMING = {"latency_s"}
@@ -100,29 +99,8 @@ def test_concurrent_run_writes_what_a_sequential_run_writes(
     assert (in_flight[8] > 1) is overlap, in_flight
 
 
-def _two_person_scene(root: Path, frames: int = 24) -> Path:
-    """Two persons at one table; p1 triggers every 2nd frame, p2 every 3rd."""
-    import cv2
-
-    scene = root / "two"
-    (scene / "person_actions").mkdir(parents=True)
-    (scene / "object_images").mkdir()
-    t0 = 1742756710.0
-    for i in range(frames):
-        t = t0 + 0.25 * i
-        data = {}
-        for n, (person, every) in enumerate((("p1", 2), ("p2", 3))):
-            image = np.random.default_rng(100 * i + n).integers(0, 255, (120, 90, 3), dtype=np.uint8)
-            data[f"id_{person}"] = [{"action": "idle", "image": image, "timestamp": t, "trigger": i % every == 0}]
-        (scene / "person_actions" / f"{t!r}_id_p1.pkl").write_bytes(pickle.dumps(data, protocol=4))
-    rng = np.random.default_rng(0)
-    for k in (1, 2, 3):
-        cv2.imwrite(str(scene / "object_images" / f"object_{k}.png"), rng.integers(0, 255, (40, 40, 3), np.uint8))
-    return scene
-
-
 def test_persons_are_asked_ahead_independently_of_each_other(tmp_path: Path) -> None:
-    scene = _two_person_scene(tmp_path)
+    scene = two_person_scene(tmp_path)
     written = {}
     in_flight = {}
     for concurrency in (1, 8):

@@ -216,21 +216,29 @@ def print_tables(tables: list[Any]) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    scenes = _report_scenes(args)
+    extra = _pred_args(args.pred, scenes)
+    fmt = "json" if args.json else "latex" if args.latex else "markdown" if args.markdown else "console"
+    print_report(scenes, extra, args.tolerance or [5.0, 1.0], grounded=args.grounded, fmt=fmt)
+    return 0
+
+
+def print_report(
+    scenes: list[CarmaScene], extra: list[Any], tolerances: list[float], *, grounded: bool = False, fmt: str = "console"
+) -> None:
+    """``carma report``'s output for ``scenes`` and the ``extra`` run folders (also ``carma batch``'s end)."""
     from carma.evaluation import roles_table, tsr_results, tsr_table
     from carma.evaluation.report import score_dataset
 
-    scenes = _report_scenes(args)
-    extra = _pred_args(args.pred, scenes)
-    tolerances = args.tolerance or [5.0, 1.0]
     tsr = {scene.name: tsr_results(scene) for scene in scenes}
     tsr_scenes = [s for s in scenes if tsr[s.name]]
     variants = None
-    if args.grounded:
+    if grounded:
         from carma.memory.grounding import ground_scene
 
         variants = {"grounded": ground_scene}
     reports = score_dataset(scenes, tolerances, extra, variants)
-    if args.json:
+    if fmt == "json":
         first = reports[0].to_json()
         _print_json(
             {
@@ -243,16 +251,15 @@ def cmd_report(args: argparse.Namespace) -> int:
                 },
             }
         )
-        return 0
+        return
     tables = []
     if tsr_scenes:
         tables += [tsr_table(tsr_scenes, tsr), roles_table(tsr_scenes, tsr)]
     for report in reports:
         tables += [report.f1_table(), report.counts_table()]
-    if args.latex:
+    if fmt == "latex":
         sys.stdout.write("\n\n".join(t.latex() for t in tables) + "\n")
-    elif args.markdown:
+    elif fmt == "markdown":
         sys.stdout.write("\n\n".join(t.markdown() for t in tables) + "\n")
     else:
         print_tables(tables)
-    return 0

@@ -6,6 +6,7 @@ Examples::
     carma eval tsr out/trigger scene_009_PsortO/ground_truth/False-True-False --json
     carma eval events scene_009_PsortO --run trigger-label-gpt-4o-0 --json
     carma report scene_009_PsortO
+    carma batch scene_009_PsortO --config all --reasoner replay local --out out/grid
 
 A user's mistake (a missing file, a bad value) is one line on stderr and exit code 2;
 ``--debug`` keeps the traceback.
@@ -26,7 +27,7 @@ from carma.errors import CarmaError
 logger = logging.getLogger("carma")
 
 # Subcommand modules, each with ``add_parser(subparsers)``; imported only to build the parser.
-_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory")
+_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.batch")
 
 
 class _Parser(argparse.ArgumentParser):

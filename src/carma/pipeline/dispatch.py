@@ -42,14 +42,14 @@ AskFn = Callable[[Prompt], tuple[ReasonerAnswer | None, str | None]]
 
 @dataclass
 class Ask:
-    """One prompt to ask: ``build(previous)`` makes it from the person's previous answer.
+    """One prompt to ask: ``build(previous=…)`` makes it from the person's previous answer.
 
     ``done`` is the journal entry of a resumed run (the answer is known: not asked again);
     ``payload`` is the caller's (the person's view), handed back untouched.
     """
 
     person: str
-    build: Callable[[Triplet | None], Prompt]
+    build: Callable[..., Prompt]
     done: Mapping[str, Any] | None = None
     payload: Any = None
 
@@ -183,7 +183,7 @@ class Dispatcher:
 
     def _run(self, item: _Item, previous: Triplet | None) -> None:
         try:
-            prompt = item.ask.build(previous)
+            prompt = item.ask.build(previous=previous)
             answered = Answered(item.ask, prompt)
             if item.ask.done is None:
                 with self._cond:

@@ -354,7 +354,7 @@ class Pipeline:
                         },
                     )
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
-                    asks.append(Ask(view.person_id, lambda prev, b=build: b(previous=prev), done, view))
+                    asks.append(Ask(view.person_id, build, done, view))
                 for done_frame, answered in dispatcher.submit(frame, asks):
                     reasoner_time += self._record(done_frame, answered, persons, result, store, journal_file, on_frame)
             for done_frame, answered in dispatcher.drain():

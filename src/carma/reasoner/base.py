@@ -180,6 +180,11 @@ def _load_builtin(name: str) -> None:
         importlib.import_module(modules[name])
 
 
+def backend_names() -> tuple[str, ...]:
+    """The backends registered so far (built-ins register when first used)."""
+    return tuple(sorted(_REGISTRY))
+
+
 def get_reasoner(spec: str, **options: Any) -> Reasoner:
     """Build the backend a spec names: ``local``, ``openai:gpt-4o``, ``gemini:…``, ``replay:DIR``.
 

@@ -367,6 +367,21 @@ class Transport:
         logger.info("%s; retry %d/%d in %.2f s", message, retry, p.max_retries, delay)
         return delay
 
+    def _attempt(self, fn: Callable[[], T]) -> T:
+        """One request, holding a lease of the shared budget when there is one."""
+        if self.budget is None:
+            return fn()
+        with self.budget.slot(self.endpoint):
+            try:
+                return fn()
+            except Exception as exc:
+                failure = self._classify(exc)
+                if failure is not None and failure.status == 429:
+                    # Paused before the lease is released, so no other worker slips a request in between.
+                    wait = failure.retry_after_s if failure.retry_after_s is not None else self.policy.base_delay_s
+                    self.budget.pause(self.endpoint, wait)
+                raise
+
     def call(self, fn: Callable[[], T], *, what: str, stats: CallStats | None = None) -> T:
         """Call ``fn`` until it succeeds, fails for good, or the retries/wait budget run out.
 
@@ -382,11 +397,7 @@ class Transport:
             while True:
                 stats.attempts += 1
                 try:
-                    if self.budget is None:
-                        result = fn()
-                    else:
-                        with self.budget.slot(self.endpoint):
-                            result = fn()
+                    result = self._attempt(fn)
                 except Exception as exc:
                     failure = self._classify(exc)
                     if failure is None:
@@ -403,8 +414,6 @@ class Transport:
                 error = self._next_wait_or_error(failure, stats, what)
                 if isinstance(error, TransportError):
                     raise error from cause
-                if failure.status == 429 and self.budget is not None:
-                    self.budget.pause(self.endpoint, error)
                 self._sleep(error)
                 stats.waited_s += error
         finally:
