@@ -13,7 +13,7 @@ $(BIN)/carma: pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.11)"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,perception,postgres,mongo,ray]'
 	@touch $(BIN)/carma
 
 install: $(BIN)/carma

@@ -1,0 +1,65 @@
+"""``run_batch`` on a real local Ray (2 CPUs): the same files as local processes, and the VLM
+budget held by a Ray actor for every Ray worker."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from carma.batch import BatchConfig, Limits, run_batch
+from carma.config import Configuration
+from fakes.openai_server import MODEL, FakeOpenAIServer
+from fakes.scenes import two_person_scene
+
+
+def result_files(folder: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted(folder.glob("*_id_*.json"))}
+
+
+def test_ray_cells_write_what_local_cells_write(ray_local: Any, scene_dir: Path, tmp_path: Path) -> None:
+    cfgs = (Configuration.SAMPLING_PREV, Configuration.TRIGGER)
+    results = {}
+    for engine in ("ray", "local"):
+        config = BatchConfig(
+            scenes=(scene_dir,),
+            configurations=cfgs,
+            reasoners=("replay",),
+            out=tmp_path / engine,
+            engine=engine,
+            workers=2,
+        )
+        results[engine] = run_batch(config)
+    ray_result = results["ray"]
+    assert [c.status for c in ray_result.cells] == ["done", "done"]
+    # the cells ran in Ray's worker processes, not in this one
+    assert all(c.worker and not c.worker.endswith(f":{os.getpid()}") for c in ray_result.cells)
+    for cfg in cfgs:
+        folder = Path(scene_dir.name) / cfg.value / "replay"
+        assert result_files(tmp_path / "ray" / folder) == result_files(tmp_path / "local" / folder) != {}
+    assert ray_result.cells[0].counts == results["local"].cells[0].counts
+    # Ray left running for the next batch (it was started by the fixture, not the engine)
+    assert ray_local.is_initialized()
+
+
+def test_ray_workers_share_one_budget(ray_local: Any, tmp_path: Path) -> None:
+    scenes = tuple(two_person_scene(tmp_path, frames=12, name=f"s{i}") for i in range(2))
+    with FakeOpenAIServer(expected_model=MODEL, delay_s=0.05) as server:
+        config = BatchConfig(
+            scenes=scenes,
+            configurations=(Configuration.TRIGGER,),
+            reasoners=(f"openai:{MODEL}",),
+            out=tmp_path / "grid",
+            engine="ray",
+            limits=Limits(concurrent=1),
+            run_options={"base_url": server.base_url, "concurrency": 8},
+        )
+        result = run_batch(config)
+        assert not server.problems, server.problems
+        requests = len(server.requests)
+        in_flight = server.max_in_flight
+    assert [c.status for c in result.cells] == ["done", "done"]
+    assert len({c.worker for c in result.cells}) == 2  # two Ray workers at once...
+    assert in_flight == 1  # ...one request at a time between them
+    (stats,) = result.budget.values()
+    assert stats["granted"] == requests == 2 * (6 + 4)
