@@ -5,20 +5,18 @@ budget holds across all worker processes."""
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from carma.batch import BatchConfig, Limits, grid_report, run_batch
+from carma.batch import BatchConfig, grid_report, run_batch
 from carma.config import Configuration, RunConfig
+from carma.memory import open_memory
 from carma.pipeline import run_pipeline
+from fakes.grids import openai_grid, result_files
 from fakes.openai_server import MODEL, Fail, FakeOpenAIServer
-from fakes.scenes import two_person_scene
-
-
-def result_files(folder: Path) -> dict[str, str]:
-    """A run's triplet files, byte for byte."""
-    return {p.name: p.read_text() for p in sorted(folder.glob("*_id_*.json"))}
 
 
 def _grid(scene: Path, out: Path, *cfgs: Configuration, **kw: object) -> BatchConfig:
@@ -114,17 +112,8 @@ def test_a_cell_that_crashed_is_resumed_not_restarted(scene_dir: Path, tmp_path:
     ],
 )
 def test_one_budget_holds_across_worker_processes(tmp_path: Path, limit: int | None, bounded: bool) -> None:
-    scenes = tuple(two_person_scene(tmp_path, frames=12, name=f"s{i}") for i in range(3))
     with FakeOpenAIServer(expected_model=MODEL, delay_s=0.05) as server:
-        config = BatchConfig(
-            scenes=scenes,
-            configurations=(Configuration.TRIGGER,),
-            reasoners=(f"openai:{MODEL}",),
-            out=tmp_path / "grid",
-            workers=3,
-            limits=Limits(concurrent=limit),
-            run_options={"base_url": server.base_url, "concurrency": 8},
-        )
+        config = openai_grid(tmp_path, server.base_url, 3, concurrent=limit, workers=3, run_options={"concurrency": 8})
         result = run_batch(config)
         assert not server.problems, server.problems
         requests = len(server.requests)
@@ -140,19 +129,9 @@ def test_one_budget_holds_across_worker_processes(tmp_path: Path, limit: int | N
 
 
 def test_a_429_pauses_every_worker(tmp_path: Path) -> None:
-    scenes = tuple(two_person_scene(tmp_path, frames=12, name=f"s{i}") for i in range(2))
     with FakeOpenAIServer(expected_model=MODEL) as server:
         server.script(Fail(429, headers={"Retry-After": "1"}))
-        config = BatchConfig(
-            scenes=scenes,
-            configurations=(Configuration.TRIGGER,),
-            reasoners=(f"openai:{MODEL}",),
-            out=tmp_path / "grid",
-            workers=2,
-            limits=Limits(concurrent=1),
-            run_options={"base_url": server.base_url},
-        )
-        result = run_batch(config)
+        result = run_batch(openai_grid(tmp_path, server.base_url, 2, concurrent=1, workers=2))
         requests = list(server.requests)
     assert [c.status for c in result.cells] == ["done", "done"]
     assert [r.response for r in requests].count("Fail") == 1
@@ -160,3 +139,21 @@ def test_a_429_pauses_every_worker(tmp_path: Path) -> None:
     later = [r.received_at - requests[limited].received_at for r in requests[limited + 1 :]]
     assert later and min(later) >= 0.95  # nobody, in either process, asked during the pause
     assert next(iter(result.budget.values()))["pauses"] == 1
+
+
+@pytest.mark.postgres
+def test_cells_share_one_postgresql_memory(scene_dir: Path, tmp_path: Path) -> None:
+    """How a cluster runs a grid: every cell writes its run into one shared PostgreSQL Memory."""
+    url = os.environ.get("CARMA_TEST_POSTGRES_URL")
+    if not url:
+        pytest.skip("CARMA_TEST_POSTGRES_URL is not set")
+    config = _grid(scene_dir, tmp_path / "grid", Configuration.TRIGGER, Configuration.TRIGGER_PREV)
+    config = replace(config, run_options={**config.run_options, "memory": url})
+    result = run_batch(config)
+    assert [c.status for c in result.cells] == ["done", "done"]
+    with open_memory(url) as memory:
+        runs = {r.id: r for r in memory.runs()}
+        for c in result.cells:
+            run_id = json.loads((c.out / "run.json").read_text())["run_id"]
+            assert run_id in runs  # each cell is its own run in the shared Memory
+            assert len(memory.triplets(run_id=run_id)) == c.counts["triplets"] > 0

@@ -7,14 +7,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-from carma.batch import BatchConfig, Limits, run_batch
+from carma.batch import BatchConfig, run_batch
 from carma.config import Configuration
+from fakes.grids import openai_grid, result_files
 from fakes.openai_server import MODEL, FakeOpenAIServer
-from fakes.scenes import two_person_scene
-
-
-def result_files(folder: Path) -> dict[str, str]:
-    return {p.name: p.read_text() for p in sorted(folder.glob("*_id_*.json"))}
 
 
 def test_ray_cells_write_what_local_cells_write(ray_local: Any, scene_dir: Path, tmp_path: Path) -> None:
@@ -43,17 +39,8 @@ def test_ray_cells_write_what_local_cells_write(ray_local: Any, scene_dir: Path,
 
 
 def test_ray_workers_share_one_budget(ray_local: Any, tmp_path: Path) -> None:
-    scenes = tuple(two_person_scene(tmp_path, frames=12, name=f"s{i}") for i in range(2))
     with FakeOpenAIServer(expected_model=MODEL, delay_s=0.05) as server:
-        config = BatchConfig(
-            scenes=scenes,
-            configurations=(Configuration.TRIGGER,),
-            reasoners=(f"openai:{MODEL}",),
-            out=tmp_path / "grid",
-            engine="ray",
-            limits=Limits(concurrent=1),
-            run_options={"base_url": server.base_url, "concurrency": 8},
-        )
+        config = openai_grid(tmp_path, server.base_url, 2, concurrent=1, engine="ray", run_options={"concurrency": 8})
         result = run_batch(config)
         assert not server.problems, server.problems
         requests = len(server.requests)
