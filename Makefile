@@ -36,6 +36,7 @@ bench: install
 	$(BIN)/python benchmarks/bench_memory.py
 	$(BIN)/python benchmarks/bench_perception.py --action-detector carma.perception.action:pose_frame_detector
 	$(BIN)/python benchmarks/bench_local.py
+	$(BIN)/python benchmarks/bench_batch.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

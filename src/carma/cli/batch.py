@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console, progress
+from carma.cli.common import progress
 from carma.config import Configuration
 
 
@@ -133,7 +133,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
             data["report"] = grid_report(result, (5.0,))[0].to_json()
         sys.stdout.write(json.dumps(data, indent=2) + "\n")
         return 1 if result.failed else 0
-    _print_cells(result)
+    _print_cells(result, args.markdown)
     if scenes:
         from carma.cli.eval import print_report
 
@@ -141,30 +141,34 @@ def cmd_batch(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
-def _print_cells(result: Any) -> None:
-    from rich.table import Table
+def _print_cells(result: Any, markdown: bool) -> None:
+    from carma.cli.eval import print_tables
+    from carma.evaluation.tables import Table
 
-    out = console()
-    table = Table(title=f"{len(result.cells)} cells in {result.seconds:.1f} s ({result.config.engine})")
-    for col in ("cell", "status", "prompts", "triplets", "failed prompts", "s", "worker / error"):
-        table.add_column(col)
-    for c in result.cells:
-        table.add_row(
+    rows = [
+        [
             c.cell.name,
             c.status,
-            str(c.counts.get("prompts", "")),
-            str(c.counts.get("triplets", "")),
-            str(c.counts.get("failed", "")),
-            f"{c.seconds:.1f}" if c.seconds else "",
+            c.counts.get("prompts"),
+            c.counts.get("triplets"),
+            c.counts.get("failed"),
+            f"{c.seconds:.1f}" if c.seconds else None,
             c.error or c.worker,
-        )
-    out.print(table)
+        ]
+        for c in result.cells
+    ]
+    header = ["cell", "status", "prompts", "triplets", "failed", "s", "worker / error"]
+    table = Table(f"{len(result.cells)} cells in {result.seconds:.1f} s ({result.config.engine})", header, rows)
     for endpoint, stats in result.budget.items():
-        out.print(
+        table.notes.append(
             f"VLM endpoint {endpoint}: {stats['granted']} requests, at most {stats['max_in_flight']} in flight, "
             f"{stats['pauses']} pause(s) for 429"
         )
-    out.print(
+    table.notes.append(
         f"done {result.count('done')}  skipped {result.count('skipped')}  failed {result.count('failed')}  "
         f"results in {result.config.out}"
     )
+    if markdown:
+        sys.stdout.write(table.markdown() + "\n\n")
+    else:
+        print_tables([table])
