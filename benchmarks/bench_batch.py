@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from carma.batch import BatchConfig, run_batch
+from carma.batch import BatchConfig, Cell, run_batch
 from carma.config import Configuration, RunConfig
 from carma.datasets import data_root
 from carma.pipeline import run_pipeline
@@ -52,17 +52,31 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def bench_grid(scene: Path, workers: int) -> list[tuple[str, float, float]]:
-    """(how, wall seconds, load average over the measurement) per way of running the grid."""
+def _files(root: Path, cells: list[Cell]) -> dict[str, dict[str, str]]:
+    return {c.name: {p.name: p.read_text() for p in sorted((root / c.folder).glob("*_id_*.json"))} for c in cells}
+
+
+Row = tuple[str, float, float, float, bool]
+
+
+def bench_grid(scene: Path, workers: int) -> list[Row]:
+    """Per way of running the grid: (how, wall seconds, cells at once = Σ cell time / wall,
+    load average over the measurement, same files as one after the other)."""
     cfgs = tuple(Configuration)
     reasoners = ("replay", "local")
-    rows: list[tuple[str, float, float]] = []
+    rows: list[Row] = []
     with tempfile.TemporaryDirectory() as tmp:
         grid = BatchConfig(scenes=(scene,), configurations=cfgs, reasoners=reasoners, out=Path(tmp) / "seq")
+        cells = grid.cells()
         load, start = _load(), time.perf_counter()
-        for cell in grid.cells():  # = carma run … for each cell, one after the other
+        busy = 0.0
+        for cell in cells:  # = carma run … for each cell, one after the other
+            t0 = time.perf_counter()
             run_pipeline(grid.run_config(cell))
-        rows.append(("one after the other (carma run × 8)", time.perf_counter() - start, (load + _load()) / 2))
+            busy += time.perf_counter() - t0
+        wall = time.perf_counter() - start
+        reference = _files(grid.out, cells)
+        rows.append(("one after the other (carma run × 8)", wall, busy / wall, (load + _load()) / 2, True))
         # Ray runs its workers at nice 15 (to keep its own daemons responsive); on a machine
         # shared with other jobs that alone slows them, so it is measured both ways.
         for engine, niceness in (("ray", None), ("ray", "0"), ("local", None)):
@@ -78,10 +92,13 @@ def bench_grid(scene: Path, workers: int) -> list[tuple[str, float, float]]:
             )
             load, start = _load(), time.perf_counter()
             result = run_batch(config)
+            wall = time.perf_counter() - start
             name = f"carma batch --engine {engine} --workers {workers}"
             if engine == "ray":
                 name += " (Ray's worker nice 15)" if niceness is None else f" (RAY_worker_niceness={niceness})"
-            rows.append((name, time.perf_counter() - start, (load + _load()) / 2))
+            at_once = sum(c.seconds for c in result.cells) / wall
+            same = _files(config.out, cells) == reference
+            rows.append((name, wall, at_once, (load + _load()) / 2, same))
             os.environ.pop("RAY_worker_niceness", None)
             failed = result.failed
             if failed:
@@ -123,12 +140,13 @@ def main() -> None:
             "",
             "### An 8-cell grid: scene_009 × 4 configurations × {replay, local}",
             "",
-            "| how | wall time | speed-up | load average meanwhile |",
-            "| --- | --- | --- | --- |",
+            "| how | wall time | speed-up | cells at once (Σ cell time / wall) | load average meanwhile | same files |",
+            "| --- | --- | --- | --- | --- | --- |",
         ]
         first = rows[0][1]
-        for name, wall, load in rows:
-            row = f"| {name} | {wall:.1f} s | {first / wall:.2f}× | {load:.1f} |"
+        for name, wall, at_once, load, same in rows:
+            row = f"| {name} | {wall:.1f} s | {first / wall:.2f}× | {at_once:.2f} | {load:.1f} |"
+            row += f" {'yes' if same else 'NO'} |"
             lines.append(row)
             console.print(row)
         lines += ["", "The batch's times include starting its workers (and, for Ray, a local Ray)."]

@@ -62,6 +62,27 @@ def served_book(config: BatchConfig) -> Iterator[Any]:
         manager.shutdown()
 
 
+#: Thread pools of the numeric libraries, one thread each in a worker: the batch runs one
+#: cell per core, so more threads per cell only fight over the same cores (Ray does the same).
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Spawned children inherit this environment (set before their numpy is imported)."""
+    saved = {name: os.environ.get(name) for name in _ONE_THREAD}
+    for name in _ONE_THREAD:
+        os.environ.setdefault(name, "1")
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 class LocalEngine:
     """Cells in ``workers`` processes of this machine (spawned: a clean interpreter each)."""
 
@@ -83,7 +104,8 @@ class LocalEngine:
                 initargs=(book, _log_level()),
             )
             try:
-                pending: dict[Future[CellResult], Cell] = {pool.submit(run_cell, config, c): c for c in cells}
+                with _single_threaded_children():  # the pool spawns its processes as work is submitted
+                    pending: dict[Future[CellResult], Cell] = {pool.submit(run_cell, config, c): c for c in cells}
                 while pending:
                     finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for future in finished:

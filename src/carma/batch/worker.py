@@ -79,8 +79,11 @@ def run_cell(config: BatchConfig, cell: Cell) -> CellResult:
 
 def init_worker(book: Any, log_level: int) -> None:
     """Start-up of a local worker process: the batch's budget, the driver's log level."""
+    import cv2
+
     from carma.reasoner.limits import Budget, install_budget
 
+    cv2.setNumThreads(1)  # one cell per core (see carma.batch.engines)
     logging.basicConfig(level=log_level, format="%(processName)s %(name)s: %(message)s")
     logging.getLogger("carma").setLevel(log_level)
     install_budget(Budget(book) if book is not None else None)
