@@ -330,7 +330,10 @@ def score_dataset(
 
 
 def _family_order(name: str) -> tuple[int, str]:
-    """Published CARMA runs first (trigger-label-*, then trigger-label-full-*), then baselines, then the rest."""
+    """Published CARMA runs first (trigger-label-*, then trigger-label-full-*), then baselines, then the rest;
+    a grid's ``<configuration>/<reasoner>`` rows (carma batch) last, together."""
+    if "/" in name:
+        return (5, name)
     if name.startswith("trigger-label-full-"):
         return (1, name)
     if name.startswith("trigger-label-"):
