@@ -74,12 +74,15 @@ class RunConfig:
         reasoner: backend spec, e.g. ``local``, ``openai:gpt-4o``, ``replay:DIR``.
         out: output folder for the triplet files and ``run.json``.
         memory: Memory URL; defaults to ``sqlite:///<out>/memory.db``.
-        detector: action detector name (``recorded`` or ``pose``).
+        detector: action detector name (``recorded`` or ``pose``); ``None``: ``pose`` for raw
+            input, ``recorded`` for a dataset scene (the pipeline resolves it).
         sampling_interval: every how many frames configuration 1 asks the reasoner.
         window: person crops per prompt (paper: 4).
         image_width: width the prompt's images are downscaled to.
         base_url: OpenAI-compatible server for ``openai:`` backends.
         resume: continue a run whose ``out`` folder already exists.
+        overwrite: remove what carma wrote into ``out`` before (only that) and start afresh.
+        keep_cache: with ``overwrite``, keep the VLM response cache in ``out/cache``.
         concurrency: reasoner calls in flight: persons of one frame, and (for backends whose answer
             depends only on the prompt) prompts of later frames the configuration lets be asked
             ahead (:mod:`carma.pipeline.dispatch`).
@@ -93,13 +96,14 @@ class RunConfig:
     reasoner: str = "local"
     out: Path = Path("out")
     memory: str | None = None
-    detector: str = "recorded"
+    detector: str | None = None
     sampling_interval: int = 4
     window: int = 4
     image_width: int = 256
     base_url: str | None = None
     resume: bool = False
     overwrite: bool = False
+    keep_cache: bool = False
     concurrency: int = 4
     timeout_s: float = 60.0
     max_retries: int = 4

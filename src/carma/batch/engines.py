@@ -165,7 +165,7 @@ def import_ray() -> Any:
     try:
         import ray
     except ImportError as e:
-        raise ConfigError("--engine ray needs Ray: pip install 'carma[ray]'") from e
+        raise ConfigError("--engine ray needs Ray: pip install 'carma-hri[ray]'") from e
     return ray
 
 

@@ -6,6 +6,7 @@ Examples::
     carma eval tsr out/trigger scene_009_PsortO/ground_truth/False-True-False --json
     carma eval events scene_009_PsortO --run trigger-label-gpt-4o-0 --json
     carma report scene_009_PsortO
+    carma view out/trigger --png timeline.png
     carma batch scene_009_PsortO --config all --reasoner replay local --out out/grid
 
 A user's mistake (a missing file, a bad value) is one line on stderr and exit code 2;
@@ -18,6 +19,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import sys
 from collections.abc import Sequence
 
@@ -27,7 +29,7 @@ from carma.errors import CarmaError
 logger = logging.getLogger("carma")
 
 # Subcommand modules, each with ``add_parser(subparsers)``; imported only to build the parser.
-_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.batch")
+_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.view", "carma.cli.batch")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,7 +103,17 @@ def cli(argv: Sequence[str] | None = None) -> int:
         return 0
 
 
+def _verbose(argv: Sequence[str]) -> bool:
+    return any(a == "--verbose" or re.fullmatch(r"-v+", a) for a in argv)
+
+
 def main() -> None:
+    # Native log lines (MediaPipe) are filtered at the descriptor, so only for the command
+    # itself: ``cli()`` called in-process (tests, notebooks) leaves fd 2 alone.
+    if not _verbose(sys.argv[1:]):
+        from carma.native_logs import filter_native_stderr
+
+        filter_native_stderr()
     sys.exit(cli())
 
 

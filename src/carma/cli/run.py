@@ -21,7 +21,7 @@ def add_parser(sub: Any) -> None:
         "scene",
         metavar="SCENE_DIR",
         help="a dataset scene folder (or name under the data root), or raw input: a video, camera:N, "
-        "an image folder, an RGB-D recording",
+        "an image folder, an RGB-D recording, a ROS 2 bag (folder, .mcap, .db3), rosbridge://HOST:PORT --topic T",
     )
     p.add_argument("--objects", type=Path, help="reference crops object_x.jpg of the known objects (raw input)")
     p.add_argument(
@@ -36,7 +36,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--memory", metavar="URL", help="sqlite:///file.db | postgresql://… | mongodb://… (default: OUT/memory.db)"
     )
-    p.add_argument("--detector", default="recorded", help="action detector: recorded (dataset labels) | pose")
+    p.add_argument(
+        "--detector",
+        help="action detector: recorded (a dataset scene's labels; its default) | pose (raw input's default)",
+    )
     p.add_argument(
         "--write-rule",
         default="grounded",
@@ -58,10 +61,38 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
     )
+    p.add_argument(
+        "--start-time",
+        metavar="S",
+        help="when a video's or image folder's first frame was taken: epoch seconds or ISO 8601 "
+        "(default: the video's creation time or file time, the folder's timestamps.txt or first image's file time)",
+    )
+    p.add_argument(
+        "--topic", help="a ROS 2 bag's image topic (sensor_msgs/Image or CompressedImage); needed when it has several"
+    )
+    p.add_argument(
+        "--publish",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also send each written triplet to rosbridge://HOST:PORT (std_msgs/String JSON on /carma/triplets) "
+        "or mcap://FILE (triplets and crops, for Foxglove); may be repeated",
+    )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="the live loop (always for camera:N): reasoner calls in the background while frames keep coming; "
+        "a recording is played at its own speed",
+    )
+    p.add_argument("--max-pending", type=int, default=8, help="live loop: prompts waiting for the reasoner at most (8)")
+    p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
-    mode.add_argument("--overwrite", action="store_true", help="replace the run in an existing --out folder")
+    mode.add_argument(
+        "--overwrite", action="store_true", help="replace the run in an existing --out folder (only carma's files)"
+    )
+    p.add_argument("--keep-cache", action="store_true", help="with --overwrite: keep the VLM response cache")
     p.add_argument("--no-eval", action="store_true", help="do not score against the scene's ground truth")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of tables")
     p.set_defaults(func=cmd_run)
@@ -83,24 +114,58 @@ def cmd_run(args: argparse.Namespace) -> int:
         base_url=args.base_url,
         resume=args.resume,
         overwrite=args.overwrite,
+        keep_cache=args.keep_cache,
         concurrency=args.concurrency,
         timeout_s=args.timeout,
         write_rule=args.write_rule,
-        extra={"save_prompts": args.save_prompts, "objects": str(args.objects) if args.objects else None},
+        extra={
+            "save_prompts": args.save_prompts,
+            "objects": str(args.objects) if args.objects else None,
+            "start_time": args.start_time,
+            "fps": args.fps,
+            "topic": args.topic,
+        },
     )
+    from carma.pipeline.inputs import LIVE_INPUTS
+    from carma.publish import open_publisher
+
+    if args.live or str(config.scene).startswith(LIVE_INPUTS):
+        return _cmd_live(args, config)
     pipeline = Pipeline(config)
+    publishers: list[Any] = []
     try:
+        pipeline.open_out()  # a folder another run holds is refused before anything is shown
+        pipeline.preflight()  # before the progress bar: an unreachable endpoint is one line
+        publishers = [open_publisher(spec) for spec in args.publish]
         with progress() as bar:
             total = len(pipeline.scene.frames) or None
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")
+            published = 0
 
             def on_frame(frame: Any, result: Any) -> None:
+                nonlocal published
+                for tt in result.triplets[published:]:
+                    crop = next((p.crop for p in frame.persons if p.person_id == tt.actor), None)
+                    for publisher in publishers:
+                        publisher.publish(tt, crop)
+                published = len(result.triplets)
                 bar.update(task, advance=1, status=f"prompts {len(result.prompts)}  triplets {len(result.triplets)}")
 
             result = pipeline.run(on_frame=on_frame)
     finally:
+        for publisher in publishers:
+            publisher.close()
         pipeline.close()
+    return _report(args, config, result, publishers)
+
+
+def _report(args: argparse.Namespace, config: RunConfig, result: Any, publishers: list[Any], live: Any = None) -> int:
+    """The run's summary: JSON on stdout with ``--json``, else tables."""
     summary = _summary(config, result, evaluate=not args.no_eval)
+    if live is not None:
+        summary["live"] = {"prompts_dropped": result.dropped, "prompts_late": result.late, **live.latency_summary()}
+    if publishers:
+        summary["published"] = {p.spec: p.stats for p in publishers}
     if args.json:
         import json
         import sys
@@ -108,20 +173,82 @@ def cmd_run(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
         return 0
     _print(summary, result)
+    if live is not None:
+        lv = summary["live"]
+        console().print(
+            f"live: dropped {lv['prompts_dropped']}  late {lv['prompts_late']}  trigger→triplet median "
+            f"{lv['triplet_latency_median_s']} s, p95 {lv['triplet_latency_p95_s']} s"
+        )
     return 0
 
 
+def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
+    """The live loop over a camera (at its rate) or a recording (played at its own clock)."""
+    import time
+
+    from carma.pipeline.inputs import LIVE_INPUTS, source_options
+    from carma.pipeline.live import LivePipeline
+    from carma.publish import open_publisher
+
+    live = LivePipeline(config, max_pending=args.max_pending)
+    publishers: list[Any] = []
+    camera = str(config.scene).startswith(LIVE_INPUTS)  # frames come at their own rate
+    try:
+        live.start()
+        publishers = [open_publisher(spec) for spec in args.publish]
+        if live.pipeline.raw:
+            from carma.perception.sources import open_source
+
+            source: Any = open_source(str(config.scene), **source_options(config))
+        else:
+            source = live.pipeline.scene.iter_frames()
+        with progress() as bar:
+            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=None, status="")
+            wall0, first = 0.0, None
+            try:
+                for frame in source:
+                    if not camera:  # a recording plays at its own clock, as the camera did
+                        now = time.monotonic()
+                        if first is None:
+                            wall0, first = now, frame.timestamp
+                        time.sleep(max(0.0, (frame.timestamp - first) - (now - wall0)))
+                    for tt in live.step(frame):
+                        for publisher in publishers:
+                            publisher.publish(tt, live.crop_of(tt.actor))
+                    r = live.result
+                    bar.update(task, advance=1, status=f"prompts {len(r.prompts)}  triplets {len(r.triplets)}  "
+                               f"dropped {r.dropped}")  # fmt: skip
+            except KeyboardInterrupt:  # stopping a camera: the answers still out are waited for
+                pass
+            finally:
+                close = getattr(source, "close", None)
+                if close is not None:
+                    close()
+        before = len(live.result.triplets)
+        result = live.finish()
+        for tt in result.triplets[before:]:
+            for publisher in publishers:
+                publisher.publish(tt, live.crop_of(tt.actor))
+    finally:
+        for publisher in publishers:
+            publisher.close()
+        live.close()
+    return _report(args, config, result, publishers, live)
+
+
 def _scene_arg(args: argparse.Namespace) -> Path:
+    from carma.perception.rosbag import is_rosbag
     from carma.perception.sources import VIDEO_SUFFIXES
 
     text = str(args.scene)
     path = Path(text)
     if (
-        text.startswith("camera:")
+        text.startswith(("camera:", "rosbridge://"))
+        or is_rosbag(path)
         or path.suffix.lower() in VIDEO_SUFFIXES
         or (path.is_dir() and not (path / "person_actions").is_dir())
     ):
-        if not text.startswith("camera:") and not path.exists():
+        if not text.startswith(("camera:", "rosbridge://")) and not path.exists():
             from carma.errors import DatasetError
 
             raise DatasetError(f"{path}: no such file")

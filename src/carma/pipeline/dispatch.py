@@ -44,14 +44,16 @@ AskFn = Callable[[Prompt], tuple[ReasonerAnswer | None, str | None]]
 class Ask:
     """One prompt to ask: ``build(previous=…)`` makes it from the person's previous answer.
 
-    ``done`` is the journal entry of a resumed run (the answer is known: not asked again);
-    ``payload`` is the caller's (the person's view), handed back untouched.
+    ``done`` is the journal entry of a resumed run (the answer is known: not asked again,
+    unless ``ask_again``: a stateful reasoner rebuilding its state; the journal's answer
+    still counts); ``payload`` is the caller's (the person's view), handed back untouched.
     """
 
     person: str
     build: Callable[..., Prompt]
     done: Mapping[str, Any] | None = None
     payload: Any = None
+    ask_again: bool = False
 
 
 @dataclass
@@ -185,7 +187,7 @@ class Dispatcher:
         try:
             prompt = item.ask.build(previous=previous)
             answered = Answered(item.ask, prompt)
-            if item.ask.done is None:
+            if item.ask.done is None or item.ask.ask_again:
                 with self._cond:
                     self._in_flight += 1
                     self.max_in_flight = max(self.max_in_flight, self._in_flight)

@@ -24,32 +24,31 @@ import functools
 import hashlib
 import json
 import logging
-import shutil
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from carma import __version__
 from carma.config import RunConfig
-from carma.datasets.carma import CarmaScene, result_name
+from carma.datasets.carma import CarmaScene
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
-from carma.files import open_private_append, write_private
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
 from carma.pipeline.dispatch import Answered, Ask, Dispatcher
+from carma.pipeline.inputs import check_input, source_options
+from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
+from carma.reasoner.transport import EndpointUnavailable
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
-
-JOURNAL = "prompts.jsonl"
-RUN_FILE = "run.json"
-GROUNDING_FILE = "grounding.jsonl"
 
 
 @dataclass
@@ -70,11 +69,14 @@ class PromptRecord:
     error: str | None = None
     key: str = ""
     evidence: dict[str, Any] | None = None
+    #: The prompt's image captions, in order (what ``carma view`` shows of the question).
+    captions: list[str] | None = None
 
     def to_json(self) -> dict[str, Any]:
         data = dict(self.__dict__)
-        if not data["evidence"]:
-            data.pop("evidence")
+        for optional in ("evidence", "captions"):
+            if not data[optional]:
+                data.pop(optional)
         return data
 
 
@@ -105,66 +107,6 @@ class RunResult:
         }
 
 
-# -- output folder ------------------------------------------------------------------
-
-
-def _is_result_file(path: Path) -> bool:
-    return path.suffix == ".json" and "_id_" in path.name and path.name != RUN_FILE
-
-
-def prepare_out(config: RunConfig) -> list[dict[str, Any]]:
-    """Create or reopen the output folder; returns the journal of a resumed run.
-
-    An existing folder with results is never silently overwritten: ``resume`` continues
-    it (the configuration must be the same), ``overwrite`` clears carma's files in it.
-    """
-    out = Path(config.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: --out exists and is not a folder")
-    existing = out.is_dir() and any(_is_result_file(p) or p.name in (JOURNAL, RUN_FILE) for p in out.iterdir())
-    if existing and not (config.resume or config.overwrite):
-        raise ConfigError(f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite")
-    if existing and config.overwrite:
-        for p in out.iterdir():
-            if _is_result_file(p) or p.name in (JOURNAL, RUN_FILE, GROUNDING_FILE):
-                p.unlink()
-            elif p.name == "prompts" and p.is_dir():
-                shutil.rmtree(p)
-        existing = False
-    out.mkdir(parents=True, exist_ok=True)
-    if not existing:
-        return []
-    journal: list[dict[str, Any]] = []
-    path = out / JOURNAL
-    if path.exists():
-        torn = False
-        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                journal.append(json.loads(line))
-            except json.JSONDecodeError:
-                # A run killed mid-write leaves at most one torn last line: redo that prompt.
-                logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
-                torn = True
-        if torn:
-            _atomic_write(path, "".join(json.dumps(e) + "\n" for e in journal))
-    run_file = out / RUN_FILE
-    if run_file.exists():
-        try:
-            previous = json.loads(run_file.read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
-            previous = {}
-        old = previous.get("config", {}).get("configuration")
-        if old and old != config.configuration.value:
-            raise ConfigError(f"{out}: holds a run of configuration {old}, not {config.configuration.value}")
-    return journal
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    write_private(path, text)
-
-
 def run_id_for(config: RunConfig) -> str:
     """A stable id per output folder and configuration: a resumed run keeps its id."""
     digest = hashlib.sha256(f"{Path(config.out).resolve()}|{config.configuration.value}".encode()).hexdigest()[:10]
@@ -185,7 +127,10 @@ class Pipeline:
     """One run of CARMA over a scene; build with a :class:`RunConfig`, call :meth:`run`.
 
     ``reasoner``, ``detector`` and ``memory`` may be passed in (tests, notebooks); by
-    default they are built from the config's strings.
+    default they are built from the config's strings. ``transforms`` (``frame -> frame``)
+    change every frame before perception, e.g. the variants of
+    :mod:`carma.pipeline.variants`; ``reference_transform`` changes the objects' reference
+    crops the same way (a camera whose every image is changed).
     """
 
     def __init__(
@@ -195,10 +140,13 @@ class Pipeline:
         reasoner: Reasoner | None = None,
         detector: ActionDetector | None = None,
         memory: Any = None,
+        transforms: Sequence[Callable[[Frame], Frame]] = (),
+        reference_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
-        self.config = config
-        self.scene = _open_scene(config)
+        self.transforms = tuple(transforms)
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
+        self.scene = _open_scene(config)
+        self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or get_reasoner(
             config.reasoner,
             scene=str(config.scene),
@@ -207,7 +155,7 @@ class Pipeline:
             max_retries=config.max_retries,
             cache_dir=str(Path(config.out) / "cache"),
         )
-        self.detector = detector or get_detector(config.detector)
+        self.detector = detector or get_detector(config.detector or "recorded")
         self._memory = memory
         self._owns_memory = memory is None
         self.run_id = run_id_for(config)
@@ -216,6 +164,8 @@ class Pipeline:
             from carma.datasets.carma import read_image
 
             objects.append(("robot_hand", read_image(self.scene.robot_hand)))
+        if reference_transform is not None:
+            objects = [(i, reference_transform(im)) for i, im in objects]
         self.gallery = ObjectGallery(objects, config.image_width)
         # RGB-D input without reference crops: the Object Detector finds the objects at
         # start-up and again after every interaction (event-driven, paper section III).
@@ -226,6 +176,9 @@ class Pipeline:
 
         self.grounder = Grounder()
         self.decisions: list[Any] = []
+        self.out = OutputFolder(Path(config.out))
+        self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
+        self._preflight_done = False
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -237,7 +190,8 @@ class Pipeline:
         return self._memory
 
     def close(self) -> None:
-        """Close the reasoner, and the Memory if this pipeline opened it."""
+        """Close the reasoner, the output folder, and the Memory if this pipeline opened it."""
+        self.out.close()
         self.reasoner.close()
         if self._memory is not None and self._owns_memory:
             self._memory.close()
@@ -247,26 +201,51 @@ class Pipeline:
         if self.raw:
             from carma.memory import Instance
 
-            now = time.time()
-            for obj in self.scene.objects:
-                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=now, last_seen=now))
+            for obj in self.scene.objects:  # seen at the first frame (see _objects_seen_at)
+                store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id))
             return
         from carma.memory.importer import import_scene
 
         import_scene(store, self.scene)
 
     def frames(self) -> Iterator[Frame]:
-        """Dataset scenes: the recorded crops. Anything else: a source + the person tracker."""
-        if not self.raw:
-            yield from self.scene.iter_frames()
-            return
-        from carma.perception.sources import open_source
-        from carma.perception.tracker import PersonTracker
+        """The run's one frame stream: the source :func:`~carma.perception.sources.open_source`
+        picks (a dataset scene's recorded crops included), whole images through the Person
+        Tracker, then each of ``transforms`` (e.g. :mod:`carma.pipeline.variants`)."""
+        from carma.perception.sources import DatasetSource, open_source
 
-        tracker = PersonTracker(memory=self._open_memory())
-        with open_source(str(self.config.scene)) as source:
+        store = self._open_memory()
+        tracker: Any = None
+        if self.raw:
+            source = open_source(str(self.config.scene), **source_options(self.config))
+        else:
+            source = DatasetSource(self.scene)
+        with source:
             for index, frame in enumerate(source):
-                yield replace(tracker.update(frame), index=index)
+                if frame.image is not None and not frame.persons:
+                    if tracker is None:
+                        from carma.perception.tracker import PersonTracker
+
+                        tracker = PersonTracker(memory=store)
+                        self._objects_seen_at(store, frame.timestamp)
+                    frame = replace(tracker.update(frame), index=index)
+                for transform in self.transforms:
+                    frame = transform(frame)
+                yield frame
+
+    def _objects_seen_at(self, store: Any, t: float) -> None:
+        """The known objects were at the table when the recording started: on its clock, not
+        the run's, so that Memory's "last seen" agrees with the triplets' times."""
+        from carma.memory import Instance
+
+        for obj in self.scene.objects:
+            store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
+
+    def preflight(self) -> None:
+        """Check the reasoner's endpoint once, before the first frame (``run`` does it too)."""
+        if not self._preflight_done:
+            self.reasoner.preflight()
+            self._preflight_done = True
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
         cfg = self.config.configuration
@@ -279,6 +258,8 @@ class Pipeline:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
+        except EndpointUnavailable:
+            raise  # the endpoint is down: the run stops (what was asked is in the journal)
         except ReasonerError as e:
             return None, self._redact(f"reasoner failed: {e}")
 
@@ -287,16 +268,40 @@ class Pipeline:
 
         return redact(text, getattr(self.reasoner, "secrets", ()))
 
+    def open_out(self) -> None:
+        """Lock and prepare the output folder (:class:`~carma.pipeline.outdir.OutputFolder`):
+        a second process on it gets a one-line error naming this one. :meth:`run` does it
+        when not done yet; the CLI does it first, so a refused folder is refused before any
+        progress is shown."""
+        if self._entries is not None:
+            return
+        config = self.config
+        out = OutputFolder(
+            Path(config.out), resume=config.resume, overwrite=config.overwrite, keep_cache=config.keep_cache
+        )
+        self._entries = out.open(config.configuration.value)
+        self.out = out
+
     def run(self, on_frame: Callable[[Frame, RunResult], None] | None = None) -> RunResult:
         """Process every frame; returns the written triplets and the prompt records."""
+        self.open_out()
+        assert self._entries is not None
+        try:
+            return self._run(self._entries, on_frame)
+        finally:
+            self._entries = None
+            self.out.close()
+
+    def _run(self, entries: list[dict[str, Any]], on_frame: Callable[[Frame, RunResult], None] | None) -> RunResult:
         config = self.config
-        journal = {
-            (round(float(e["t"]), 6), e["person"]): e for e in prepare_out(config) if e.get("outcome") != "failed"
-        }
+        self.preflight()
+        journal = {(round(float(e["t"]), 6), e["person"]): e for e in entries if e.get("outcome") != "failed"}
         store = self._open_memory()
         from carma.memory import RunRecord
 
         started = time.time()
+        if config.overwrite:
+            store.delete_run(self.run_id)  # the run's files are gone: so are its triplets
         store.start_run(
             RunRecord(
                 id=self.run_id,
@@ -314,10 +319,12 @@ class Pipeline:
         self.grounder.objects = frozenset([*self.gallery.ids, ROBOT_HAND])
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
-        out = Path(config.out)
         t0 = time.perf_counter()
         reasoner_time = 0.0
-        journal_file = open_private_append(out / JOURNAL)
+        # A reasoner whose answers depend on the prompts before (``stateful``, e.g. ``local``)
+        # is asked the journal's prompts again on resume, so that its state is what it was;
+        # the journal's answers are kept.
+        rebuild = bool(getattr(self.reasoner, "stateful", False))
         # Prompts of later frames are asked before earlier ones are answered where the
         # configuration and the reasoner allow (carma.pipeline.dispatch); answers are applied
         # here, in frame and person order, so the output never depends on who answered first.
@@ -354,14 +361,13 @@ class Pipeline:
                         },
                     )
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
-                    asks.append(Ask(view.person_id, build, done, view))
+                    asks.append(Ask(view.person_id, build, done, view, ask_again=rebuild))
                 for done_frame, answered in dispatcher.submit(frame, asks):
-                    reasoner_time += self._record(done_frame, answered, persons, result, store, journal_file, on_frame)
+                    reasoner_time += self._record(done_frame, answered, persons, result, store, on_frame)
             for done_frame, answered in dispatcher.drain():
-                reasoner_time += self._record(done_frame, answered, persons, result, store, journal_file, on_frame)
+                reasoner_time += self._record(done_frame, answered, persons, result, store, on_frame)
         finally:
             dispatcher.close()
-            journal_file.close()
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
         result.timings = {
@@ -385,7 +391,6 @@ class Pipeline:
         persons: dict[str, _PersonState],
         result: RunResult,
         store: Any,
-        journal_file: Any,
         on_frame: Callable[[Frame, RunResult], None] | None,
     ) -> float:
         """Apply one frame's answers in person order; returns the reasoner time they took."""
@@ -399,6 +404,8 @@ class Pipeline:
                 record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
                 answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
                 resumed = True
+                if item.ask.ask_again:
+                    self._check_rebuilt(dict(done), item.answer)
             else:
                 answer, error = item.answer, item.error
                 resumed = False
@@ -408,6 +415,7 @@ class Pipeline:
                     frame=frame.index,
                     outcome="failed",
                     key=prompt.content_key(),
+                    captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
                 )
                 answer_triplet = None
                 if answer is None:
@@ -431,8 +439,7 @@ class Pipeline:
                 record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
             result.prompts.append(record)
             if not resumed:
-                journal_file.write(json.dumps(record.to_json()) + "\n")
-                journal_file.flush()
+                self.out.journal(record.to_json())
         if self.object_detector is not None and any(r.outcome == "written" for r in result.prompts[-len(answered) :]):
             self._redetect(frame)
         if on_frame is not None:
@@ -477,18 +484,30 @@ class Pipeline:
         # comes first, in the file as in Memory (which keeps the order of equal times).
         timed = [TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=e, meta=meta) for e in events]
         result.triplets.extend(timed)
-        _atomic_write(
-            Path(self.config.out) / result_name(frame.timestamp, view.person_id),
-            json.dumps([e.to_dict() for e in events], indent=4),
+        self.out.write(
+            self.out.result_file(frame.timestamp, view.person_id), json.dumps([e.to_dict() for e in events], indent=4)
         )
         store.add_triplets(self.run_id, timed)
         return "written"
+
+    def _check_rebuilt(self, done: dict[str, Any], again: ReasonerAnswer | None) -> None:
+        """A stateful reasoner asked a journaled prompt again should answer as before."""
+        answer = again.triplet.to_dict() if again is not None and again.triplet else None
+        if answer != done.get("answer"):
+            logger.warning(
+                "resume: the reasoner now answers the prompt of %s at %.3f with %s, the journal has %s (kept)",
+                done.get("person"),
+                float(done.get("t", 0.0)),
+                answer,
+                done.get("answer"),
+            )
 
     def _detect_objects_at_start(self, store: Any) -> None:
         from carma.perception.objects3d import ObjectDetector
         from carma.perception.sources import RGBDSource
 
-        source = RGBDSource(Path(self.config.scene))
+        options = source_options(self.config)
+        source = RGBDSource(Path(self.config.scene), fps=options.get("fps"), start_time=options.get("start_time"))
         intrinsics = source.intrinsics
         with source:
             first = next(iter(source), None)
@@ -516,11 +535,9 @@ class Pipeline:
     def _save_mosaic(self, prompt: Prompt) -> None:
         import cv2
 
-        folder = Path(self.config.out) / "prompts"
-        folder.mkdir(exist_ok=True)
         ok, buf = cv2.imencode(".jpg", prompt.mosaic())
         if ok:
-            write_private(folder / result_name(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+            self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
 
     def _write_run_file(self, result: RunResult, started: float) -> None:
         data = {
@@ -536,10 +553,10 @@ class Pipeline:
             "timings": result.timings,
             "prompts": [p.to_json() for p in result.prompts],
         }
-        _atomic_write(Path(self.config.out) / RUN_FILE, json.dumps(data, indent=2))
+        self.out.write(RUN_FILE, json.dumps(data, indent=2))
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
-            _atomic_write(Path(self.config.out) / GROUNDING_FILE, "".join(lines))
+            self.out.write(GROUNDING_FILE, "".join(lines))
 
 
 def is_rgbd(path: Path) -> bool:
@@ -581,4 +598,4 @@ def run_pipeline(config: RunConfig, **components: Any) -> RunResult:
         pipeline.close()
 
 
-__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "prepare_out", "run_pipeline"]
+__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "run_pipeline"]

@@ -67,10 +67,14 @@ class Reasoner(ABC):
     #: error and log line before anything stores or shows them (:meth:`redact`).
     secrets: tuple[str, ...] = ()
 
+    #: Whether answers depend on the prompts asked before (state kept between calls). A
+    #: resumed run asks a stateful backend the journal's prompts again to rebuild that state.
+    stateful: bool = False
+
     #: The answer depends on nothing but the prompt's content (images, captions, label,
     #: previous triplet): not on ``Prompt.context`` nor on which prompts came before. The
     #: pipeline then asks prompts of later frames before earlier ones are answered
-    #: (:mod:`carma.pipeline.dispatch`). A backend that keeps state across calls leaves it off.
+    #: (:mod:`carma.pipeline.dispatch`). A ``stateful`` backend leaves it off.
     order_independent: bool = False
 
     def redact(self, text: str) -> str:
@@ -87,6 +91,11 @@ class Reasoner(ABC):
             VLMResponseError: the answer stayed invalid after the retries.
             ReasonerError: the backend could not be reached (after its retries).
         """
+
+    def preflight(self) -> None:  # noqa: B027 - optional hook
+        """Check, before the first frame, that the backend can answer at all (server
+        reachable, key accepted); raises :class:`~carma.errors.ReasonerError` with one line
+        saying what failed. The default (no server) has nothing to check."""
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections; the default has none."""
@@ -166,23 +175,27 @@ def register_backend(name: str) -> Callable[[BackendFactory], BackendFactory]:
     return decorate
 
 
+#: Built-in backends, imported on demand so that an unused backend's dependencies are never imported.
+_BUILTIN = {
+    "openai": "carma.reasoner.openai_backend",
+    "gemini": "carma.reasoner.gemini",
+    "replay": "carma.reasoner.replay",
+    "local": "carma.reasoner.local",
+    "test": "carma.testing.reasoner",
+}
+
+
 def _load_builtin(name: str) -> None:
-    # Imported on demand so that an unused backend's dependencies are never imported.
     import importlib
 
-    modules = {
-        "openai": "carma.reasoner.openai_backend",
-        "gemini": "carma.reasoner.gemini",
-        "replay": "carma.reasoner.replay",
-        "local": "carma.reasoner.local",
-    }
+    modules = _BUILTIN
     if name in modules and name not in _REGISTRY:
         importlib.import_module(modules[name])
 
 
 def backend_names() -> tuple[str, ...]:
-    """The backends registered so far (built-ins register when first used)."""
-    return tuple(sorted(_REGISTRY))
+    """Every backend name a spec may start with: the built-ins and those registered."""
+    return tuple(sorted({*_BUILTIN, *_REGISTRY}))
 
 
 def get_reasoner(spec: str, **options: Any) -> Reasoner:
@@ -196,7 +209,7 @@ def get_reasoner(spec: str, **options: Any) -> Reasoner:
     _load_builtin(name)
     factory = _REGISTRY.get(name)
     if factory is None:
-        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR"])
+        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR", "test[:FILE]"])
         raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
     reasoner = factory(arg, options)
     reasoner.spec = spec

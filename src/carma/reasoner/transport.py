@@ -67,6 +67,54 @@ class TransportError(ReasonerError):
         self.retriable = retriable
 
 
+class EndpointUnavailable(TransportError):
+    """The circuit breaker is open: the endpoint failed too many requests in a row (connection
+    errors, timeouts, 5xx, broken bodies), so no further request is made. A run stops on it."""
+
+
+class CircuitBreaker:
+    """Counts failed requests in a row over every call of a backend (all its threads); at
+    ``threshold`` it opens and every call fails at once with :class:`EndpointUnavailable`.
+
+    A reachable but failing endpoint otherwise costs each prompt its full retries with
+    backoff, for as many prompts as the recording has. A success closes it again. Rate
+    limits (429) are the server working as meant and do not count; nor do final errors
+    (400, 401), which fail their prompt at once anyway.
+    """
+
+    def __init__(self, threshold: int = 8) -> None:
+        if threshold < 1:
+            raise ConfigError(f"circuit breaker threshold must be >= 1, got {threshold}")
+        self.threshold = threshold
+        self._lock = threading.Lock()
+        self._failures = 0
+        self._last = ""
+
+    @property
+    def is_open(self) -> bool:
+        with self._lock:
+            return self._failures >= self.threshold
+
+    def success(self) -> None:
+        with self._lock:
+            self._failures = 0
+
+    def failure(self, message: str) -> bool:
+        """Record one failed request; whether the breaker is open now."""
+        with self._lock:
+            self._failures += 1
+            self._last = message
+            return self._failures >= self.threshold
+
+    def error(self) -> EndpointUnavailable:
+        with self._lock:
+            n, last = self._failures, self._last
+        return EndpointUnavailable(
+            f"{last}: endpoint failing, {n} requests in a row failed; run stopped (--resume continues it)",
+            retriable=True,
+        )
+
+
 class ResponseTooLarge(Exception):
     """A response body over the backend's size limit (read no further, not retried)."""
 
@@ -247,10 +295,73 @@ def classify_openai_error(exc: BaseException, *, now: float | None = None) -> Fa
     return None
 
 
+#: The deadline of the request the current thread is sending (monotonic seconds), read by
+#: every socket operation of a bounded client's connections.
+_request_deadline = threading.local()
+
+
+def _remaining(timeout: float | None) -> float | None:
+    """The socket timeout for one read/write: the smaller of ``timeout`` and what is left
+    of the current request's deadline (raising once nothing is left)."""
+    import httpcore
+
+    end = getattr(_request_deadline, "at", None)
+    if end is None:
+        return timeout
+    left = end - time.monotonic()
+    if left <= 0:
+        raise httpcore.ReadTimeout("request not complete within its deadline")
+    return left if timeout is None else min(timeout, left)
+
+
+def _deadline_backend(inner: Any) -> Any:
+    """A network backend whose sockets never wait past the current request's deadline: a
+    server that drips its status line or headers byte by byte times out like one that stalls."""
+    import httpcore
+
+    class Stream(httpcore.NetworkStream):
+        def __init__(self, stream: Any) -> None:
+            self._stream = stream
+
+        def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+            return bytes(self._stream.read(max_bytes, _remaining(timeout)))
+
+        def write(self, buffer: bytes, timeout: float | None = None) -> None:
+            self._stream.write(buffer, _remaining(timeout))
+
+        def close(self) -> None:
+            self._stream.close()
+
+        def start_tls(self, ssl_context: Any, server_hostname: str | None = None, timeout: float | None = None) -> Any:
+            return Stream(self._stream.start_tls(ssl_context, server_hostname, _remaining(timeout)))
+
+        def get_extra_info(self, info: str) -> Any:
+            return self._stream.get_extra_info(info)
+
+    class Backend(httpcore.NetworkBackend):
+        def connect_tcp(
+            self,
+            host: str,
+            port: int,
+            timeout: float | None = None,
+            local_address: str | None = None,
+            socket_options: Any = None,
+        ) -> Any:
+            return Stream(inner.connect_tcp(host, port, _remaining(timeout), local_address, socket_options))
+
+        def connect_unix_socket(self, path: str, timeout: float | None = None, socket_options: Any = None) -> Any:
+            return Stream(inner.connect_unix_socket(path, _remaining(timeout), socket_options))
+
+        def sleep(self, seconds: float) -> None:
+            inner.sleep(seconds)
+
+    return Backend()
+
+
 def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
     """An ``httpx.Client`` whose every request has a total deadline of ``total_s`` (connect,
-    headers and the whole body: a server that drips its answer byte by byte times out like
-    one that stalls) and whose response bodies over ``max_bytes`` are refused
+    status line, headers and the whole body: a server that drips its answer byte by byte
+    times out like one that stalls) and whose response bodies over ``max_bytes`` are refused
     (:class:`ResponseTooLarge`) without reading further."""
     import httpx
 
@@ -259,6 +370,7 @@ def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
             self._inner, self._deadline = inner, deadline
 
         def __iter__(self) -> Any:
+            _request_deadline.at = self._deadline  # the body may be read after handle_request returned
             size = 0
             for chunk in self._inner:
                 size += len(chunk)
@@ -272,8 +384,14 @@ def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
             self._inner.close()
 
     class _Deadline(httpx.HTTPTransport):
+        def __init__(self) -> None:
+            super().__init__()
+            # httpx has no parameter for it; httpcore's pool takes any NetworkBackend.
+            self._pool._network_backend = _deadline_backend(self._pool._network_backend)
+
         def handle_request(self, request: httpx.Request) -> httpx.Response:
             deadline = time.monotonic() + total_s
+            _request_deadline.at = deadline
             response = super().handle_request(request)
             length = response.headers.get("content-length", "")
             if length.isdigit() and int(length) > max_bytes:
@@ -311,10 +429,12 @@ class Transport:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         secrets: Iterable[str] = (),
+        breaker: CircuitBreaker | None = None,
         budget: Budget | None = None,
         endpoint: str = "",
     ) -> None:
         self.policy = policy or RetryPolicy()
+        self.breaker = breaker
         # A budget shared with other workers (carma.reasoner.limits): every attempt holds a
         # lease of it, and a 429 pauses the endpoint for all of them, not just this thread.
         self.budget = budget
@@ -393,8 +513,11 @@ class Transport:
         """
         stats = stats if stats is not None else CallStats()
         start = self._clock()
+        breaker = self.breaker
         try:
             while True:
+                if breaker is not None and breaker.is_open:
+                    raise breaker.error()
                 stats.attempts += 1
                 try:
                     result = self._attempt(fn)
@@ -407,10 +530,16 @@ class Transport:
                     cause = exc if failure.status is None else None
                 else:
                     stats.statuses.append(200)
+                    if breaker is not None:
+                        breaker.success()
                     return result
                 # Out of the ``except`` block on purpose: what we raise gets no implicit
                 # ``__context__`` holding the SDK's exception (and its unredacted body).
                 stats.statuses.append(failure.status)
+                if breaker is not None and failure.retriable and failure.status != 429:
+                    code = f"HTTP {failure.status}: " if failure.status is not None else ""
+                    if breaker.failure(redact(f"{what}: {code}{failure.message}", self._secrets)):
+                        raise breaker.error() from cause
                 error = self._next_wait_or_error(failure, stats, what)
                 if isinstance(error, TransportError):
                     raise error from cause
