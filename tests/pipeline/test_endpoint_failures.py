@@ -46,7 +46,11 @@ def _journal(out: Path) -> list[dict]:
 
 def test_endpoint_failing_mid_run_trips_the_breaker_and_resume_continues(scene_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
-    config = RunConfig(scene=scene_dir, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}", out=out)
+    # One prompt at a time, so the requests counted below are those of one prompt after the other
+    # (with more in flight, the prompts asked ahead fail too before the breaker trips).
+    config = RunConfig(
+        scene=scene_dir, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}", out=out, concurrency=1
+    )
     with FakeOpenAIServer() as server:
         answer = server.default
         served = []
@@ -77,6 +81,7 @@ def test_failing_endpoint_is_one_line_on_the_command_line(scene_dir: Path, tmp_p
     with FakeOpenAIServer() as server:
         server.default = lambda request: Fail(500, "internal error")
         argv = ["run", str(scene_dir), "--reasoner", f"openai:{MODEL}", "--base-url", server.base_url]
+        argv += ["--concurrency", "1"]  # the count below is of one prompt at a time
         assert cli([*argv, "--out", str(tmp_path / "o")]) == 2
         assert len(server.requests) == 8  # then the breaker stopped asking
     err = capsys.readouterr().err.strip().splitlines()
