@@ -10,10 +10,10 @@ on the network. What a prompt depends on says how far ahead one may ask:
 
 The :class:`Dispatcher` takes the prompts of each frame as they come (``submit``), starts
 them as soon as their dependencies allow with at most ``workers`` calls in flight, and
-hands frames back strictly in frame order, each with its answers in the order the prompts
-were submitted. The caller applies answers (grounding, Memory, files) only from what it is
-handed back, in the thread that called: so the written files, journal and Memory are the
-ones a sequential run writes, whatever order the answers arrived in.
+applies frames (the caller's ``apply``: grounding, Memory, files, journal) strictly in frame
+order, each with its answers in the order the prompts were submitted, in the caller's
+thread: so the written files, journal and Memory are the ones a sequential run writes,
+whatever order the answers arrived in.
 
 Asking ahead is only for reasoners whose answer depends on nothing but the prompt's content
 (:attr:`carma.reasoner.base.Reasoner.order_independent`): the ``local`` reasoner keeps
@@ -99,13 +99,27 @@ class Dispatcher:
 
     Args:
         ask: one reasoner call, returning ``(answer, None)`` or ``(None, error text)``.
+        apply: called in the caller's thread with each complete frame and its answers, in
+            frame order (grounding, Memory, files, journal).
         workers: calls in flight at most.
         look_ahead: start prompts of later frames before earlier frames are answered.
-        chained: prompts carry the person's previous answer (configurations 1, 2, 4).
+        chained: prompts carry the person's previous answer (configurations 1, 2, 4): a
+            person's next prompt starts once the previous one is applied, so the journal
+            always holds every answer a later request was built on (a run killed at any
+            request resumes from exactly what it had asked).
     """
 
-    def __init__(self, ask: AskFn, *, workers: int, look_ahead: bool, chained: bool) -> None:
+    def __init__(
+        self,
+        ask: AskFn,
+        apply: Callable[[Any, list[Answered]], None],
+        *,
+        workers: int,
+        look_ahead: bool,
+        chained: bool,
+    ) -> None:
         self._ask = ask
+        self._apply = apply
         self.workers = max(1, workers)
         self.look_ahead = look_ahead
         self.chained = chained
@@ -113,7 +127,7 @@ class Dispatcher:
         self._cond = threading.Condition()
         self._frames: deque[_Frame] = deque()
         self._previous: dict[str, Triplet | None] = {}
-        # Per person: asks waiting for that person's running ask (chained configurations).
+        # Per person: asks waiting for that person's previous ask to be applied (chained).
         self._waiting: dict[str, deque[_Item]] = {}
         self._busy: set[str] = set()
         self._outstanding = 0
@@ -122,8 +136,8 @@ class Dispatcher:
         self._in_flight = 0
 
     # -- the caller's side ------------------------------------------------------------
-    def submit(self, frame: Any, asks: list[Ask]) -> list[tuple[Any, list[Answered]]]:
-        """Queue one frame's prompts; returns the frames now complete, oldest first."""
+    def submit(self, frame: Any, asks: list[Ask]) -> None:
+        """Queue one frame's prompts; applies the frames complete by now, oldest first."""
         entry = _Frame(frame, [_Item(a) for a in asks])
         with self._cond:
             self._frames.append(entry)
@@ -131,20 +145,24 @@ class Dispatcher:
                 self._outstanding += 1
                 self._start_or_queue(item)
         if not self.look_ahead:
-            return self.drain()
-        with self._cond:
-            # Back-pressure: keep at most ``workers`` asks outstanding, and a bounded backlog.
-            self._cond.wait_for(
-                lambda: (
-                    (self._outstanding < self.workers and len(self._frames) <= MAX_BUFFERED_FRAMES)
-                    or self._head_ready()
+            self.drain()
+            return
+        while True:
+            self._collect(block=False)
+            with self._cond:
+                # Back-pressure: at most ``workers`` asks outstanding, and a bounded backlog.
+                if self._outstanding < self.workers and len(self._frames) <= MAX_BUFFERED_FRAMES:
+                    return
+                self._cond.wait_for(
+                    lambda: (
+                        self._head_ready()
+                        or (self._outstanding < self.workers and len(self._frames) <= MAX_BUFFERED_FRAMES)
+                    )
                 )
-            )
-        return self._collect(block=False)
 
-    def drain(self) -> list[tuple[Any, list[Answered]]]:
-        """Wait for every queued prompt; returns the remaining frames in order."""
-        return self._collect(block=True)
+    def drain(self) -> None:
+        """Wait for every queued prompt and apply the remaining frames in order."""
+        self._collect(block=True)
 
     def close(self) -> None:
         """Stop: asks not started yet are dropped, running ones are waited for."""
@@ -156,21 +174,31 @@ class Dispatcher:
     def _head_ready(self) -> bool:
         return bool(self._frames) and all(i.finished for i in self._frames[0].items)
 
-    def _collect(self, block: bool) -> list[tuple[Any, list[Answered]]]:
-        ready: list[tuple[Any, list[Answered]]] = []
+    def _collect(self, block: bool) -> None:
         while True:
             with self._cond:
                 if not self._frames:
-                    return ready
+                    return
                 if block:
                     self._cond.wait_for(self._head_ready)
                 elif not self._head_ready():
-                    return ready
+                    return
                 entry = self._frames.popleft()
             for item in entry.items:
                 if item.exception is not None:
-                    raise item.exception  # a bug, not a reasoner failure: end the run as before
-            ready.append((entry.frame, [i.result for i in entry.items if i.result is not None]))
+                    raise item.exception  # not a reasoner's answer (a bug, an endpoint down): the run stops
+            self._apply(entry.frame, [i.result for i in entry.items if i.result is not None])
+            if self.chained:
+                with self._cond:
+                    for item in entry.items:
+                        self._release(item.ask.person)
+
+    def _release(self, person: str) -> None:
+        # Called with the lock held: the person's last ask is applied, the next may start.
+        self._busy.discard(person)
+        queue = self._waiting.get(person)
+        if queue:
+            self._start_or_queue(queue.popleft())
 
     def _start_or_queue(self, item: _Item) -> None:
         # Called with the lock held.
@@ -200,16 +228,11 @@ class Dispatcher:
         except BaseException as e:  # handed to the caller's thread by _collect
             item.exception = e
         with self._cond:
-            person = item.ask.person
             if item.result is not None:
+                person = item.ask.person
                 self._previous[person] = next_previous(self._previous.get(person), item.result)
             item.finished = True
             self._outstanding -= 1
-            if self.chained:
-                self._busy.discard(person)
-                queue = self._waiting.get(person)
-                if queue:
-                    self._start_or_queue(queue.popleft())
             self._cond.notify_all()
 
 

@@ -320,7 +320,6 @@ class Pipeline:
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
         t0 = time.perf_counter()
-        reasoner_time = 0.0
         # A reasoner whose answers depend on the prompts before (``stateful``, e.g. ``local``)
         # is asked the journal's prompts again on resume, so that its state is what it was;
         # the journal's answers are kept.
@@ -328,8 +327,14 @@ class Pipeline:
         # Prompts of later frames are asked before earlier ones are answered where the
         # configuration and the reasoner allow (carma.pipeline.dispatch); answers are applied
         # here, in frame and person order, so the output never depends on who answered first.
+        timing = {"reasoner_s": 0.0}
+
+        def apply(frame: Frame, answered: list[Answered]) -> None:
+            timing["reasoner_s"] += self._record(frame, answered, persons, result, store, on_frame)
+
         dispatcher = Dispatcher(
             self._ask,
+            apply,
             workers=config.concurrency,
             look_ahead=self._can_look_ahead(),
             chained=config.configuration.use_previous,
@@ -362,12 +367,11 @@ class Pipeline:
                     )
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
                     asks.append(Ask(view.person_id, build, done, view, ask_again=rebuild))
-                for done_frame, answered in dispatcher.submit(frame, asks):
-                    reasoner_time += self._record(done_frame, answered, persons, result, store, on_frame)
-            for done_frame, answered in dispatcher.drain():
-                reasoner_time += self._record(done_frame, answered, persons, result, store, on_frame)
+                dispatcher.submit(frame, asks)
+            dispatcher.drain()
         finally:
             dispatcher.close()
+        reasoner_time = timing["reasoner_s"]
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
         result.timings = {
