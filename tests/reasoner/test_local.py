@@ -17,10 +17,10 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
-from carma.pipeline.variants import VARIANTS, Variant, variant_pipeline
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
+from carma.testing.variants import VARIANTS, Variant, variant_pipeline
 from carma.types import PersonView, TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset
@@ -81,11 +81,11 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
 #: Variants under which the reasoner is known to lose more than 0.1 of F1 (measured, see
 #: benchmarks/results/local.md); strict, so a fix shows up as an unexpected pass.
 KNOWN_WEAK = {
-    "2x farther": "objects of ~10 px: the last placement's support is read as the bowl (0.727)",
-    "2x farther, edges replicated": "objects of ~10 px: the last placement's support is read as the bowl (0.727)",
-    "0.7x farther": "the red apple's grasp is seen early and its support read as the bowl (0.727)",
-    "2x farther + warm + noise 8": "objects of ~10 px under noise: held fruit confused (0.615)",
-    "0.7x farther + gamma 1.4 + jpeg 25": "JPEG 25 smears a small held apple's colour into the hand's (0.400)",
+    "2x farther, edges replicated": "objects of ~10 px: the red apple's plate under it read at 0.22 of the ring, "
+    "short of SUPPORT_SHARE; placed later on the bowl (0.667)",
+    "2x farther + warm + noise 8": "noise on the padding hides it; the red apple's plate read at 0.17 of the ring: "
+    "its placement missed (0.727)",
+    "0.7x farther + gamma 1.4 + jpeg 25": "one placement missed (0.727)",
 }
 
 
@@ -236,3 +236,23 @@ def test_a_held_object_not_seen_for_a_while_is_let_go(scene_dir: Path) -> None:
     assert answers[let_go].triplet is not None and answers[let_go].triplet.is_idle
     assert answers[let_go].confidence is not None and answers[let_go].confidence < 0.5
     assert all(a.triplet is not None and a.triplet.object != "object_9" for a in answers[let_go:])
+
+
+def test_a_crop_whose_pose_has_another_size_is_measured_as_showing_nothing() -> None:
+    """Shoulders 110 px wide in three crops and 28 px in one, a quarter second apart: the
+    odd pose is a failed detection, not the person shrinking."""
+    from carma.perception.crops import CropMeasurement, HandContent
+    from carma.perception.hands import HandObservation
+    from carma.reasoner.local import _consistent_poses
+
+    def measured(person_px: float) -> CropMeasurement:
+        resample = 120.0 / person_px
+        hands = HandObservation(image_size=(200, 200), scale=120.0, shoulders=(100.0, 50.0), found=True)
+        content = HandContent("right", (90.0, 150.0), {"object_2": 1.0}, 0.9)
+        empty = np.zeros((200, 200, 3), np.uint8)
+        return CropMeasurement(hands, (content,), {}, empty, empty, resample=resample)
+
+    window = [measured(v) for v in (110.0, 108.0, 28.0, 112.0)]
+    kept = _consistent_poses(window)
+    assert [bool(a.contents) for a in kept] == [True, True, False, True]
+    assert _consistent_poses(window[:2]) == window[:2]  # too few crops to judge

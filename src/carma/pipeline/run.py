@@ -129,7 +129,7 @@ class Pipeline:
     ``reasoner``, ``detector`` and ``memory`` may be passed in (tests, notebooks); by
     default they are built from the config's strings. ``transforms`` (``frame -> frame``)
     change every frame before perception, e.g. the variants of
-    :mod:`carma.pipeline.variants`; ``reference_transform`` changes the objects' reference
+    :mod:`carma.testing.variants`; ``reference_transform`` changes the objects' reference
     crops the same way (a camera whose every image is changed).
     """
 
@@ -159,11 +159,11 @@ class Pipeline:
         self._memory = memory
         self._owns_memory = memory is None
         self.run_id = run_id_for(config)
-        objects = [(o.id, o.image) for o in self.scene.objects if o.id != "robot_hand"]
+        objects = [(o.id, o.image) for o in self.scene.objects if o.id != ROBOT_HAND]
         if self.scene.robot_hand is not None:
             from carma.datasets.carma import read_image
 
-            objects.append(("robot_hand", read_image(self.scene.robot_hand)))
+            objects.append((ROBOT_HAND, read_image(self.scene.robot_hand)))
         if reference_transform is not None:
             objects = [(i, reference_transform(im)) for i, im in objects]
         self.gallery = ObjectGallery(objects, config.image_width)
@@ -211,7 +211,7 @@ class Pipeline:
     def frames(self) -> Iterator[Frame]:
         """The run's one frame stream: the source :func:`~carma.perception.sources.open_source`
         picks (a dataset scene's recorded crops included), whole images through the Person
-        Tracker, then each of ``transforms`` (e.g. :mod:`carma.pipeline.variants`)."""
+        Tracker, then each of ``transforms`` (e.g. :mod:`carma.testing.variants`)."""
         from carma.perception.sources import DatasetSource, open_source
 
         store = self._open_memory()
