@@ -14,7 +14,7 @@ $(BIN)/carma: pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (carma needs Python 3.10 to 3.12: make PYTHON=python3.12 ...)"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,perception,ros,postgres,mongo,view,rerun]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,perception,ros,postgres,mongo,view,rerun,ray]'
 	@touch $(BIN)/carma
 
 install: $(BIN)/carma
@@ -39,6 +39,7 @@ bench: install
 	$(BIN)/python benchmarks/bench_perception.py --action-detector carma.perception.action:pose_frame_detector
 	$(BIN)/python benchmarks/bench_local.py
 	$(BIN)/python benchmarks/bench_live.py
+	$(BIN)/python benchmarks/bench_batch.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -83,7 +83,9 @@ class RunConfig:
         resume: continue a run whose ``out`` folder already exists.
         overwrite: remove what carma wrote into ``out`` before (only that) and start afresh.
         keep_cache: with ``overwrite``, keep the VLM response cache in ``out/cache``.
-        concurrency: reasoner calls in flight for different persons at one frame.
+        concurrency: reasoner calls in flight: persons of one frame, and (for backends whose answer
+            depends only on the prompt) prompts of later frames the configuration lets be asked
+            ahead (:mod:`carma.pipeline.dispatch`).
         write_rule: what turns answers into events: ``grounded`` (Memory's world state decides,
             :mod:`carma.memory.grounding`) or ``answer-changes`` (the paper's: an answer that
             differs from the person's previous one and is not idle).

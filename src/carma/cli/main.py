@@ -7,6 +7,7 @@ Examples::
     carma eval events scene_009_PsortO --run trigger-label-gpt-4o-0 --json
     carma report scene_009_PsortO
     carma view out/trigger --png timeline.png
+    carma batch scene_009_PsortO --config all --reasoner replay local --out out/grid
 
 A user's mistake (a missing file, a bad value) is one line on stderr and exit code 2;
 ``--debug`` keeps the traceback.
@@ -28,7 +29,7 @@ from carma.errors import CarmaError
 logger = logging.getLogger("carma")
 
 # Subcommand modules, each with ``add_parser(subparsers)``; imported only to build the parser.
-_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.view")
+_COMMANDS = ("carma.cli.run", "carma.cli.eval", "carma.cli.memory", "carma.cli.view", "carma.cli.batch")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -20,13 +20,13 @@ Example::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseErro
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
+from carma.pipeline.dispatch import Answered, Ask, Dispatcher
 from carma.pipeline.inputs import check_input, source_options
 from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
 from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
@@ -319,16 +320,29 @@ class Pipeline:
         result = RunResult(config=config, run_id=self.run_id)
         persons: dict[str, _PersonState] = {}
         t0 = time.perf_counter()
-        reasoner_time = 0.0
         # A reasoner whose answers depend on the prompts before (``stateful``, e.g. ``local``)
         # is asked the journal's prompts again on resume, so that its state is what it was;
         # the journal's answers are kept.
         rebuild = bool(getattr(self.reasoner, "stateful", False))
-        pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-reasoner")
+        # Prompts of later frames are asked before earlier ones are answered where the
+        # configuration and the reasoner allow (carma.pipeline.dispatch); answers are applied
+        # here, in frame and person order, so the output never depends on who answered first.
+        timing = {"reasoner_s": 0.0}
+
+        def apply(frame: Frame, answered: list[Answered]) -> None:
+            timing["reasoner_s"] += self._record(frame, answered, persons, result, store, on_frame)
+
+        dispatcher = Dispatcher(
+            self._ask,
+            apply,
+            workers=config.concurrency,
+            look_ahead=self._can_look_ahead(),
+            chained=config.configuration.use_previous,
+        )
         try:
             for frame in self.frames():
                 result.frames += 1
-                asks: list[tuple[PersonView, Prompt]] = []
+                asks: list[Ask] = []
                 for raw_view in frame.persons:
                     view = self.detector.update(raw_view)
                     state = persons.setdefault(view.person_id, _PersonState(config.window))
@@ -336,13 +350,13 @@ class Pipeline:
                     state.views.append(view)
                     if not self._should_prompt(frame, view):
                         continue
-                    prompt = build_prompt(
+                    build = functools.partial(
+                        build_prompt,
                         person_id=view.person_id,
                         timestamp=frame.timestamp,
                         configuration=config.configuration,
                         gallery=self.gallery,
                         person_images=list(state.images),
-                        previous=state.previous,
                         label=view.label,
                         frame_index=frame.index,
                         context={
@@ -351,69 +365,13 @@ class Pipeline:
                             "frame_index": frame.index,
                         },
                     )
-                    asks.append((view, prompt))
-                    if config.extra.get("save_prompts"):
-                        self._save_mosaic(prompt)
-                # Different persons of one frame are asked concurrently; results are taken
-                # in person order, so the output never depends on who answered first.
-                futures = []
-                for view, prompt in asks:
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
-                    ask = done is None or rebuild
-                    futures.append((view, prompt, done, pool.submit(self._ask, prompt) if ask else None))
-                for view, prompt, done, future in futures:
-                    state = persons[view.person_id]
-                    if done is not None:
-                        record = PromptRecord(
-                            **{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__}
-                        )
-                        answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
-                        resumed = True
-                        if future is not None:
-                            self._check_rebuilt(done, future.result()[0])
-                    else:
-                        assert future is not None
-                        answer, error = future.result()
-                        resumed = False
-                        record = PromptRecord(
-                            t=frame.timestamp,
-                            person=view.person_id,
-                            frame=frame.index,
-                            outcome="failed",
-                            key=prompt.content_key(),
-                            captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
-                        )
-                        answer_triplet = None
-                        if answer is None:
-                            record.error = error
-                            logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
-                        else:
-                            reasoner_time += answer.latency_s
-                            answer_triplet = answer.triplet
-                            record = replace(
-                                record,
-                                latency_s=round(answer.latency_s, 6),
-                                tokens_in=answer.tokens_in,
-                                tokens_out=answer.tokens_out,
-                                images=answer.images,
-                                attempts=answer.attempts,
-                                cached=answer.cached,
-                                answer=answer.triplet.to_dict() if answer.triplet else None,
-                                evidence=answer.evidence or None,
-                            )
-                    if record.error is None:
-                        record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
-                    result.prompts.append(record)
-                    if not resumed:
-                        self.out.journal(record.to_json())
-                if self.object_detector is not None and any(
-                    r.outcome == "written" for r in result.prompts[-len(asks) :]
-                ):
-                    self._redetect(frame)
-                if on_frame is not None:
-                    on_frame(frame, result)
+                    asks.append(Ask(view.person_id, build, done, view, ask_again=rebuild))
+                dispatcher.submit(frame, asks)
+            dispatcher.drain()
         finally:
-            pool.shutdown(wait=True)
+            dispatcher.close()
+        reasoner_time = timing["reasoner_s"]
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
         result.timings = {
@@ -425,6 +383,72 @@ class Pipeline:
         store.finish_run(self.run_id, counts=result.counts, timings=result.timings)
         self._write_run_file(result, started)
         return result
+
+    def _can_look_ahead(self) -> bool:
+        # Re-detected objects change later prompts' galleries: those wait for every answer.
+        return self.config.concurrency > 1 and self.reasoner.order_independent and self.object_detector is None
+
+    def _record(
+        self,
+        frame: Frame,
+        answered: list[Answered],
+        persons: dict[str, _PersonState],
+        result: RunResult,
+        store: Any,
+        on_frame: Callable[[Frame, RunResult], None] | None,
+    ) -> float:
+        """Apply one frame's answers in person order; returns the reasoner time they took."""
+        reasoner_time = 0.0
+        for item in answered:
+            view, prompt, done = item.ask.payload, item.prompt, item.ask.done
+            if self.config.extra.get("save_prompts"):
+                self._save_mosaic(prompt)
+            state = persons[view.person_id]
+            if done is not None:
+                record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
+                answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
+                resumed = True
+                if item.ask.ask_again:
+                    self._check_rebuilt(dict(done), item.answer)
+            else:
+                answer, error = item.answer, item.error
+                resumed = False
+                record = PromptRecord(
+                    t=frame.timestamp,
+                    person=view.person_id,
+                    frame=frame.index,
+                    outcome="failed",
+                    key=prompt.content_key(),
+                    captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
+                )
+                answer_triplet = None
+                if answer is None:
+                    record.error = error
+                    logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
+                else:
+                    reasoner_time += answer.latency_s
+                    answer_triplet = answer.triplet
+                    record = replace(
+                        record,
+                        latency_s=round(answer.latency_s, 6),
+                        tokens_in=answer.tokens_in,
+                        tokens_out=answer.tokens_out,
+                        images=answer.images,
+                        attempts=answer.attempts,
+                        cached=answer.cached,
+                        answer=answer.triplet.to_dict() if answer.triplet else None,
+                        evidence=answer.evidence or None,
+                    )
+            if record.error is None:
+                record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
+            result.prompts.append(record)
+            if not resumed:
+                self.out.journal(record.to_json())
+        if self.object_detector is not None and any(r.outcome == "written" for r in result.prompts[-len(answered) :]):
+            self._redetect(frame)
+        if on_frame is not None:
+            on_frame(frame, result)
+        return reasoner_time
 
     def _apply(
         self,

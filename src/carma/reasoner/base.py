@@ -71,6 +71,12 @@ class Reasoner(ABC):
     #: resumed run asks a stateful backend the journal's prompts again to rebuild that state.
     stateful: bool = False
 
+    #: The answer depends on nothing but the prompt's content (images, captions, label,
+    #: previous triplet): not on ``Prompt.context`` nor on which prompts came before. The
+    #: pipeline then asks prompts of later frames before earlier ones are answered
+    #: (:mod:`carma.pipeline.dispatch`). A ``stateful`` backend leaves it off.
+    order_independent: bool = False
+
     def redact(self, text: str) -> str:
         """``text`` without this backend's secrets (and anything shaped like a key)."""
         from carma.reasoner.transport import redact
@@ -108,6 +114,9 @@ class TextReasoner(Reasoner):
     there. Here an answer that does not validate (not JSON, unknown object id, unknown
     action) is asked again up to ``invalid_retries`` times, then raised.
     """
+
+    #: A model sees only the prompt's content.
+    order_independent = True
 
     def __init__(self, invalid_retries: int = 2) -> None:
         self.invalid_retries = invalid_retries
@@ -166,19 +175,27 @@ def register_backend(name: str) -> Callable[[BackendFactory], BackendFactory]:
     return decorate
 
 
+#: Built-in backends, imported on demand so that an unused backend's dependencies are never imported.
+_BUILTIN = {
+    "openai": "carma.reasoner.openai_backend",
+    "gemini": "carma.reasoner.gemini",
+    "replay": "carma.reasoner.replay",
+    "local": "carma.reasoner.local",
+    "test": "carma.testing.reasoner",
+}
+
+
 def _load_builtin(name: str) -> None:
-    # Imported on demand so that an unused backend's dependencies are never imported.
     import importlib
 
-    modules = {
-        "openai": "carma.reasoner.openai_backend",
-        "gemini": "carma.reasoner.gemini",
-        "replay": "carma.reasoner.replay",
-        "local": "carma.reasoner.local",
-        "test": "carma.testing.reasoner",
-    }
+    modules = _BUILTIN
     if name in modules and name not in _REGISTRY:
         importlib.import_module(modules[name])
+
+
+def backend_names() -> tuple[str, ...]:
+    """Every backend name a spec may start with: the built-ins and those registered."""
+    return tuple(sorted({*_BUILTIN, *_REGISTRY}))
 
 
 def get_reasoner(spec: str, **options: Any) -> Reasoner:

@@ -37,6 +37,7 @@ from typing import Any, TypeVar
 from urllib.parse import urlsplit
 
 from carma.errors import ConfigError, ReasonerError
+from carma.reasoner.limits import Budget
 
 logger = logging.getLogger(__name__)
 
@@ -429,9 +430,15 @@ class Transport:
         wall: Callable[[], float] = time.time,
         secrets: Iterable[str] = (),
         breaker: CircuitBreaker | None = None,
+        budget: Budget | None = None,
+        endpoint: str = "",
     ) -> None:
         self.policy = policy or RetryPolicy()
         self.breaker = breaker
+        # A budget shared with other workers (carma.reasoner.limits): every attempt holds a
+        # lease of it, and a 429 pauses the endpoint for all of them, not just this thread.
+        self.budget = budget
+        self.endpoint = endpoint
         self._classify = classify or (lambda e: classify_openai_error(e, now=self._wall()))
         self._sleep = sleep
         self._clock = clock
@@ -480,6 +487,21 @@ class Transport:
         logger.info("%s; retry %d/%d in %.2f s", message, retry, p.max_retries, delay)
         return delay
 
+    def _attempt(self, fn: Callable[[], T]) -> T:
+        """One request, holding a lease of the shared budget when there is one."""
+        if self.budget is None:
+            return fn()
+        with self.budget.slot(self.endpoint):
+            try:
+                return fn()
+            except Exception as exc:
+                failure = self._classify(exc)
+                if failure is not None and failure.status == 429:
+                    # Paused before the lease is released, so no other worker slips a request in between.
+                    wait = failure.retry_after_s if failure.retry_after_s is not None else self.policy.base_delay_s
+                    self.budget.pause(self.endpoint, wait)
+                raise
+
     def call(self, fn: Callable[[], T], *, what: str, stats: CallStats | None = None) -> T:
         """Call ``fn`` until it succeeds, fails for good, or the retries/wait budget run out.
 
@@ -498,7 +520,7 @@ class Transport:
                     raise breaker.error()
                 stats.attempts += 1
                 try:
-                    result = fn()
+                    result = self._attempt(fn)
                 except Exception as exc:
                     failure = self._classify(exc)
                     if failure is None:
