@@ -40,9 +40,9 @@ from carma.config import RunConfig
 from carma.errors import ConfigError
 from carma.memory.worldstate import ROBOT_HAND
 from carma.pipeline.outdir import RUN_FILE
-from carma.pipeline.run import Pipeline, PromptRecord, RunResult, _PersonState
+from carma.pipeline.run import Pipeline, RunResult, _PersonState
 from carma.reasoner.prompt import Prompt, build_prompt, encode_image
-from carma.types import Frame, PersonView, TimedTriplet, Triplet
+from carma.types import Frame, PersonView, TimedTriplet
 
 
 @dataclass
@@ -239,44 +239,15 @@ class LivePipeline:
         p, result = self.pipeline, self.result
         state = self._persons[entry.view.person_id]
         before = len(result.triplets)
-        if entry.done is not None:
-            fields = PromptRecord.__dataclass_fields__
-            record = PromptRecord(**{k: v for k, v in entry.done.items() if k in fields})
-            answer = Triplet.from_dict(entry.done["answer"]) if entry.done.get("answer") else None
-            if entry.future is not None:
-                p._check_rebuilt(entry.done, entry.future.result()[0])
-        else:
-            assert entry.future is not None
+        reply, error = None, None
+        if entry.future is not None:
             reply, error = entry.future.result()  # EndpointUnavailable propagates: the run stops
-            record = PromptRecord(
-                t=entry.frame.timestamp,
-                person=entry.view.person_id,
-                frame=entry.frame.index,
-                outcome="failed",
-                key=entry.prompt.content_key(),
-                error=error,
-            )
-            answer = None
-            if reply is not None:
-                answer = reply.triplet
-                record = replace(
-                    record,
-                    latency_s=round(reply.latency_s, 6),
-                    tokens_in=reply.tokens_in,
-                    tokens_out=reply.tokens_out,
-                    images=reply.images,
-                    attempts=reply.attempts,
-                    cached=reply.cached,
-                    answer=reply.triplet.to_dict() if reply.triplet else None,
-                    evidence=reply.evidence or None,
-                )
-            if self._latest.get(entry.view.person_id, 0) > entry.serial:
-                self.result.late += 1
-        if record.error is None:
-            record.outcome = p._apply(entry.frame, entry.view, state, answer, result, record, self._store)
-        result.prompts.append(record)
-        if entry.done is None:
-            p.out.journal(record.to_json())
+        if entry.done is not None:
+            if entry.future is not None:
+                p._check_rebuilt(entry.done, reply)
+        elif self._latest.get(entry.view.person_id, 0) > entry.serial:
+            self.result.late += 1
+        p._settle(entry.frame, entry.view, entry.prompt, entry.done, reply, error, state, result, self._store)
         new = result.triplets[before:]
         if new:
             self.latencies.append(time.perf_counter() - entry.asked_at)

@@ -26,7 +26,7 @@ import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -388,6 +388,56 @@ class Pipeline:
         # Re-detected objects change later prompts' galleries: those wait for every answer.
         return self.config.concurrency > 1 and self.reasoner.order_independent and self.object_detector is None
 
+    def _settle(
+        self,
+        frame: Frame,
+        view: PersonView,
+        prompt: Prompt,
+        done: Mapping[str, Any] | None,
+        answer: ReasonerAnswer | None,
+        error: str | None,
+        state: _PersonState,
+        result: RunResult,
+        store: Any,
+    ) -> PromptRecord:
+        """One prompt's outcome, written: its record (from the journal when ``done``, else from
+        the reasoner's ``answer`` or ``error``), the answer applied, the journal line added."""
+        if done is not None:
+            record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
+            triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
+        else:
+            record = PromptRecord(
+                t=frame.timestamp,
+                person=view.person_id,
+                frame=frame.index,
+                outcome="failed",
+                key=prompt.content_key(),
+                captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
+            )
+            triplet = None
+            if answer is None:
+                record.error = error
+                logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
+            else:
+                triplet = answer.triplet
+                record = replace(
+                    record,
+                    latency_s=round(answer.latency_s, 6),
+                    tokens_in=answer.tokens_in,
+                    tokens_out=answer.tokens_out,
+                    images=answer.images,
+                    attempts=answer.attempts,
+                    cached=answer.cached,
+                    answer=answer.triplet.to_dict() if answer.triplet else None,
+                    evidence=answer.evidence or None,
+                )
+        if record.error is None:
+            record.outcome = self._apply(frame, view, state, triplet, result, record, store)
+        result.prompts.append(record)
+        if done is None:
+            self.out.journal(record.to_json())
+        return record
+
     def _record(
         self,
         frame: Frame,
@@ -403,47 +453,11 @@ class Pipeline:
             view, prompt, done = item.ask.payload, item.prompt, item.ask.done
             if self.config.extra.get("save_prompts"):
                 self._save_mosaic(prompt)
-            state = persons[view.person_id]
-            if done is not None:
-                record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
-                answer_triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
-                resumed = True
-                if item.ask.ask_again:
-                    self._check_rebuilt(dict(done), item.answer)
-            else:
-                answer, error = item.answer, item.error
-                resumed = False
-                record = PromptRecord(
-                    t=frame.timestamp,
-                    person=view.person_id,
-                    frame=frame.index,
-                    outcome="failed",
-                    key=prompt.content_key(),
-                    captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
-                )
-                answer_triplet = None
-                if answer is None:
-                    record.error = error
-                    logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
-                else:
-                    reasoner_time += answer.latency_s
-                    answer_triplet = answer.triplet
-                    record = replace(
-                        record,
-                        latency_s=round(answer.latency_s, 6),
-                        tokens_in=answer.tokens_in,
-                        tokens_out=answer.tokens_out,
-                        images=answer.images,
-                        attempts=answer.attempts,
-                        cached=answer.cached,
-                        answer=answer.triplet.to_dict() if answer.triplet else None,
-                        evidence=answer.evidence or None,
-                    )
-            if record.error is None:
-                record.outcome = self._apply(frame, view, state, answer_triplet, result, record, store)
-            result.prompts.append(record)
-            if not resumed:
-                self.out.journal(record.to_json())
+            if done is not None and item.ask.ask_again:
+                self._check_rebuilt(dict(done), item.answer)
+            if done is None and item.answer is not None:
+                reasoner_time += item.answer.latency_s
+            self._settle(frame, view, prompt, done, item.answer, item.error, persons[view.person_id], result, store)
         if self.object_detector is not None and any(r.outcome == "written" for r in result.prompts[-len(answered) :]):
             self._redetect(frame)
         if on_frame is not None:
