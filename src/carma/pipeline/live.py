@@ -41,7 +41,7 @@ from carma.errors import ConfigError
 from carma.memory.worldstate import ROBOT_HAND
 from carma.pipeline.outdir import RUN_FILE
 from carma.pipeline.run import Pipeline, RunResult, _PersonState
-from carma.reasoner.prompt import Prompt, build_prompt, encode_image
+from carma.reasoner.prompt import Prompt
 from carma.types import Frame, PersonView, TimedTriplet
 
 
@@ -154,7 +154,7 @@ class LivePipeline:
         waits for the reasoner.
         """
         self.start()
-        p, config, result = self.pipeline, self.config, self.result
+        p, result = self.pipeline, self.result
         # Answers in first: a prompt made now carries the newest previous triplet.
         written = self._collect(wait=False)
         frame = replace(frame, index=result.frames)
@@ -163,13 +163,8 @@ class LivePipeline:
                 p._objects_seen_at(self._store, frame.timestamp)
             frame = replace(self._tracker.update(frame), index=result.frames)
         result.frames += 1
-        for raw_view in frame.persons:
-            view = p.detector.update(raw_view)
-            state = self._persons.setdefault(view.person_id, _PersonState(config.window))
-            state.images.append(encode_image(view.crop, config.image_width, "image"))
-            state.views.append(view)
-            if p._should_prompt(frame, view):
-                self._ask(frame, view, state)
+        for view, build in p._observe(frame, self._persons, result.triplets):
+            self._ask(frame, view, build(previous=self._persons[view.person_id].previous))
         return written + self._collect(wait=False)
 
     async def run_async(self, frames: AsyncIterable[Frame]) -> LiveResult:
@@ -187,19 +182,8 @@ class LivePipeline:
             self.step(frame)
         return self.finish()
 
-    def _ask(self, frame: Frame, view: PersonView, state: _PersonState) -> None:
+    def _ask(self, frame: Frame, view: PersonView, prompt: Prompt) -> None:
         p, config = self.pipeline, self.config
-        prompt = build_prompt(
-            person_id=view.person_id,
-            timestamp=frame.timestamp,
-            configuration=config.configuration,
-            gallery=p.gallery,
-            person_images=list(state.images),
-            previous=state.previous,
-            label=view.label,
-            frame_index=frame.index,
-            context={"history": tuple(self.result.triplets), "views": tuple(state.views), "frame_index": frame.index},
-        )
         if config.extra.get("save_prompts"):
             p._save_mosaic(prompt)
         waiting = [e for e in self._pending if e.future is not None and not e.future.done()]

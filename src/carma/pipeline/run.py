@@ -343,28 +343,7 @@ class Pipeline:
             for frame in self.frames():
                 result.frames += 1
                 asks: list[Ask] = []
-                for raw_view in frame.persons:
-                    view = self.detector.update(raw_view)
-                    state = persons.setdefault(view.person_id, _PersonState(config.window))
-                    state.images.append(encode_image(view.crop, config.image_width, "image"))
-                    state.views.append(view)
-                    if not self._should_prompt(frame, view):
-                        continue
-                    build = functools.partial(
-                        build_prompt,
-                        person_id=view.person_id,
-                        timestamp=frame.timestamp,
-                        configuration=config.configuration,
-                        gallery=self.gallery,
-                        person_images=list(state.images),
-                        label=view.label,
-                        frame_index=frame.index,
-                        context={
-                            "history": tuple(result.triplets),
-                            "views": tuple(state.views),
-                            "frame_index": frame.index,
-                        },
-                    )
+                for view, build in self._observe(frame, persons, result.triplets):
                     done = journal.get((round(frame.timestamp, 6), view.person_id))
                     asks.append(Ask(view.person_id, build, done, view, ask_again=rebuild))
                 dispatcher.submit(frame, asks)
@@ -387,6 +366,35 @@ class Pipeline:
     def _can_look_ahead(self) -> bool:
         # Re-detected objects change later prompts' galleries: those wait for every answer.
         return self.config.concurrency > 1 and self.reasoner.order_independent and self.object_detector is None
+
+    def _observe(
+        self, frame: Frame, persons: dict[str, _PersonState], history: Sequence[TimedTriplet]
+    ) -> list[tuple[PersonView, Callable[..., Prompt]]]:
+        """Label every person of ``frame`` and keep their crops; for each the configuration
+        asks about now, a prompt builder that only lacks ``previous`` (which, with overlapping
+        calls, is known only once the person's earlier answer is in)."""
+        config = self.config
+        asked: list[tuple[PersonView, Callable[..., Prompt]]] = []
+        for raw_view in frame.persons:
+            view = self.detector.update(raw_view)
+            state = persons.setdefault(view.person_id, _PersonState(config.window))
+            state.images.append(encode_image(view.crop, config.image_width, "image"))
+            state.views.append(view)
+            if not self._should_prompt(frame, view):
+                continue
+            build = functools.partial(
+                build_prompt,
+                person_id=view.person_id,
+                timestamp=frame.timestamp,
+                configuration=config.configuration,
+                gallery=self.gallery,
+                person_images=list(state.images),
+                label=view.label,
+                frame_index=frame.index,
+                context={"history": tuple(history), "views": tuple(state.views), "frame_index": frame.index},
+            )
+            asked.append((view, build))
+        return asked
 
     def _settle(
         self,
