@@ -24,7 +24,7 @@ from pathlib import Path
 from rich.console import Console
 
 from carma.batch import BatchConfig, Cell, run_batch
-from carma.config import Configuration, RunConfig
+from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.datasets import data_root
 from carma.pipeline import run_pipeline
 
@@ -38,8 +38,7 @@ def bench_concurrency(scene: Path, cfg: Configuration, concurrency: int, delay: 
         config = RunConfig(
             scene=scene,
             configuration=cfg,
-            reasoner=f"openai:{MODEL}",
-            base_url=server.base_url,
+            reasoner=ReasonerConfig(f"openai:{MODEL}", base_url=server.base_url),
             out=Path(tmp) / "run",
             concurrency=concurrency,
         )

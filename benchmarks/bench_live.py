@@ -73,7 +73,7 @@ def slow_vlm() -> FakeOpenAIServer:
 
 def config(scene: Path, objects: Path, out: Path) -> RunConfig:
     return RunConfig(scene=scene, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}", out=out,
-                     detector="pose", write_rule="answer-changes", extra={"objects": str(objects)})  # fmt: skip
+                     detector="pose", write_rule="answer-changes", objects=objects)  # fmt: skip
 
 
 def run_blocking(video: Path, objects: Path, out: Path, base_url: str) -> dict[str, float]:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from carma.config import Configuration, RunConfig, redact_url, url_secrets
+from carma.config import Configuration, ReasonerConfig, RunConfig, redact_url, url_secrets
 from fakes.hostile import make_scene, run_cli
 from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Reply
 
@@ -79,13 +79,14 @@ def test_base_url_is_stored_redacted(tmp_path: Path) -> None:
     config = RunConfig(
         scene=tmp_path,
         configuration=Configuration.TRIGGER,
-        reasoner=f"openai:{MODEL}",
+        reasoner=ReasonerConfig(
+            f"openai:{MODEL}", base_url="http://user:hunter2pw@127.0.0.1:8000/v1?api_key=s3cr3tval"
+        ),
         out=tmp_path / "out",
-        base_url="http://user:hunter2pw@127.0.0.1:8000/v1?api_key=s3cr3tval",
     )
     text = config.dumps()
     assert "hunter2pw" not in text and "s3cr3tval" not in text
-    assert json.loads(text)["base_url"] == "http://user:***@127.0.0.1:8000/v1?api_key=***"
+    assert json.loads(text)["reasoner"]["base_url"] == "http://user:***@127.0.0.1:8000/v1?api_key=***"
 
 
 def test_url_credentials_are_redacted_from_answers(monkeypatch: pytest.MonkeyPatch) -> None:

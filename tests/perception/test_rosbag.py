@@ -123,5 +123,5 @@ def test_bad_bags_are_clear_errors(tmp_path, content, options, error, message):
 
 
 def test_topic_on_a_video_is_refused(tmp_path):
-    with pytest.raises(ConfigError, match="topic is for ROS 2 bags"):
+    with pytest.raises(ConfigError, match="topic: not an option of a video; its options: fps, start_time, max_frames"):
         open_source(tmp_path / "clip.mp4", topic="/camera")

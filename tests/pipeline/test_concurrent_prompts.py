@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from carma.config import Configuration, RunConfig
+from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.memory import open_memory
 from carma.pipeline import run_pipeline
 
@@ -48,8 +48,7 @@ def _run(scene: Path, out: Path, cfg: Configuration, base_url: str, concurrency:
     config = RunConfig(
         scene=scene,
         configuration=cfg,
-        reasoner=f"openai:{MODEL}",
-        base_url=base_url,
+        reasoner=ReasonerConfig(f"openai:{MODEL}", base_url=base_url),
         out=out,
         concurrency=concurrency,
         write_rule="answer-changes",

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from carma.config import Configuration, RunConfig
+from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.memory import open_memory
 from carma.pipeline import OutputFolder, run_pipeline
 
@@ -44,7 +44,7 @@ def user_files(out: Path) -> dict[str, str]:
 
 def test_overwrite_removes_only_what_carma_wrote(scene_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
-    first = run_pipeline(replay(scene_dir, out, extra={"save_prompts": True}))
+    first = run_pipeline(replay(scene_dir, out, save_prompts=True))
     written = {p.name for p in out.glob("*_id_*.json")}
     assert len(written) == len({(t.t, t.actor) for t in first.triplets}) > 0  # one file per answer
     assert len(list((out / "prompts").glob("*.jpg"))) == len(first.prompts)
@@ -92,7 +92,11 @@ def test_overwrite_clears_the_response_cache_unless_kept(
         def run(**kw: object) -> int:
             before = len(server.requests)
             config = RunConfig(
-                scene=scene_dir, configuration=CFG, reasoner=f"openai:{MODEL}", out=out, base_url=server.base_url, **kw
+                scene=scene_dir,
+                configuration=CFG,
+                reasoner=ReasonerConfig(f"openai:{MODEL}", base_url=server.base_url),
+                out=out,
+                **kw,
             )  # type: ignore[arg-type]
             run_pipeline(config)
             return len(server.requests) - before

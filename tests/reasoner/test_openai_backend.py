@@ -318,7 +318,9 @@ def test_remote_url_refused_by_the_test_guard(openai_key: str) -> None:
         ("openai:gpt-4o", {"max_retries": -1}, ConfigError),  # negative retries
         ("openai:gpt-4o", {"response_format": "yaml"}, ConfigError),  # unknown level
         ("openai:gpt-4o", {"base_url": "ftp://host"}, ConfigError),  # not HTTP
-        ("openai:gpt-4o", {"base_url": "http://127.0.0.1:9/v1", "scene": "x"}, None),  # unknown options ignored
+        ("openai:gpt-4o", {"base_url": "http://127.0.0.1:9/v1", "scene": "x"}, ConfigError),  # not its option
+        ("openai:gpt-4o", {"base_url": "http://127.0.0.1:9/v1", "temprature": 0.2}, ConfigError),  # a typo
+        ("openai:gpt-4o", {"base_url": "http://127.0.0.1:9/v1", "temperature": "0.2"}, None),  # converted
     ],
 )
 def test_options_are_validated(spec: str, options: dict[str, Any], error: type[Exception] | None) -> None:
@@ -327,6 +329,14 @@ def test_options_are_validated(spec: str, options: dict[str, Any], error: type[E
     else:
         with pytest.raises(error):
             get_reasoner(spec, **options)
+
+
+def test_context_reaches_only_what_a_backend_declares(tmp_path: Path) -> None:
+    """The run's context (scene, cache folder) is offered, not imposed: openai takes the cache
+    folder and has no use for the scene; an option given by a user is checked strictly."""
+    context = {"scene": tmp_path, "cache_dir": tmp_path / "cache"}
+    with get_reasoner("openai:gpt-4o", context=context, base_url="http://127.0.0.1:9/v1") as reasoner:
+        assert reasoner.cache is not None and reasoner.cache.root == tmp_path / "cache"
 
 
 def test_repr_shows_config_not_secrets(openai_key: str) -> None:

@@ -21,7 +21,7 @@ def demo_run(scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
             configuration=Configuration.TRIGGER,
             reasoner="local",
             out=out,
-            extra={"save_prompts": True},
+            save_prompts=True,
         )
     )
     return out

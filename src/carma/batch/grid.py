@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from carma.config import Configuration, RunConfig
+from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.errors import ConfigError
 from carma.reasoner.limits import Limits
 
@@ -30,7 +30,8 @@ ERROR_FILE = "batch-error.txt"
 ENGINES = ("local", "ray")
 #: Backends that talk to a model server (these share the batch's budget).
 REMOTE_BACKENDS = ("openai", "gemini")
-_BUILTIN_BACKENDS = ("local", "replay", *REMOTE_BACKENDS)
+#: ``run_options`` keys that are the reasoner's settings (:class:`~carma.config.ReasonerConfig`).
+REASONER_SETTINGS = ("base_url", "timeout_s", "max_retries", "options")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -130,15 +131,23 @@ class BatchConfig:
         return any(r.partition(":")[0].strip().lower() in REMOTE_BACKENDS for r in self.reasoners)
 
     def run_config(self, cell: Cell, *, resume: bool = False) -> RunConfig:
-        """The cell's ``carma run``."""
+        """The cell's ``carma run``: the reasoner settings of ``run_options`` (``base_url``,
+        ``timeout_s``, ``max_retries``) go to its :class:`ReasonerConfig`, a ``base_url`` only to
+        a backend that has a server (a grid may mix ``local`` with ``openai:…``)."""
+        from carma.reasoner.base import REASONERS, spec_name
+
+        options = dict(self.run_options)
+        settings = {k: options.pop(k) for k in REASONER_SETTINGS if k in options}
+        if not REASONERS.accepts(spec_name(cell.spec), "base_url"):
+            settings.pop("base_url", None)
         return RunConfig(
             scene=cell.scene,
             configuration=cell.configuration,
-            reasoner=cell.spec,
+            reasoner=ReasonerConfig(cell.spec, **settings),
             out=Path(self.out) / cell.folder,
             resume=resume,
             overwrite=self.overwrite,
-            **dict(self.run_options),
+            **options,
         )
 
 
@@ -182,7 +191,7 @@ def check_reasoner(spec: str) -> None:
 
     name, sep, arg = spec.partition(":")
     name = name.strip().lower()
-    if name not in (*_BUILTIN_BACKENDS, *backend_names()):
+    if name not in backend_names():
         known = "local, replay (the published run of each configuration), replay:DIR, openai:MODEL, gemini:MODEL"
         raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
     if name in REMOTE_BACKENDS and not arg.strip():

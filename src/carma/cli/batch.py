@@ -15,8 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import progress
+from carma.cli.common import add_run_settings, progress
 from carma.config import Configuration
+from carma.registry import parse_option_pairs
 
 
 def add_parser(sub: Any) -> None:
@@ -53,14 +54,7 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--overwrite", action="store_true", help="re-run complete cells too")
     run = p.add_argument_group("options of every cell's carma run")
-    run.add_argument("--memory", metavar="URL", help="one Memory for every cell (default: OUT/…/memory.db per cell)")
-    run.add_argument("--detector", default="recorded", help="action detector: recorded | pose")
-    run.add_argument("--write-rule", default="grounded", help="grounded (default) | answer-changes")
-    run.add_argument("--base-url", help="OpenAI-compatible server for openai: backends")
-    run.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")
-    run.add_argument("--concurrency", type=int, default=4, help="reasoner calls in flight within one run")
-    run.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width")
-    run.add_argument("--sampling-interval", type=int, default=4, help="configuration 1 asks every N-th frame")
+    add_run_settings(run)
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     p.add_argument("--no-report", action="store_true", help="do not print carma report at the end")
     fmt = p.add_mutually_exclusive_group()
@@ -101,6 +95,7 @@ def build_config(args: argparse.Namespace) -> Any:
             "write_rule": args.write_rule,
             "base_url": args.base_url,
             "timeout_s": args.timeout,
+            "options": parse_option_pairs(args.reasoner_option, "--reasoner-option"),
             "concurrency": args.concurrency,
             "image_width": args.image_width,
             "sampling_interval": args.sampling_interval,

@@ -13,10 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console, progress
+from carma.cli.common import add_reasoner_settings, console, progress, reasoner_config
 from carma.datasets import resolve_scene
 
 
@@ -49,8 +50,7 @@ def add_eval_parser(ev_sub: Any) -> None:
         help="action equality: events (the authors' event classes: grasp/pick_up/hold all count as hold; "
         "default) or tsr (the paper's TSR: pick_up=grasp, place=place_down, hold apart)",
     )
-    p.add_argument("--base-url", help="OpenAI-compatible server for openai: backends")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")
+    add_reasoner_settings(p)
     p.add_argument("--cache", type=Path, metavar="DIR", help="response cache folder for model backends")
     p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
@@ -62,8 +62,9 @@ def cmd_prompts(args: argparse.Namespace) -> int:
     from carma.evaluation.prompts import PromptRow, score_prompts
 
     scene = resolve_scene(args.scene, args.data)
-    cache = str(args.cache) if args.cache else None  # no --out here, so no default cache folder
-    options = {"base_url": args.base_url, "timeout_s": args.timeout, "cache_dir": cache}
+    reasoner = reasoner_config(args)
+    if args.cache:  # no --out here, so no default cache folder
+        reasoner = replace(reasoner, options={"cache_dir": args.cache, **reasoner.options})
     with progress(transient=True) as bar:
         task = bar.add_task("prompts", total=None, status="")
 
@@ -73,10 +74,9 @@ def cmd_prompts(args: argparse.Namespace) -> int:
         score = score_prompts(
             scene,
             args.config,
-            args.reasoner,
+            reasoner,
             match=args.match,
             image_width=args.image_width,
-            reasoner_options=options,
             on_prompt=advance,
         )
     if args.json:

@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console, progress
-from carma.config import Configuration, RunConfig
+from carma.cli.common import add_run_settings, console, default_of, progress, reasoner_config
+from carma.config import Configuration, MemoryConfig, ReasonerConfig, RunConfig
 from carma.datasets import resolve_scene
 
 
@@ -30,34 +30,13 @@ def add_parser(sub: Any) -> None:
         help="sampling-prev|trigger-prev|trigger|trigger-label-prev (or 1-4); default trigger",
     )
     p.add_argument(
-        "--reasoner", default="local", metavar="BACKEND", help="local | openai:MODEL | gemini:MODEL | replay:DIR"
+        "--reasoner",
+        default=default_of(ReasonerConfig, "spec"),
+        metavar="BACKEND",
+        help="local | openai:MODEL | gemini:MODEL | replay:DIR | test[:FILE] (default local)",
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    p.add_argument(
-        "--memory", metavar="URL", help="sqlite:///file.db | postgresql://… | mongodb://… (default: OUT/memory.db)"
-    )
-    p.add_argument(
-        "--detector",
-        help="action detector: recorded (a dataset scene's labels; its default) | pose (raw input's default)",
-    )
-    p.add_argument(
-        "--write-rule",
-        default="grounded",
-        help="what turns answers into events: grounded (Memory's world state decides; default) | "
-        "answer-changes (the paper's: an answer that differs from the previous one and is not idle)",
-    )
-    p.add_argument(
-        "--base-url", help="OpenAI-compatible server for openai: backends (vLLM, Ollama, llama.cpp, LM Studio)"
-    )
-    p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
-    p.add_argument("--sampling-interval", type=int, default=4, help="configuration 1 asks every N-th frame (4)")
-    p.add_argument(
-        "--concurrency",
-        type=int,
-        default=4,
-        help="reasoner calls in flight: persons of one frame, and later prompts where the configuration allows",
-    )
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds per reasoner request")
+    add_run_settings(p)
     p.add_argument(
         "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
     )
@@ -105,26 +84,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = RunConfig(
         scene=scene,
         configuration=Configuration.parse(args.config),
-        reasoner=args.reasoner,
+        reasoner=reasoner_config(args),
         out=args.out,
-        memory=args.memory,
+        memory=MemoryConfig(args.memory),
         detector=args.detector,
         sampling_interval=args.sampling_interval,
         image_width=args.image_width,
-        base_url=args.base_url,
         resume=args.resume,
         overwrite=args.overwrite,
         keep_cache=args.keep_cache,
         concurrency=args.concurrency,
-        timeout_s=args.timeout,
         write_rule=args.write_rule,
-        extra={
-            "save_prompts": args.save_prompts,
-            "objects": str(args.objects) if args.objects else None,
-            "start_time": args.start_time,
-            "fps": args.fps,
-            "topic": args.topic,
-        },
+        objects=args.objects,
+        save_prompts=args.save_prompts,
+        source_options={"start_time": args.start_time, "fps": args.fps, "topic": args.topic},
     )
     from carma.pipeline.inputs import LIVE_INPUTS
     from carma.publish import open_publisher

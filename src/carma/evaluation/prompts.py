@@ -73,11 +73,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from carma.config import Configuration
+from carma.config import Configuration, ReasonerConfig
 from carma.datasets.carma import CarmaScene, parse_result_name, read_image, read_triplet_file
 from carma.errors import ConfigError, DatasetError, ReasonerError
 from carma.evaluation.tsr import same_action
-from carma.reasoner.base import Reasoner, get_reasoner
+from carma.reasoner.base import Reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, build_prompt, encode_image
 from carma.types import ROBOT_HAND, PersonView, TimedTriplet, Triplet, eval_action
 
@@ -447,18 +447,17 @@ def _objects(scene: CarmaScene) -> list[str]:
 def score_prompts(
     scene: CarmaScene | str | Path,
     configuration: Configuration | str | int,
-    reasoner: Reasoner | str,
+    reasoner: Reasoner | ReasonerConfig | str,
     *,
     match: Match = "events",
     image_width: int = 256,
-    reasoner_options: Mapping[str, Any] | None = None,
     on_prompt: Callable[[PromptRow], None] | None = None,
 ) -> PromptScore:
     """Ask ``reasoner`` every recorded prompt of ``configuration`` and score the answers.
 
-    ``reasoner`` is a backend or a spec string (``local``, ``replay:DIR``, ``openai:MODEL``…)
-    built through the backend registry with ``reasoner_options``; a backend built here is
-    closed here. See the module docstring for what is read and how it is scored.
+    ``reasoner`` is a backend, or a :class:`~carma.config.ReasonerConfig` or a spec string
+    (``local``, ``replay:DIR``, ``openai:MODEL``…) built through the backend registry; a
+    backend built here is closed here. See the module docstring for what is read and how it is scored.
 
     Raises:
         DatasetError: missing folder, no mosaics, unreadable image, wrong number of tiles.
@@ -477,12 +476,10 @@ def score_prompts(
     if cfg.use_label and not has_frames:
         logger.warning("%s: no person_actions/; prompts go without the detector's label", scene.name)
     published = published_answers(scene, cfg, prompts, match)
-    owned = isinstance(reasoner, str)
-    backend = (
-        get_reasoner(reasoner, scene=str(scene.root), **dict(reasoner_options or {}))
-        if isinstance(reasoner, str)
-        else reasoner
-    )
+    if isinstance(reasoner, str):
+        reasoner = ReasonerConfig(reasoner)
+    owned = isinstance(reasoner, ReasonerConfig)
+    backend = reasoner.build(scene=scene.root) if isinstance(reasoner, ReasonerConfig) else reasoner
     persons: dict[str, _Person] = {}
     history: list[TimedTriplet] = []
     rows: list[PromptRow] = []

@@ -15,6 +15,7 @@ when their backend is chosen.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 from carma.config import redact_url
 from carma.memory.base import (
@@ -29,10 +30,12 @@ from carma.memory.base import (
     triplet_to_json,
 )
 from carma.memory.worldstate import WorldState, changes_state, replay_world
+from carma.registry import Registry
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "MEMORY_BACKENDS",
     "SCHEMA_VERSION",
     "Instance",
     "MemoryStore",
@@ -40,12 +43,28 @@ __all__ = [
     "Observation",
     "ReidMatch",
     "RunRecord",
+    "StoreOptions",
     "WorldState",
     "changes_state",
     "open_memory",
     "replay_world",
     "triplet_to_json",
 ]
+
+
+@dataclass(frozen=True)
+class StoreOptions:
+    """``create=False`` refuses to create a new store (for read-only commands)."""
+
+    create: bool = True
+
+
+#: Memory backends by URL scheme family (:func:`~carma.memory.base.parse_scheme`); drivers
+#: are imported only when their backend is chosen.
+MEMORY_BACKENDS: Registry[MemoryStore] = Registry(
+    "memory backend",
+    builtin={"sqlite": "carma.memory.sqlite", "postgresql": "carma.memory.postgres", "mongodb": "carma.memory.mongo"},
+)
 
 
 def open_memory(url: str, create: bool = True) -> MemoryStore:
@@ -56,19 +75,6 @@ def open_memory(url: str, create: bool = True) -> MemoryStore:
     unreachable server, missing driver (naming the extra to install), a store of a newer
     schema version.
     """
-    scheme = parse_scheme(url)
-    store: MemoryStore
-    if scheme == "sqlite":
-        from carma.memory.sqlite import SqliteStore
-
-        store = SqliteStore(url, create=create)
-    elif scheme == "postgresql":
-        from carma.memory.postgres import PostgresStore
-
-        store = PostgresStore(url, create=create)
-    else:
-        from carma.memory.mongo import MongoStore
-
-        store = MongoStore(url, create=create)
+    store = MEMORY_BACKENDS.create(parse_scheme(url), url, create=create)
     logger.debug("memory opened: %s", redact_url(url))
     return store

@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from carma.errors import MemoryStoreError, UnknownInstanceError
+from carma.memory import MEMORY_BACKENDS, StoreOptions
 from carma.memory.base import (
     SCHEMA_VERSION,
     Instance,
@@ -524,3 +525,8 @@ class MongoStore(MemoryStore):
         if not self._closed:
             self._closed = True
             self._client.close()
+
+
+@MEMORY_BACKENDS.register("mongodb", options=StoreOptions)
+def _open(url: str, options: StoreOptions) -> MongoStore:
+    return MongoStore(url, create=options.create)

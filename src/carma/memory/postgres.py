@@ -15,6 +15,7 @@ from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from carma.errors import MemoryStoreError
+from carma.memory import MEMORY_BACKENDS, StoreOptions
 from carma.memory.sql import Dialect, SqlStore, _one_line
 
 logger = logging.getLogger(__name__)
@@ -104,3 +105,8 @@ class PostgresStore(SqlStore):
 
     def _close_connection(self) -> None:
         self._conn.close()
+
+
+@MEMORY_BACKENDS.register("postgresql", options=StoreOptions)
+def _open(url: str, options: StoreOptions) -> PostgresStore:
+    return PostgresStore(url, create=options.create)

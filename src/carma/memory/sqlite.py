@@ -16,6 +16,7 @@ from typing import Any
 
 from carma.errors import MemoryStoreError
 from carma.files import create_private
+from carma.memory import MEMORY_BACKENDS, StoreOptions
 from carma.memory.sql import Dialect, SqlStore, _one_line
 
 logger = logging.getLogger(__name__)
@@ -120,3 +121,8 @@ class SqliteStore(SqlStore):
 
     def _close_connection(self) -> None:
         self._conn.close()
+
+
+@MEMORY_BACKENDS.register("sqlite", options=StoreOptions)
+def _open(url: str, options: StoreOptions) -> SqliteStore:
+    return SqliteStore(url, create=options.create)

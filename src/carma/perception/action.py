@@ -8,14 +8,15 @@ plugs in by registering another name.
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeVar
 
-from carma.errors import ConfigError
+from carma.registry import NoOptions, Registry
 from carma.types import Frame, PersonView
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 class ActionDetector(ABC):
@@ -40,32 +41,28 @@ class RecordedDetector(ActionDetector):
         return view
 
 
-DetectorFactory = Callable[[dict[str, Any]], ActionDetector]
-_DETECTORS: dict[str, DetectorFactory] = {"recorded": lambda options: RecordedDetector()}
-# Detectors in modules of their own, imported only when chosen (they pull in MediaPipe).
-_LAZY = {"pose": "carma.perception.action_pose"}
+#: Every action detector by name; those in modules of their own are imported only when chosen
+#: (they pull in MediaPipe).
+DETECTORS: Registry[ActionDetector] = Registry("action detector", builtin={"pose": "carma.perception.action_pose"})
 
 
-def register_detector(name: str) -> Callable[[DetectorFactory], DetectorFactory]:
-    def decorate(factory: DetectorFactory) -> DetectorFactory:
-        _DETECTORS[name] = factory
-        return factory
-
-    return decorate
+@DETECTORS.register("recorded")
+def _recorded(arg: str, options: NoOptions) -> ActionDetector:
+    return RecordedDetector()
 
 
-def detector_names() -> list[str]:
-    return sorted({*_DETECTORS, *_LAZY})
+def register_detector(name: str, options: type = NoOptions) -> Callable[[F], F]:
+    """Register a factory ``(arg, options) -> ActionDetector`` for ``name``."""
+    return DETECTORS.register(name, options)
+
+
+def detector_names() -> tuple[str, ...]:
+    return DETECTORS.names()
 
 
 def get_detector(name: str, **options: Any) -> ActionDetector:
-    """The detector registered as ``name``; unknown names list the known ones."""
-    if name not in _DETECTORS and name in _LAZY:
-        importlib.import_module(_LAZY[name])
-    factory = _DETECTORS.get(name)
-    if factory is None:
-        raise ConfigError(f"unknown action detector {name!r}; expected one of {', '.join(detector_names())}")
-    detector = factory(options)
+    """The detector registered as ``name`` with its options; unknown names list the known ones."""
+    detector = DETECTORS.create(name, **options)
     detector.name = name
     return detector
 

@@ -26,7 +26,6 @@ import itertools
 import logging
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 
@@ -187,5 +186,5 @@ class PoseActionDetector(ActionDetector):
 
 
 @register_detector("pose")
-def _factory(options: dict[str, Any]) -> ActionDetector:
+def _factory(arg: str, options: object) -> ActionDetector:
     return PoseActionDetector()

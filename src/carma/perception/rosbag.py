@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.sources import FrameSource, Intrinsics
+from carma.perception.sources import SOURCES, BagOptions, FrameSource, Intrinsics
+from carma.registry import as_kwargs
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
@@ -203,3 +204,8 @@ class RosbagSource(FrameSource):
                 reader.close()
             except Exception as e:  # closing a half-opened bag: nothing left to save
                 logger.debug("%s: error on close: %s", self.path, e)
+
+
+@SOURCES.register("rosbag", options=BagOptions)
+def _open(spec: str, options: BagOptions) -> RosbagSource:
+    return RosbagSource(Path(spec), **as_kwargs(options))

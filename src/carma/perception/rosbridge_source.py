@@ -25,7 +25,8 @@ import numpy as np
 
 from carma.errors import ConfigError, PerceptionError
 from carma.perception.rosbag import COMPRESSED, IMAGE, decode_image
-from carma.perception.sources import FrameSource
+from carma.perception.sources import SOURCES, FrameSource, TopicOptions
+from carma.registry import as_kwargs
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
@@ -152,3 +153,8 @@ class RosbridgeSource(FrameSource):
         with self._cond:
             self._cond.notify_all()
         self._thread.join(timeout=3.0)
+
+
+@SOURCES.register("rosbridge", options=TopicOptions)
+def _open(spec: str, options: TopicOptions) -> RosbridgeSource:
+    return RosbridgeSource(spec, **as_kwargs(options))

@@ -62,6 +62,7 @@ from typing import Any
 import numpy as np
 
 from carma.errors import ConfigError, DatasetError, PerceptionError
+from carma.registry import Registry, as_kwargs
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
@@ -463,49 +464,125 @@ class DatasetSource(FrameSource):
         return self.scene.iter_frames()
 
 
-def open_source(spec: str | Path, **options: Any) -> FrameSource:
-    """The frame source for ``spec`` (see the table in this module's docstring).
+@dataclass(frozen=True)
+class ClockOptions:
+    """A video's or an image folder's clock (see "Clocks"); ``max_frames`` stops early."""
 
-    ``options`` go to the source's constructor (``fps=``, ``start_time=``, ``max_frames=``,
-    ...); those given as ``None`` are left out.
-    """
-    options = {k: v for k, v in options.items() if v is not None}
-    if "start_time" in options:
-        options["start_time"] = parse_start_time(options["start_time"])
+    fps: float | None = None
+    start_time: float | None = None
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class FolderOptions:
+    """An image folder's or RGB-D recording's clock (see "Clocks")."""
+
+    fps: float | None = None
+    start_time: float | None = None
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    """A ROS 2 bag's image ``topic`` (needed when it has several) and depth topic; a bag's
+    messages carry their own times."""
+
+    topic: str | None = None
+    depth_topic: str | None = None
+    max_depth_lag_s: float | None = None
+
+
+@dataclass(frozen=True)
+class TopicOptions:
+    """A rosbridge image ``topic``; its messages carry their own times."""
+
+    topic: str | None = None
+    idle_s: float | None = None
+    max_frames: int | None = None
+    max_backoff_s: float | None = None
+
+
+#: Frame sources by kind; :func:`source_kind` tells which kind a spec is.
+SOURCES: Registry[FrameSource] = Registry(
+    "frame source",
+    builtin={"rosbag": "carma.perception.rosbag", "rosbridge": "carma.perception.rosbridge_source"},
+)
+
+#: How each kind is named in messages.
+_KIND_NAMES = {
+    "camera": "a camera",
+    "video": "a video",
+    "rgbd": "an RGB-D recording",
+    "dataset": "a dataset scene (options are only for raw input)",
+    "images": "an image folder",
+    "rosbag": "a ROS 2 bag, whose messages carry their own times",
+    "rosbridge": "a rosbridge topic, whose messages carry their own times",
+}
+
+
+@SOURCES.register("camera", options=ClockOptions)
+@SOURCES.register("video", options=ClockOptions)
+def _video(spec: str, options: ClockOptions) -> FrameSource:
+    return VideoSource(spec if spec.startswith("camera:") else Path(spec), **as_kwargs(options))
+
+
+@SOURCES.register("rgbd", options=FolderOptions)
+def _rgbd(spec: str, options: FolderOptions) -> FrameSource:
+    return RGBDSource(spec, **as_kwargs(options))
+
+
+@SOURCES.register("images", options=FolderOptions)
+def _images(spec: str, options: FolderOptions) -> FrameSource:
+    return ImageFolderSource(spec, **as_kwargs(options))
+
+
+@SOURCES.register("dataset")
+def _dataset(spec: str, options: object) -> FrameSource:
+    return DatasetSource(spec)
+
+
+def source_kind(spec: str | Path) -> str:
+    """Which kind of source ``spec`` is (the table in this module's docstring)."""
     text = str(spec)
     path = Path(spec)
-    from carma.perception.rosbag import RosbagSource, is_rosbag
-    from carma.perception.rosbridge_source import RosbridgeSource, is_rosbridge
+    from carma.perception.rosbag import is_rosbag
+    from carma.perception.rosbridge_source import is_rosbridge
 
     if is_rosbridge(text):
-        clock = sorted(k for k in ("fps", "start_time") if k in options)
-        if clock:
-            raise ConfigError(f"{text}: {', '.join(clock)}: a topic's messages carry their own times")
-        return RosbridgeSource(text, **options)
-    if not text.startswith("camera:") and is_rosbag(path):
-        clock = sorted(k for k in ("fps", "start_time") if k in options)
-        if clock:
-            raise ConfigError(f"{path}: {', '.join(clock)}: a bag's messages carry their own times")
-        return RosbagSource(path, **options)
-    if "topic" in options:
-        raise ConfigError(
-            f"{path}: topic is for ROS 2 bags (a folder with metadata.yaml, a .mcap or .db3 file) and rosbridge://"
-        )
+        return "rosbridge"
     if text.startswith("camera:"):
-        return VideoSource(text, **options)
+        return "camera"
+    if is_rosbag(path):
+        return "rosbag"
     if path.suffix.lower() in VIDEO_SUFFIXES:
-        return VideoSource(path, **options)
+        return "video"
     if not path.exists():
         raise PerceptionError(f"{path}: no such file or folder")
     if path.is_dir():
         if (path / "color").is_dir() and (path / "depth").is_dir():
-            return RGBDSource(path, **options)
+            return "rgbd"
         if (path / "person_actions").is_dir():
-            if options:
-                raise ConfigError(f"{path}: {', '.join(sorted(options))}: only for raw input, not a dataset scene")
-            return DatasetSource(path)
-        return ImageFolderSource(path, **options)
+            return "dataset"
+        return "images"
     raise PerceptionError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}) nor a folder")
+
+
+def open_source(spec: str | Path, **options: Any) -> FrameSource:
+    """The frame source for ``spec`` (see the table in this module's docstring).
+
+    ``options`` are the source's (``fps=``, ``start_time=``, ``topic=``, ``max_frames=``…;
+    the fields of its options dataclass); those given as ``None`` are left out, and one the
+    source does not take is a one-line :class:`ConfigError` naming the spec.
+    """
+    options = {k: v for k, v in options.items() if v is not None}
+    if "start_time" in options:
+        options["start_time"] = parse_start_time(options["start_time"])
+    kind = source_kind(spec)
+    entry = SOURCES.entry(kind)
+    unknown = sorted(k for k in options if k not in entry.option_names())
+    if unknown:
+        takes = ", ".join(entry.option_names()) or "none"
+        raise ConfigError(f"{spec}: {', '.join(unknown)}: not an option of {_KIND_NAMES[kind]}; its options: {takes}")
+    return SOURCES.create(kind, str(spec), **options)
 
 
 def write_rgbd_recording(

@@ -18,15 +18,12 @@ from carma.errors import ConfigError
 #: Inputs that are streams, not files: opened only when the frames are wanted.
 LIVE_INPUTS = ("camera:", "rosbridge:/")
 
-#: ``RunConfig.extra`` keys that are options of the frame source (``--fps``, ``--start-time``, ``--topic``).
-SOURCE_OPTIONS = ("fps", "start_time", "topic")
-
 
 def source_options(config: RunConfig) -> dict[str, Any]:
-    """The frame source's options a run was given (``None`` ones left out)."""
+    """The frame source's options a run was given, ``start_time`` parsed (an error is one line)."""
     from carma.perception.sources import parse_start_time
 
-    options = {k: config.extra[k] for k in SOURCE_OPTIONS if config.extra.get(k) is not None}
+    options = dict(config.source_options)
     if "start_time" in options:
         options["start_time"] = parse_start_time(options["start_time"])
     return options
@@ -55,7 +52,7 @@ def check_extras(config: RunConfig, raw: bool, builds_reasoner: bool = True, bui
         needs.append("the person tracker")
     if builds_detector and config.detector == "pose":
         needs.append("the pose action detector")
-    if builds_reasoner and config.reasoner == "local":
+    if builds_reasoner and config.reasoner.name == "local":
         needs.append("the local reasoner")
     if not needs:
         return

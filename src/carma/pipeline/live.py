@@ -113,7 +113,7 @@ class LivePipeline:
             RunRecord(
                 id=p.run_id,
                 configuration=config.configuration.value,
-                backend=config.reasoner,
+                backend=config.reasoner.spec,
                 started=self._started_at,
                 meta={"scene": p.scene.name, "out": str(config.out), "detector": config.detector, "live": True},
             )
@@ -184,7 +184,7 @@ class LivePipeline:
 
     def _ask(self, frame: Frame, view: PersonView, prompt: Prompt) -> None:
         p, config = self.pipeline, self.config
-        if config.extra.get("save_prompts"):
+        if config.save_prompts:
             p._save_mosaic(prompt)
         waiting = [e for e in self._pending if e.future is not None and not e.future.done()]
         if len(waiting) >= self.max_pending:

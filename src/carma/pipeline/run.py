@@ -43,7 +43,7 @@ from carma.perception.action import ActionDetector, get_detector
 from carma.pipeline.dispatch import Answered, Ask, Dispatcher
 from carma.pipeline.inputs import check_input, source_options
 from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
-from carma.reasoner.base import Reasoner, ReasonerAnswer, get_reasoner
+from carma.reasoner.base import Reasoner, ReasonerAnswer
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.reasoner.transport import EndpointUnavailable
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
@@ -147,13 +147,8 @@ class Pipeline:
         self.raw = not (Path(config.scene) / "person_actions").is_dir()
         self.scene = _open_scene(config)
         self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
-        self.reasoner = reasoner or get_reasoner(
-            config.reasoner,
-            scene=str(config.scene),
-            base_url=config.base_url,
-            timeout_s=config.timeout_s,
-            max_retries=config.max_retries,
-            cache_dir=str(Path(config.out) / "cache"),
+        self.reasoner = reasoner or config.reasoner.build(
+            scene=Path(config.scene), cache_dir=Path(config.out) / "cache"
         )
         self.detector = detector or get_detector(config.detector or "recorded")
         self._memory = memory
@@ -306,7 +301,7 @@ class Pipeline:
             RunRecord(
                 id=self.run_id,
                 configuration=config.configuration.value,
-                backend=config.reasoner,
+                backend=config.reasoner.spec,
                 started=started,
                 meta={"scene": self.scene.name, "out": str(config.out), "detector": config.detector},
             )
@@ -459,7 +454,7 @@ class Pipeline:
         reasoner_time = 0.0
         for item in answered:
             view, prompt, done = item.ask.payload, item.prompt, item.ask.done
-            if self.config.extra.get("save_prompts"):
+            if self.config.save_prompts:
                 self._save_mosaic(prompt)
             if done is not None and item.ask.ask_again:
                 self._check_rebuilt(dict(done), item.answer)
@@ -502,7 +497,7 @@ class Pipeline:
             events = [answer]
         meta = {
             "configuration": self.config.configuration.value,
-            "reasoner": self.config.reasoner,
+            "reasoner": self.config.reasoner.spec,
             "prompt": record.key,
             "evidence": record.evidence or {},
         }
@@ -571,7 +566,7 @@ class Pipeline:
             "run_id": result.run_id,
             "scene": self.scene.name,
             "config": self.config.to_json(),
-            "backend": self.config.reasoner,
+            "backend": self.config.reasoner.spec,
             "detector": self.config.detector,
             "started": started,
             "finished": time.time(),
@@ -592,11 +587,11 @@ def is_rgbd(path: Path) -> bool:
 def _open_scene(config: RunConfig) -> CarmaScene:
     """A dataset scene, or for raw input (video, image folder, RGB-D recording, camera) a
     scene shell holding the known objects: ``object_images/`` beside the input or the folder
-    given as ``extra["objects"]``."""
+    given as ``config.objects``."""
     scene = Path(config.scene)
     if (scene / "person_actions").is_dir():
         return CarmaScene.open(scene)
-    objects_dir = Path(config.extra.get("objects") or (scene if scene.is_dir() else scene.parent) / "object_images")
+    objects_dir = Path(config.objects or (scene if scene.is_dir() else scene.parent) / "object_images")
     if not objects_dir.is_dir() and is_rgbd(scene):
         return CarmaScene(root=scene, frames=[], objects=[])  # the Object Detector finds them
     if not objects_dir.is_dir():

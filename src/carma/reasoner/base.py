@@ -11,14 +11,17 @@ from __future__ import annotations
 import logging
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
-from carma.errors import ConfigError, VLMResponseError
+from carma.errors import VLMResponseError
 from carma.reasoner.parse import parse_answer
 from carma.reasoner.prompt import Prompt
+from carma.registry import NoOptions, Registry
 from carma.types import Triplet
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 logger = logging.getLogger(__name__)
 
@@ -161,56 +164,45 @@ class TextReasoner(Reasoner):
         )
 
 
-BackendFactory = Callable[[str, dict[str, Any]], Reasoner]
-_REGISTRY: dict[str, BackendFactory] = {}
+#: Every reasoner backend by name (the part of a spec before ``:``); built-ins imported on demand
+#: so that an unused backend's dependencies are never imported.
+REASONERS: Registry[Reasoner] = Registry(
+    "reasoner",
+    builtin={
+        "openai": "carma.reasoner.openai_backend",
+        "gemini": "carma.reasoner.gemini",
+        "replay": "carma.reasoner.replay",
+        "local": "carma.reasoner.local",
+        "test": "carma.testing.reasoner",
+    },
+    usage={"openai": "openai:MODEL", "gemini": "gemini:MODEL", "replay": "replay:DIR", "test": "test[:FILE]"},
+)
 
 
-def register_backend(name: str) -> Callable[[BackendFactory], BackendFactory]:
-    """Register a factory for ``name`` (the part of the spec before ``:``)."""
-
-    def decorate(factory: BackendFactory) -> BackendFactory:
-        _REGISTRY[name] = factory
-        return factory
-
-    return decorate
-
-
-#: Built-in backends, imported on demand so that an unused backend's dependencies are never imported.
-_BUILTIN = {
-    "openai": "carma.reasoner.openai_backend",
-    "gemini": "carma.reasoner.gemini",
-    "replay": "carma.reasoner.replay",
-    "local": "carma.reasoner.local",
-    "test": "carma.testing.reasoner",
-}
-
-
-def _load_builtin(name: str) -> None:
-    import importlib
-
-    modules = _BUILTIN
-    if name in modules and name not in _REGISTRY:
-        importlib.import_module(modules[name])
+def register_backend(name: str, options: type = NoOptions) -> Callable[[F], F]:
+    """Register a factory ``(arg, options) -> Reasoner`` for ``name``, taking dataclass ``options``."""
+    return REASONERS.register(name, options)
 
 
 def backend_names() -> tuple[str, ...]:
     """Every backend name a spec may start with: the built-ins and those registered."""
-    return tuple(sorted({*_BUILTIN, *_REGISTRY}))
+    return REASONERS.names()
 
 
-def get_reasoner(spec: str, **options: Any) -> Reasoner:
+def spec_name(spec: str) -> str:
+    """The backend a spec names: ``openai`` of ``openai:gpt-4o``."""
+    return spec.partition(":")[0].strip().lower()
+
+
+def get_reasoner(spec: str, context: Mapping[str, Any] | None = None, **options: Any) -> Reasoner:
     """Build the backend a spec names: ``local``, ``openai:gpt-4o``, ``gemini:…``, ``replay:DIR``.
 
-    ``options`` (base_url, timeout_s, max_retries, cache_dir, scene, …) go to the factory;
-    each factory takes what it knows and ignores the rest.
+    ``options`` are the backend's own (``base_url``, ``timeout_s``, ``temperature``, …; see
+    its options dataclass): an unknown one is a :class:`ConfigError`. ``context`` (``scene``,
+    ``cache_dir``) is what the caller knows of the run; a backend takes what its options declare.
     """
-    name, _, arg = spec.partition(":")
-    name = name.strip().lower()
-    _load_builtin(name)
-    factory = _REGISTRY.get(name)
-    if factory is None:
-        known = ", ".join(["local", "openai:MODEL", "gemini:MODEL", "replay:DIR", "test[:FILE]"])
-        raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
-    reasoner = factory(arg, options)
+    name = spec_name(spec)
+    _, _, arg = spec.partition(":")
+    reasoner = REASONERS.create(name, arg, context=context, **options)
     reasoner.spec = spec
     return reasoner

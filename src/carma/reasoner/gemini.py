@@ -12,10 +12,11 @@ server). Example::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from carma.reasoner.base import register_backend
-from carma.reasoner.openai_backend import OpenAIBackend, backend_options
+from carma.reasoner.openai_backend import OpenAIBackend, OpenAIOptions
+from carma.registry import as_kwargs
 
 GEMINI_BASE_URL = "https://generativelanguage.googleapis.com/v1beta/openai"
 
@@ -33,6 +34,6 @@ class GeminiBackend(OpenAIBackend):
         return "gemini-2.5-flash"
 
 
-@register_backend("gemini")
-def _factory(arg: str, options: dict[str, Any]) -> GeminiBackend:
-    return GeminiBackend(arg, **backend_options(options))
+@register_backend("gemini", options=OpenAIOptions)
+def _factory(arg: str, options: OpenAIOptions) -> GeminiBackend:
+    return GeminiBackend(arg, **as_kwargs(options))

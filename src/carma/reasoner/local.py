@@ -747,5 +747,5 @@ class LocalReasoner(Reasoner):
 
 
 @register_backend("local")
-def _factory(arg: str, options: dict[str, Any]) -> Reasoner:
-    return LocalReasoner(options)
+def _factory(arg: str, options: object) -> Reasoner:
+    return LocalReasoner()

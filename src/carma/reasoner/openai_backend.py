@@ -31,8 +31,8 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -56,6 +56,7 @@ from carma.reasoner.transport import (
     classify_openai_error,
     redact,
 )
+from carma.registry import as_kwargs
 
 logger = logging.getLogger(__name__)
 
@@ -393,38 +394,32 @@ class OpenAIBackend(TextReasoner):
         self._client.close()
 
 
-_OPTION_TYPES: dict[str, Callable[[Any], Any]] = {
-    "base_url": str,
-    "api_key_env": lambda v: v if isinstance(v, str) else tuple(v),
-    "timeout_s": float,
-    "max_retries": int,
-    "temperature": float,
-    "max_tokens": int,
-    "cache_dir": Path,
-    "response_format": str,
-    "invalid_retries": int,
-    "max_response_bytes": int,
-    "retry_policy": lambda v: v,
-    "budget": lambda v: v,
-    "sleep": lambda v: v,
-    "clock": lambda v: v,
-}
+_INTERNAL = {"internal": True}
 
 
-def backend_options(options: Mapping[str, Any]) -> dict[str, Any]:
-    """The options this backend knows, converted; ``None`` means "default", others are ignored."""
-    out: dict[str, Any] = {}
-    for name, convert in _OPTION_TYPES.items():
-        value = options.get(name)
-        if value is None:
-            continue
-        try:
-            out[name] = convert(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"reasoner option {name}: invalid value {value!r}") from None
-    return out
+@dataclass(frozen=True)
+class OpenAIOptions:
+    """The options of the ``openai`` and ``gemini`` backends (see :class:`OpenAIBackend`);
+    ``None`` is the backend's default."""
+
+    base_url: str | None = None
+    api_key_env: str | None = None
+    timeout_s: float | None = None
+    max_retries: int | None = None
+    temperature: float | None = None
+    max_tokens: int | None = None
+    cache_dir: Path | None = None
+    response_format: str | None = None
+    invalid_retries: int | None = None
+    max_response_bytes: int | None = None
+    breaker_threshold: int | None = None
+    # For tests and the batch engine, not the command line:
+    retry_policy: RetryPolicy | None = field(default=None, metadata=_INTERNAL)
+    budget: Budget | None = field(default=None, metadata=_INTERNAL)
+    sleep: Callable[[float], None] | None = field(default=None, metadata=_INTERNAL)
+    clock: Callable[[], float] | None = field(default=None, metadata=_INTERNAL)
 
 
-@register_backend("openai")
-def _factory(arg: str, options: dict[str, Any]) -> OpenAIBackend:
-    return OpenAIBackend(arg, **backend_options(options))
+@register_backend("openai", options=OpenAIOptions)
+def _factory(arg: str, options: OpenAIOptions) -> OpenAIBackend:
+    return OpenAIBackend(arg, **as_kwargs(options))

@@ -15,8 +15,8 @@ import json
 import logging
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from carma.datasets.carma import read_result_folder
 from carma.datasets.paths import data_root
@@ -107,12 +107,18 @@ class ReplayReasoner(Reasoner):
         )
 
 
-@register_backend("replay")
-def _factory(arg: str, options: dict[str, Any]) -> Reasoner:
+@dataclass(frozen=True)
+class ReplayOptions:
+    """``scene``: the scene a relative ``replay:DIR`` is resolved in (the run's context)."""
+
+    scene: Path | None = None
+
+
+@register_backend("replay", options=ReplayOptions)
+def _factory(arg: str, options: ReplayOptions) -> Reasoner:
     if not arg:
         raise ConfigError("replay needs a folder: replay:DIR")
-    scene = options.get("scene")
-    return ReplayReasoner(_resolve(arg, Path(scene) if scene else None))
+    return ReplayReasoner(_resolve(arg, options.scene))
 
 
 __all__ = ["ReplayReasoner", "VLMResponseError"]

@@ -86,7 +86,7 @@ class ScriptedReasoner(Reasoner):
 
 
 @register_backend("test")
-def _factory(arg: str, options: dict[str, Any]) -> Reasoner:
+def _factory(arg: str, options: object) -> Reasoner:
     if not arg:
         return ScriptedReasoner()
     data = read_json(Path(arg))
