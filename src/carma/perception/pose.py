@@ -21,6 +21,7 @@ in MediaPipe's landmark order (:data:`LANDMARK_NAMES`).
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -182,14 +183,83 @@ def workspace_box(
     return box
 
 
-def _pose_model_path() -> Path:
+#: The landmark model files of ``model_complexity`` 0, 1, 2; only ``full`` is in the wheel.
+_MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 2: "pose_landmark_heavy.tflite"}
+
+
+def _pose_model_path(model_complexity: int = 1) -> Path:
     try:
-        import mediapipe  # noqa: F401
+        import mediapipe as mp
     except ImportError as e:
         raise PerceptionError(f"MediaPipe is not installed (needed for pose): {EXTRA_HINT}") from e
-    import mediapipe as mp
+    return Path(mp.__file__).parent / "modules" / "pose_landmark" / _MODEL_FILES.get(model_complexity, "?")
 
-    return Path(mp.__file__).parent / "modules" / "pose_landmark" / "pose_landmark_full.tflite"
+
+class PoseModel:
+    """MediaPipe's bundled pose model on single images: the one wrapper of the MediaPipe graph
+    that every pose user in carma shares (the person tracker's :class:`MediaPipePose`, the
+    :class:`~carma.perception.hands.HandDetector` of the local reasoner and the ``pose``
+    action detector).
+
+    ``static_image_mode``: every image on its own, so a result depends only on its pixels
+    (deterministic, cacheable, independent of call order). A model file that is not in the
+    wheel is refused rather than downloaded. The graph is built on first use; calls are
+    serialised by a lock (the graph is not re-entrant). ``calls`` counts model runs.
+    """
+
+    def __init__(self, *, model_complexity: int = 1, min_detection_confidence: float = 0.5) -> None:
+        self.model_complexity = model_complexity
+        self.min_detection_confidence = min_detection_confidence
+        self._graph: Any = None
+        self._closed = False
+        self._lock = threading.Lock()
+        self.calls = 0
+
+    def _build(self) -> Any:
+        model = _pose_model_path(self.model_complexity)
+        if not model.exists():
+            # mediapipe would try to download it: refuse instead.
+            raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
+        import mediapipe as mp
+
+        return mp.solutions.pose.Pose(
+            static_image_mode=True,
+            model_complexity=self.model_complexity,
+            smooth_landmarks=False,
+            enable_segmentation=False,
+            min_detection_confidence=self.min_detection_confidence,
+        )
+
+    def check(self) -> PoseModel:
+        """Build the graph now (a missing MediaPipe or model file fails here, not at a frame)."""
+        with self._lock:
+            if self._graph is None and not self._closed:
+                self._graph = self._build()
+        return self
+
+    def landmarks(self, image: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray | None:
+        """The pose in a BGR image as (33, 3) float64: x, y in its pixels (or in those of an
+        image of ``size`` (w, h) it was resized from) and visibility; ``None`` when the model
+        finds nobody."""
+        w, h = size if size is not None else (image.shape[1], image.shape[0])
+        rgb = np.ascontiguousarray(image[:, :, ::-1])
+        with self._lock:
+            if self._closed:
+                raise PerceptionError("pose estimator is closed")
+            if self._graph is None:
+                self._graph = self._build()
+            self.calls += 1
+            result = self._graph.process(rgb)
+        if not result.pose_landmarks:
+            return None
+        return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in result.pose_landmarks.landmark], np.float64)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._graph is not None:
+                self._graph.close()
+                self._graph = None
+            self._closed = True
 
 
 class MediaPipePose:
@@ -229,12 +299,6 @@ class MediaPipePose:
             raise ValueError(f"max_persons must be >= 1, got {max_persons}")
         if discover_every < 1:
             raise ValueError(f"discover_every must be >= 1, got {discover_every}")
-        model = _pose_model_path()
-        if not model.exists():
-            # Pose(model_complexity=1) would try to download it: refuse instead.
-            raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
-        import mediapipe as mp
-
         self.max_persons = max_persons
         self.min_score = min_score
         self.discover_every = discover_every
@@ -243,20 +307,16 @@ class MediaPipePose:
         self.tiles = tiles
         self.min_shoulder = min_shoulder
         self.min_region_iou = min_region_iou
-        self._pose: Any = mp.solutions.pose.Pose(
-            static_image_mode=True,
-            model_complexity=1,
-            smooth_landmarks=False,
-            enable_segmentation=False,
-            min_detection_confidence=min_detection_confidence,
-        )
+        self.model = PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence).check()
         self._frames = 0
-        self.calls = 0  # model invocations, for benchmarks
+
+    @property
+    def calls(self) -> int:
+        """Model invocations, for benchmarks."""
+        return self.model.calls
 
     def close(self) -> None:
-        if self._pose is not None:
-            self._pose.close()
-            self._pose = None
+        self.model.close()
 
     def __enter__(self) -> MediaPipePose:
         return self
@@ -271,22 +331,15 @@ class MediaPipePose:
         """One model call on a BGR image: zero or one pose, in that image's pixels."""
         import cv2
 
-        if self._pose is None:
-            raise PerceptionError("pose estimator is closed")
         h, w = image.shape[:2]
         scale = 1.0
         if min(h, w) < self.min_size:
             scale = self.min_size / min(h, w)
             image = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_LINEAR)
-        rgb = np.ascontiguousarray(image[:, :, ::-1])
-        self.calls += 1
-        result = self._pose.process(rgb)
-        if result.pose_landmarks is None:
+        kp = self.model.landmarks(image, size=(w, h))
+        if kp is None:
             return KeyPoints.empty()
-        lm = result.pose_landmarks.landmark
-        xy = np.array([[p.x * w, p.y * h] for p in lm], np.float32)
-        vis = np.array([p.visibility for p in lm], np.float32)
-        return KeyPoints(xy=xy[None], visibility=vis[None])
+        return KeyPoints(xy=kp[None, :, :2].astype(np.float32), visibility=kp[None, :, 2].astype(np.float32))
 
     def detect(self, image: np.ndarray, regions: Sequence[Sequence[float]] | Sequence[np.ndarray] = ()) -> KeyPoints:
         """Poses of everyone in a BGR frame; ``regions`` are xyxy boxes to look in first."""
