@@ -21,9 +21,10 @@ a one-line :class:`~carma.errors.ConfigError` listing what is registered; so is 
 option or a value that does not convert to the option's type.
 
 Options are what a user chooses and are checked strictly (a field with
-``metadata={"internal": True}``, e.g. a test's clock, is accepted from code and not listed). ``context`` is what the caller
-knows of the run (the scene, the cache folder): a backend gets the context values its options
-declare and nothing else, so a backend that has no use for the scene never sees it.
+``metadata={"internal": True}``, e.g. a test's clock, is accepted from code and not listed).
+``context`` is what the caller knows of the run (the scene, the cache folder): a backend gets
+the context values its options declare and nothing else, so a backend that has no use for the
+scene never sees it.
 """
 
 from __future__ import annotations
