@@ -40,7 +40,6 @@ import dataclasses
 import hashlib
 import logging
 import threading
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,6 +61,7 @@ from carma.perception.hands import (
     HandObservation,
     observation_from_keypoints,
 )
+from carma.perception.imagecache import ImageCache, image_key
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
 from carma.types import ROBOT_HAND
 
@@ -224,7 +224,7 @@ class CropMeasurer:
         self._localizer: ObjectLocalizer | None = None
         self._localizer_key = ""
         self._ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
-        self._cache: OrderedDict[str, CropMeasurement] = OrderedDict()
+        self._cache: ImageCache[CropMeasurement] = ImageCache(64)
         #: Per object: (silhouette area in shoulder widths squared, scale vs reference,
         #: shoulder width in pixels when calibrated).
         self._calibration: dict[str, tuple[float, float, float]] = {}
@@ -346,20 +346,24 @@ class CropMeasurer:
             self._calibration[obj] = (area / obs.scale**2, scale, obs.scale)
             logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", obj, scale, area / obs.scale**2)
 
-    def measure(self, crop: np.ndarray) -> CropMeasurement:
+    def measure(self, crop: np.ndarray, keypoints: np.ndarray | None = None) -> CropMeasurement:
         """Hands, hand contents and object locations in one person crop (cached by pixel
-        content: a crop is in up to four prompts)."""
+        content: a crop is in up to four prompts). ``keypoints``: the person's (33, 3) pose in
+        this crop's pixels where one was computed already (the person tracker's), which spares
+        a second run of the pose model."""
+        if self._localizer is None:
+            raise PerceptionError("set_references() before measure()")
+        if keypoints is None:
+            return self._cache.get(crop, self._measure)
+        kp = np.asarray(keypoints, dtype=np.float64)
+        return self._cache.get(crop, lambda c: self._measure(c, kp), tag=image_key(kp))
+
+    def _measure(self, crop: np.ndarray, keypoints: np.ndarray | None = None) -> CropMeasurement:
         import cv2
 
         localizer = self._localizer
-        if localizer is None:
-            raise PerceptionError("set_references() before measure()")
-        key = hashlib.blake2b(np.ascontiguousarray(crop).data, digest_size=16).hexdigest() + str(crop.shape)
-        with self._lock:
-            hit = self._cache.get(key)
-            if hit is not None:
-                return hit
-        crop, obs, factor = self._canonical(crop)
+        assert localizer is not None  # measure() checked
+        crop, obs, factor = self._canonical(crop, keypoints)
         content = content_mask(crop)
         crop = normalise_lighting(crop, mask=content)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
@@ -486,10 +490,6 @@ class CropMeasurer:
                             shares[o] = 0.0
             contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches, colour_shares))
         result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
-        with self._lock:
-            self._cache[key] = result
-            if len(self._cache) > 64:
-                self._cache.popitem(last=False)
         return result
 
     def _upright(self, window: np.ndarray, hsv: np.ndarray, obj: str) -> np.ndarray | None:
@@ -514,13 +514,18 @@ class CropMeasurer:
         m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), turn, 1.0)
         return cv2.warpAffine(window, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
-    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation, float]:
+    def _canonical(
+        self, crop: np.ndarray, keypoints: np.ndarray | None = None
+    ) -> tuple[np.ndarray, HandObservation, float]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
-        wide, with its pose: every pixel count below then means the same whatever the camera's
-        resolution or distance."""
+        wide, with its pose (``keypoints`` given, else the pose model's): every pixel count
+        below then means the same whatever the camera's resolution or distance."""
         import cv2
 
-        obs = self.hands.detect(crop)
+        if keypoints is not None:
+            obs = observation_from_keypoints(keypoints, (crop.shape[1], crop.shape[0]))
+        else:
+            obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
             return crop, obs, 1.0
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))

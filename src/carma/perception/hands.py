@@ -13,24 +13,25 @@ on the pixels: deterministic, cacheable, and independent of the order of calls.
 
 from __future__ import annotations
 
-import hashlib
 import logging
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from carma.errors import PerceptionError
+from carma.perception.imagecache import ImageCache
+from carma.perception.pose import LANDMARK, PoseModel
 
 logger = logging.getLogger(__name__)
 
-#: MediaPipe Pose landmark indices (BlazePose topology).
-NOSE, L_SHOULDER, R_SHOULDER = 0, 11, 12
-L_WRIST, R_WRIST, L_PINKY, R_PINKY, L_INDEX, R_INDEX, L_THUMB, R_THUMB = 15, 16, 17, 18, 19, 20, 21, 22
-L_HIP, R_HIP = 23, 24
-L_ELBOW, R_ELBOW = 13, 14
+#: The landmarks used here, by name from MediaPipe's table (:data:`carma.perception.pose.LANDMARK`).
+NOSE, L_SHOULDER, R_SHOULDER = LANDMARK["nose"], LANDMARK["left_shoulder"], LANDMARK["right_shoulder"]
+L_WRIST, R_WRIST = LANDMARK["left_wrist"], LANDMARK["right_wrist"]
+L_PINKY, R_PINKY, L_INDEX, R_INDEX = (LANDMARK[n] for n in ("left_pinky", "right_pinky", "left_index", "right_index"))
+L_THUMB, R_THUMB = LANDMARK["left_thumb"], LANDMARK["right_thumb"]
+L_HIP, R_HIP = LANDMARK["left_hip"], LANDMARK["right_hip"]
+L_ELBOW, R_ELBOW = LANDMARK["left_elbow"], LANDMARK["right_elbow"]
 
 #: Below this pose visibility a hand is reported but flagged as unsure (hidden or out of view).
 MIN_VISIBILITY = 0.3
@@ -90,48 +91,22 @@ FALLBACK_SCALE_OF_HEIGHT = 0.42
 
 
 class HandDetector:
-    """MediaPipe Pose on single crops, with a small content-keyed cache.
+    """MediaPipe Pose (:class:`~carma.perception.pose.PoseModel`) on single crops, with a
+    content-keyed cache (:class:`~carma.perception.imagecache.ImageCache`).
 
-    The pipeline shows each crop in up to four prompts; the cache (keyed by the pixels'
-    hash) makes the second to fourth look free. Thread-safe (one lock around the graph).
+    The pipeline shows each crop in up to four prompts; the cache makes the second to fourth
+    look free. Thread-safe.
     """
 
     def __init__(self, model_complexity: int = 1, min_detection_confidence: float = 0.3, cache_size: int = 64) -> None:
-        self.model_complexity = model_complexity
-        self.min_detection_confidence = min_detection_confidence
-        self._pose: Any = None
-        self._lock = threading.Lock()
-        self._cache: OrderedDict[str, HandObservation] = OrderedDict()
-        self._cache_size = cache_size
-
-    def _graph(self) -> Any:
-        if self._pose is None:
-            try:
-                import mediapipe as mp
-            except ImportError as e:  # pragma: no cover - depends on the install
-                raise PerceptionError("hand detection needs mediapipe: pip install 'carma-hri[perception]'") from e
-            self._pose = mp.solutions.pose.Pose(
-                static_image_mode=True,
-                model_complexity=self.model_complexity,
-                min_detection_confidence=self.min_detection_confidence,
-            )
-        return self._pose
+        self.model = PoseModel(model_complexity=model_complexity, min_detection_confidence=min_detection_confidence)
+        self._cache: ImageCache[HandObservation] = ImageCache(cache_size)
 
     def detect(self, crop: np.ndarray) -> HandObservation:
         """Hands and scale in one BGR crop."""
         if not isinstance(crop, np.ndarray) or crop.ndim != 3 or crop.shape[2] != 3:
             raise PerceptionError(f"hand detection needs an HxWx3 image, got shape {getattr(crop, 'shape', None)}")
-        key = hashlib.blake2b(np.ascontiguousarray(crop).data, digest_size=16).hexdigest() + str(crop.shape)
-        with self._lock:
-            cached = self._cache.get(key)
-            if cached is not None:
-                self._cache.move_to_end(key)
-                return cached
-            result = self._detect(crop)
-            self._cache[key] = result
-            if len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-        return result
+        return self._cache.get(crop, self._detect)
 
     def _detect(self, crop: np.ndarray) -> HandObservation:
         """The pose in ``crop``; a person too small for the pose model (a far camera, a low
@@ -155,18 +130,10 @@ class HandDetector:
         return observation_from_keypoints(kp, (w, h))
 
     def _keypoints(self, image: np.ndarray) -> np.ndarray | None:
-        import cv2
-
-        h, w = image.shape[:2]
-        out = self._graph().process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-        if not out.pose_landmarks:
-            return None
-        return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in out.pose_landmarks.landmark], dtype=np.float64)
+        return self.model.landmarks(image)
 
     def close(self) -> None:
-        if self._pose is not None:
-            self._pose.close()
-            self._pose = None
+        self.model.close()
 
 
 def pose_array(keypoints: Any) -> np.ndarray | None:

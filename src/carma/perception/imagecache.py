@@ -40,10 +40,11 @@ class ImageCache(Generic[V]):
     def __len__(self) -> int:
         return len(self._entries)
 
-    def get(self, image: np.ndarray, compute: Callable[[np.ndarray], V]) -> V:
-        """The cached result for ``image``, else ``compute(image)``, kept. ``compute`` runs
-        outside the cache's lock (two threads may compute one image at once: same result)."""
-        key = image_key(image)
+    def get(self, image: np.ndarray, compute: Callable[[np.ndarray], V], tag: str = "") -> V:
+        """The cached result for ``image`` (and ``tag``: what else the result depends on), else
+        ``compute(image)``, kept. ``compute`` runs outside the cache's lock (two threads may
+        compute one image at once: same result)."""
+        key = image_key(image) + tag
         with self._lock:
             if key in self._entries:
                 self._entries.move_to_end(key)

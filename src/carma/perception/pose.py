@@ -203,15 +203,15 @@ class PoseModel:
 
     ``static_image_mode``: every image on its own, so a result depends only on its pixels
     (deterministic, cacheable, independent of call order). A model file that is not in the
-    wheel is refused rather than downloaded. The graph is built on first use; calls are
-    serialised by a lock (the graph is not re-entrant). ``calls`` counts model runs.
+    wheel is refused rather than downloaded. The graph is built on first use (and again after
+    :meth:`close`); calls are serialised by a lock (the graph is not re-entrant). ``calls``
+    counts model runs.
     """
 
     def __init__(self, *, model_complexity: int = 1, min_detection_confidence: float = 0.5) -> None:
         self.model_complexity = model_complexity
         self.min_detection_confidence = min_detection_confidence
         self._graph: Any = None
-        self._closed = False
         self._lock = threading.Lock()
         self.calls = 0
 
@@ -233,7 +233,7 @@ class PoseModel:
     def check(self) -> PoseModel:
         """Build the graph now (a missing MediaPipe or model file fails here, not at a frame)."""
         with self._lock:
-            if self._graph is None and not self._closed:
+            if self._graph is None:
                 self._graph = self._build()
         return self
 
@@ -244,8 +244,6 @@ class PoseModel:
         w, h = size if size is not None else (image.shape[1], image.shape[0])
         rgb = np.ascontiguousarray(image[:, :, ::-1])
         with self._lock:
-            if self._closed:
-                raise PerceptionError("pose estimator is closed")
             if self._graph is None:
                 self._graph = self._build()
             self.calls += 1
@@ -255,11 +253,11 @@ class PoseModel:
         return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in result.pose_landmarks.landmark], np.float64)
 
     def close(self) -> None:
+        """Release the graph (a later call builds it again)."""
         with self._lock:
             if self._graph is not None:
                 self._graph.close()
                 self._graph = None
-            self._closed = True
 
 
 class MediaPipePose:

@@ -142,12 +142,13 @@ class Variant:
     references: Transform | None = None
 
     def transform_frame(self, frame: Frame) -> Frame:
-        """``frame`` with every person crop changed (a pipeline stage)."""
+        """``frame`` with every person crop changed (a pipeline stage); pose keypoints measured
+        on the unchanged crop no longer hold and are dropped."""
         if self.crops is None:
             return frame
         crops = self.crops
         return dataclasses.replace(
-            frame, persons=tuple(dataclasses.replace(p, crop=crops(p.crop)) for p in frame.persons)
+            frame, persons=tuple(dataclasses.replace(p, crop=crops(p.crop), keypoints=None) for p in frame.persons)
         )
 
 
