@@ -56,9 +56,7 @@ def _prompts(scene_dir: Path, keypoints: dict[int, np.ndarray] | None, limit: in
 @pytest.mark.slow
 def test_tracker_keypoints_spare_the_pose_model_and_give_the_same_answers(scene_dir: Path) -> None:
     detector = HandDetector()
-    poses = {
-        f.index: detector.detect(f.persons[0].crop).keypoints for f in CarmaScene.open(scene_dir).iter_frames()
-    }
+    poses = {f.index: detector.detect(f.persons[0].crop).keypoints for f in CarmaScene.open(scene_dir).iter_frames()}
     detector.close()
     without = LocalReasoner()
     answers = [without.answer(p).triplet for p in _prompts(scene_dir, None)]
