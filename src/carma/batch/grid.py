@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from carma.config import Configuration, ReasonerConfig, RunConfig
+from carma.datasets.paths import GROUND_TRUTH_FILE, RUNS, is_dataset_scene
 from carma.errors import ConfigError
 from carma.reasoner.limits import Limits
 
@@ -160,8 +161,8 @@ def validate(config: BatchConfig) -> list[Cell]:
         scene = Path(scene)
         if not scene.exists():
             raise ConfigError(f"{scene}: no such scene")
-        scored_only = (scene / "ground_truth.json").exists() or (scene / "runs").is_dir()
-        if scene.is_dir() and not (scene / "person_actions").is_dir() and scored_only:
+        scored_only = (scene / GROUND_TRUTH_FILE).exists() or (scene / RUNS).is_dir()
+        if scene.is_dir() and not is_dataset_scene(scene) and scored_only:
             raise ConfigError(f"{scene}: no person_actions/ (this scene can be scored, not run)")
     names = [Path(s).name for s in config.scenes]
     duplicates = sorted({n for n in names if names.count(n) > 1})

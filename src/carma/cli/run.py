@@ -9,6 +9,7 @@ from typing import Any
 from carma.cli.common import add_run_settings, console, default_of, progress, reasoner_config
 from carma.config import Configuration, MemoryConfig, ReasonerConfig, RunConfig
 from carma.datasets import resolve_scene
+from carma.datasets.paths import is_dataset_scene
 
 
 def add_parser(sub: Any) -> None:
@@ -219,7 +220,7 @@ def _scene_arg(args: argparse.Namespace) -> Path:
         text.startswith(("camera:", "rosbridge://"))
         or is_rosbag(path)
         or path.suffix.lower() in VIDEO_SUFFIXES
-        or (path.is_dir() and not (path / "person_actions").is_dir())
+        or (path.is_dir() and not is_dataset_scene(path))
     ):
         if not text.startswith(("camera:", "rosbridge://")) and not path.exists():
             from carma.errors import DatasetError
@@ -242,7 +243,7 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
     }
     if not evaluate:
         return summary
-    if not (Path(config.scene) / "person_actions").is_dir():
+    if not is_dataset_scene(config.scene):
         return summary
     scene = CarmaScene.open(config.scene)
     if (scene.root / "ground_truth.json").exists():

@@ -14,7 +14,7 @@ from carma.datasets.carma import (
     read_triplet_file,
     result_name,
 )
-from carma.datasets.paths import ENV_VAR, cache_dir, data_root, find_scenes, resolve_scene
+from carma.datasets.paths import ENV_VAR, cache_dir, data_root, find_scenes, is_dataset_scene, resolve_scene
 from carma.datasets.safe_pickle import RestrictedUnpickler, load_pickle, loads_restricted
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "correct_entry",
     "data_root",
     "find_scenes",
+    "is_dataset_scene",
     "load_pickle",
     "loads_restricted",
     "parse_result_name",

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from carma.config import Configuration
+from carma.datasets.paths import GROUND_TRUTH, GROUND_TRUTH_FILE, OBJECT_IMAGES, PERSON_ACTIONS, RUNS
 from carma.datasets.safe_pickle import MAX_DEPTH, load_pickle, read_regular_file
 from carma.errors import DatasetError
 from carma.types import ROBOT_HAND, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
@@ -555,11 +556,11 @@ class CarmaScene:
             raise DatasetError(f"{root}: no such scene folder")
         if not root.is_dir():
             raise DatasetError(f"{root}: not a folder")
-        actions = root / "person_actions"
-        objects_dir = root / "object_images"
+        actions = root / PERSON_ACTIONS
+        objects_dir = root / OBJECT_IMAGES
         if need_frames and (not actions.is_dir() or not objects_dir.is_dir()):
             raise DatasetError(f"{root}: unknown layout (a CARMA scene has person_actions/ and object_images/)")
-        if not need_frames and not any((root / p).exists() for p in ("person_actions", "ground_truth.json", "runs")):
+        if not need_frames and not any((root / p).exists() for p in (PERSON_ACTIONS, GROUND_TRUTH_FILE, RUNS)):
             raise DatasetError(f"{root}: unknown layout (no person_actions/, ground_truth.json or runs/)")
         refs: list[tuple[float, Path]] = []
         for path in actions.iterdir() if actions.is_dir() else ():
@@ -608,7 +609,7 @@ class CarmaScene:
     @cached_property
     def robot_hand(self) -> Path | None:
         """``robot_hand.jpg`` where the scene has one (shown to the reasoner as ``robot_hand``)."""
-        for candidate in (self.root / "robot_hand.jpg", self.root / "object_images" / "robot_hand.jpg"):
+        for candidate in (self.root / "robot_hand.jpg", self.root / OBJECT_IMAGES / "robot_hand.jpg"):
             if candidate.exists():
                 return candidate
         return None
@@ -628,12 +629,12 @@ class CarmaScene:
     @cached_property
     def dense_annotations(self) -> list[TimedTriplet]:
         """``ground_truth/<ts>_id_<person>.json``: one annotation per camera frame."""
-        return read_result_folder(self.root / "ground_truth")
+        return read_result_folder(self.root / GROUND_TRUTH)
 
     def prompt_ground_truth(self, configuration: Configuration | str) -> Path:
         """Folder of the per-prompt annotation of a configuration's published run."""
         cfg = Configuration.parse(configuration)
-        path = self.root / "ground_truth" / cfg.folder
+        path = self.root / GROUND_TRUTH / cfg.folder
         if not path.is_dir():
             raise DatasetError(f"{path}: no per-prompt ground truth for configuration {cfg.value}")
         return path

@@ -9,6 +9,19 @@ from carma.errors import DatasetError
 
 ENV_VAR = "CARMA_DATA"
 
+#: The fixed names of a CARMA dataset scene folder (the dataset's README).
+PERSON_ACTIONS = "person_actions"  # per frame: person crops + the detector's messages
+OBJECT_IMAGES = "object_images"  # reference crops object_x.jpg
+GROUND_TRUTH = "ground_truth"  # per configuration: per-prompt annotations (and mosaics)
+GROUND_TRUTH_FILE = "ground_truth.json"  # the scene's timeline
+RUNS = "runs"  # the published runs, per configuration
+
+
+def is_dataset_scene(path: str | Path) -> bool:
+    """Whether ``path`` is a dataset scene with perception inputs (its ``person_actions/``):
+    what a run reads recorded crops from, rather than raw input."""
+    return (Path(path) / PERSON_ACTIONS).is_dir()
+
 
 def cache_dir() -> Path:
     """The user cache folder carma looks in when neither ``--data`` nor ``CARMA_DATA`` is set."""
@@ -56,7 +69,7 @@ def resolve_scene(scene: str | Path, data: str | Path | None = None) -> Path:
 def find_scenes(root: Path) -> list[Path]:
     """Every scene folder (one holding ``person_actions/`` or ``ground_truth.json``) at or below ``root``."""
     root = Path(root)
-    marker = ("person_actions", "ground_truth.json")
+    marker = (PERSON_ACTIONS, GROUND_TRUTH_FILE)
     if any((root / m).exists() for m in marker):
         return [root]
     return sorted(p for p in root.iterdir() if p.is_dir() and any((p / m).exists() for m in marker))

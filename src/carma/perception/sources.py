@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from carma.datasets.paths import is_dataset_scene
 from carma.errors import ConfigError, DatasetError, PerceptionError
 from carma.registry import Registry, as_kwargs
 from carma.types import Frame
@@ -560,7 +561,7 @@ def source_kind(spec: str | Path) -> str:
     if path.is_dir():
         if (path / "color").is_dir() and (path / "depth").is_dir():
             return "rgbd"
-        if (path / "person_actions").is_dir():
+        if is_dataset_scene(path):
             return "dataset"
         return "images"
     raise PerceptionError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}) nor a folder")

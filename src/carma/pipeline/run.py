@@ -36,6 +36,7 @@ import numpy as np
 from carma import __version__
 from carma.config import RunConfig
 from carma.datasets.carma import CarmaScene
+from carma.datasets.paths import OBJECT_IMAGES, is_dataset_scene
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
 from carma.memory.grounding import GROUNDED
 from carma.memory.worldstate import ROBOT_HAND
@@ -144,7 +145,7 @@ class Pipeline:
         reference_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.transforms = tuple(transforms)
-        self.raw = not (Path(config.scene) / "person_actions").is_dir()
+        self.raw = not is_dataset_scene(config.scene)
         self.scene = _open_scene(config)
         self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
         self.reasoner = reasoner or config.reasoner.build(
@@ -589,9 +590,9 @@ def _open_scene(config: RunConfig) -> CarmaScene:
     scene shell holding the known objects: ``object_images/`` beside the input or the folder
     given as ``config.objects``."""
     scene = Path(config.scene)
-    if (scene / "person_actions").is_dir():
+    if is_dataset_scene(scene):
         return CarmaScene.open(scene)
-    objects_dir = Path(config.objects or (scene if scene.is_dir() else scene.parent) / "object_images")
+    objects_dir = Path(config.objects or (scene if scene.is_dir() else scene.parent) / OBJECT_IMAGES)
     if not objects_dir.is_dir() and is_rgbd(scene):
         return CarmaScene(root=scene, frames=[], objects=[])  # the Object Detector finds them
     if not objects_dir.is_dir():
