@@ -114,3 +114,33 @@ def test_finished_run(tmp_path: Path, run_json: object, complete: bool) -> None:
 def test_reasoner_slug_is_a_plain_folder_name() -> None:
     assert reasoner_slug("gemini:gemini-2.5-flash") == "gemini-gemini-2.5-flash"
     assert reasoner_slug("../../etc") == "etc"
+
+
+def _mixed_grid(tmp_path: Path, reasoners: tuple[str, ...], **run_options: object) -> BatchConfig:
+    scene = tmp_path / "scene_x"
+    (scene / "person_actions").mkdir(parents=True, exist_ok=True)
+    return BatchConfig(
+        scenes=(scene,),
+        configurations=(Configuration.TRIGGER,),
+        reasoners=reasoners,
+        out=tmp_path / "out",
+        run_options=run_options,
+    )
+
+
+def test_reasoner_settings_reach_only_the_backends_that_take_them(tmp_path: Path) -> None:
+    from carma.batch.grid import validate
+
+    config = _mixed_grid(tmp_path, ("local", "openai:m"), base_url="http://127.0.0.1:9/v1", timeout_s=7.0)
+    cells = validate(config)
+    local, remote = (config.run_config(c).reasoner for c in cells)
+    assert local.base_url is None and remote.base_url == "http://127.0.0.1:9/v1"
+    assert remote.backend_options() == {"timeout_s": 7.0, "max_retries": 4, "base_url": "http://127.0.0.1:9/v1"}
+
+
+def test_a_backend_option_one_cell_does_not_take_fails_before_any_run(tmp_path: Path) -> None:
+    from carma.batch.grid import validate
+
+    assert validate(_mixed_grid(tmp_path, ("openai:m",), options={"temperature": "0.2"}))
+    with pytest.raises(ConfigError, match="reasoner local: unknown option 'temperature'"):
+        validate(_mixed_grid(tmp_path, ("openai:m", "local"), options={"temperature": "0.2"}))

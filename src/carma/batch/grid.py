@@ -171,8 +171,11 @@ def validate(config: BatchConfig) -> list[Cell]:
     for spec in config.reasoners:
         check_reasoner(spec)
     cells = config.cells()
+    from carma.reasoner.base import REASONERS
+
     for cell in cells:
-        config.run_config(cell)  # the run options are checked as ``carma run`` checks them
+        run = config.run_config(cell)  # the run options are checked as ``carma run`` checks them
+        REASONERS.options(run.reasoner.name, run.reasoner.backend_options())  # and the backend's, unbuilt
         if cell.spec != cell.reasoner and not Path(cell.spec.partition(":")[2]).is_dir():
             raise ConfigError(
                 f"reasoner replay: {cell.scene.name} has no published run of configuration "
