@@ -61,7 +61,7 @@ from carma.perception.hands import (
     HandObservation,
     observation_from_keypoints,
 )
-from carma.perception.imagecache import ImageCache, image_key
+from carma.perception.imagecache import ImageCache
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
 from carma.types import ROBOT_HAND
 
@@ -346,24 +346,23 @@ class CropMeasurer:
             self._calibration[obj] = (area / obs.scale**2, scale, obs.scale)
             logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", obj, scale, area / obs.scale**2)
 
-    def measure(self, crop: np.ndarray, keypoints: np.ndarray | None = None) -> CropMeasurement:
+    def measure(self, crop: np.ndarray) -> CropMeasurement:
         """Hands, hand contents and object locations in one person crop (cached by pixel
-        content: a crop is in up to four prompts). ``keypoints``: the person's (33, 3) pose in
-        this crop's pixels where one was computed already (the person tracker's), which spares
-        a second run of the pose model."""
+        content: a crop is in up to four prompts).
+
+        The pose is measured on the crop itself even where the person tracker has one: the
+        tracker's full-frame pose gives a shoulder width about a quarter narrower (83 vs
+        112 px on the live test clip), and every length here is in shoulder widths."""
         if self._localizer is None:
             raise PerceptionError("set_references() before measure()")
-        if keypoints is None:
-            return self._cache.get(crop, self._measure)
-        kp = np.asarray(keypoints, dtype=np.float64)
-        return self._cache.get(crop, lambda c: self._measure(c, kp), tag=image_key(kp))
+        return self._cache.get(crop, self._measure)
 
-    def _measure(self, crop: np.ndarray, keypoints: np.ndarray | None = None) -> CropMeasurement:
+    def _measure(self, crop: np.ndarray) -> CropMeasurement:
         import cv2
 
         localizer = self._localizer
         assert localizer is not None  # measure() checked
-        crop, obs, factor = self._canonical(crop, keypoints)
+        crop, obs, factor = self._canonical(crop)
         content = content_mask(crop)
         crop = normalise_lighting(crop, mask=content)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
@@ -514,18 +513,13 @@ class CropMeasurer:
         m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), turn, 1.0)
         return cv2.warpAffine(window, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
-    def _canonical(
-        self, crop: np.ndarray, keypoints: np.ndarray | None = None
-    ) -> tuple[np.ndarray, HandObservation, float]:
+    def _canonical(self, crop: np.ndarray) -> tuple[np.ndarray, HandObservation, float]:
         """The crop resampled so that the person's shoulders are :data:`CANONICAL_SCALE` pixels
-        wide, with its pose (``keypoints`` given, else the pose model's): every pixel count
-        below then means the same whatever the camera's resolution or distance."""
+        wide, with its pose: every pixel count below then means the same whatever the camera's
+        resolution or distance."""
         import cv2
 
-        if keypoints is not None:
-            obs = observation_from_keypoints(keypoints, (crop.shape[1], crop.shape[0]))
-        else:
-            obs = self.hands.detect(crop)
+        obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
             return crop, obs, 1.0
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))

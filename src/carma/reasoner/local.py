@@ -83,7 +83,6 @@ from carma.perception.crops import (
     CropMeasurer,
     HandContent,
 )
-from carma.perception.hands import pose_array
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.prompt import Prompt
 from carma.types import ROBOT_HAND, Action, Triplet, eval_action
@@ -204,9 +203,8 @@ class LocalReasoner(Reasoner):
         ids = prompt.object_ids
         crops = [img.array for img in prompt.person_images]
         self.measurer.set_references([(img.caption, img.array) for img in prompt.objects])
+        analyses = _consistent_poses([self.measurer.measure(c) for c in crops])
         views = prompt.context.get("views") or ()
-        poses = _tracker_poses(views, crops)
-        analyses = _consistent_poses([self.measurer.measure(c, kp) for c, kp in zip(crops, poses, strict=True)])
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())
         actor = prompt.person_id
@@ -746,20 +744,6 @@ class LocalReasoner(Reasoner):
             return Triplet.idle(), 0.3, evidence
         evidence["reason"] = f"{held} not seen in a hand; still held (world state)"
         return keep, 0.4, evidence
-
-
-def _tracker_poses(views: Sequence[Any], crops: Sequence[np.ndarray]) -> list[np.ndarray | None]:
-    """Per crop, the pose the person tracker computed for it (raw input), so that the pose
-    model is not run on it again; ``None`` where there is none (a dataset scene's recorded
-    crops) or it belongs to another image than the one asked about."""
-    if len(views) != len(crops):
-        return [None] * len(crops)
-    out: list[np.ndarray | None] = []
-    for view, crop in zip(views, crops, strict=True):
-        own = getattr(view, "crop", None)
-        same = isinstance(own, np.ndarray) and own.shape == crop.shape
-        out.append(pose_array(getattr(view, "keypoints", None)) if same else None)
-    return out
 
 
 @register_backend("local")
