@@ -95,8 +95,13 @@ MAX_OBJECT_SW = 1.2
 ELSEWHERE_SCORE = 0.65
 ELSEWHERE_DISTANCE = 0.6
 
-#: Share of the ring around a placed object that must have a support's colour.
+#: Share of the ring's telling pixels (a support's colour or the lit table, see
+#: :data:`TABLE_SHADOW`) around a placed object that must have a support's colour.
 SUPPORT_SHARE = 0.30
+
+#: ... and the telling pixels must be at least this share of the ring's pixels that are not
+#: the object itself (else the ring, all shadow and hand, tells nothing: no support).
+SUPPORT_EVIDENCE = 0.2
 
 #: A support must be at least this much larger (silhouette area) than the placed object.
 SUPPORT_AREA_RATIO = 2.0
@@ -109,6 +114,11 @@ RING_OUTER = 3.0
 
 #: Lightness of the table relative to its brightest part: lit, and in soft/deep shadow.
 TABLE_LIGHTNESS = (100.0, 80.0, 60.0, 45.0)
+#: At or below this relative lightness a neutral pixel is in a shadow (of the placed object,
+#: of the hand placing it). A shadow darkens what it falls on and shrinks its chroma with
+#: its lightness, so a pale, faintly tinted support in shadow (a grey-blue plate) looks
+#: like the table in shadow: such pixels are evidence for neither.
+TABLE_SHADOW = 60.0
 
 #: The disc in which an object's position is measured, in grasp-disc radii.
 CENTROID_RADIUS = 2.0
@@ -551,28 +561,36 @@ class CropMeasurer:
         return counts / counts.sum()
 
     def larger(self, support: str, obj: str) -> bool:
-        """Is ``support`` large enough to carry ``obj``? Sizes measured in the scene (in
-        shoulder widths) decide; reference crops only when the scene has not shown both,
-        since references may be photographed at any zoom."""
+        """Is ``support`` large enough to carry ``obj``?
+
+        Reference crops cut from the camera's own frames keep the objects' relative sizes
+        and are measured exactly (their silhouettes): they decide, and the scene's sizes
+        (in shoulder widths, learnt on a grid of scales a factor 1.16 apart, so off by up
+        to a step, a factor 1.35 in area) only veto a support they show no larger than the
+        object. Crops all resized to one shape (prompt tiles, a user's photos) carry no
+        relative size: then the scene's sizes decide alone, or, before the scene has shown
+        both, anything may carry anything."""
         by_refs = self._ref_colours[support][1] >= SUPPORT_AREA_RATIO * self._ref_colours[obj][1]
         a, b = self._calibration.get(support), self._calibration.get(obj)
+        if self._refs_keep_size:
+            return by_refs and (a is None or b is None or a[0] > b[0])
         if a is not None and b is not None:
-            by_scene = a[0] >= SUPPORT_AREA_RATIO * b[0]
-            # Reference crops cut from the camera's frames keep the objects' relative sizes;
-            # crops all resized to one shape (prompt tiles, a user's photos) do not.
-            return by_scene and (by_refs or not self._refs_keep_size)
-        return by_refs or not self._refs_keep_size
+            return a[0] >= SUPPORT_AREA_RATIO * b[0]
+        return True
 
     def support(
         self, analysis: CropMeasurement, centre: tuple[float, float], obj: str, object_ids: Sequence[str], radius: float
     ) -> tuple[str, float, dict[str, float]]:
         """Which larger known object (or the table, ``""``) is under ``centre``.
 
-        Looks at a ring just below the object (outside it and its shadow): a chromatic
-        support (a light blue plate) claims the pixels of its colour model; an achromatic
-        one (a black bowl) the unsaturated pixels of its lightness relative to the table's
-        (so brightness changes do not matter). The support with the largest share wins
-        when the share is large enough.
+        Looks at a ring just below the object: each pixel goes to the nearest of the
+        supports' colours, the object's own, and the table lit or in shadow (lightness
+        relative to the table's, so brightness changes do not matter; chroma weighs more
+        than lightness). The object's own pixels, and shadowed neutral ones (at or below
+        :data:`TABLE_SHADOW`: a pale support in the placed object's shadow looks just like
+        the table in shadow), tell nothing; of the telling rest, the support with the
+        largest share wins when the share is large enough (:data:`SUPPORT_SHARE`) and the
+        telling pixels are enough of the ring (:data:`SUPPORT_EVIDENCE`).
         """
         colours = self._ref_colours
         localizer = self._localizer
@@ -611,15 +629,19 @@ class CropMeasurer:
         weights = np.array([0.25, 1.0, 1.0], np.float32)
         dist = np.stack([(((feats - ref) ** 2) * weights).sum(axis=1) for _, ref in protos], axis=1)
         label = dist.argmin(axis=1)
-        # Pixels of the object itself (its dark side, its rim) say nothing about the support.
+        # Pixels of the object itself (its dark side, its rim) say nothing about the support,
+        # nor do shadows on a pale surface (see TABLE_SHADOW).
         own = label == len(protos) - 1
-        counted = max(1, int((~own).sum()))
+        shadow = np.isin(label, [i for i, v in enumerate(TABLE_LIGHTNESS) if v <= TABLE_SHADOW])
+        telling = max(1, int((~own & ~shadow).sum()))
         shares: dict[str, float] = {o: 0.0 for o in supports}
         for i, (name, _) in enumerate(protos[:-1]):
             if name:
-                shares[name] += float((label == i).sum()) / counted
+                shares[name] += float((label == i).sum()) / telling
         best = max(supports, key=lambda o: shares[o])
         shares[""] = max(0.0, 1.0 - sum(shares.values()))
+        if telling < max(10, SUPPORT_EVIDENCE * int((~own).sum())):
+            return "", 0.0, shares  # all shadow and hand: no evidence of a support
         if shares[best] >= SUPPORT_SHARE:
             return best, shares[best], shares
         return "", shares[""], shares
