@@ -91,6 +91,17 @@ from carma.types import ROBOT_HAND, Action, Triplet, eval_action
 #: in it between two crops of the window for the object to count as taken.
 CARRY_DISTANCE = 0.30
 
+#: Objects a person at a table handles lie up to about this far (shoulder widths) from the
+#: shoulders.
+REACH_SPAN = 1.5
+
+#: Positions relative to the shoulders measure a carry only while the person's size in the
+#: crop holds: when the shoulder width changes by a factor ``k`` (the person turns, stands
+#: up, walks towards or away from the camera) an object lying still REACH_SPAN away seems
+#: to move by ``REACH_SPAN * (1 - 1/k)``; at this factor that is CARRY_DISTANCE. Beyond
+#: it, no carry is judged from the window.
+BODY_SCALE_CHANGE = 1.0 / (1.0 - CARRY_DISTANCE / REACH_SPAN)
+
 #: An object whose centre is at most this far below the shoulder line is off the table
 #: (lifted); one at least TABLE_DEPTH below it is down at table height.
 LIFTED_DEPTH = 0.95
@@ -157,6 +168,13 @@ def _consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
         else a
         for a, v in zip(analyses, sizes, strict=True)
     ]
+
+
+def _body_scale_change(analyses: Sequence[CropMeasurement]) -> float:
+    """Factor between the largest and the smallest shoulder width of the window's crops
+    (1.0 without poses): how much the person turned or moved in depth."""
+    sizes = [a.person_px for a in analyses if a.person_px]
+    return max(sizes) / min(sizes) if sizes else 1.0
 
 
 @dataclass
@@ -394,7 +412,13 @@ class LocalReasoner(Reasoner):
         if taking is not None:
             return taking
         best: tuple[float, str, str, dict[str, Any]] | None = None
+        #: Objects seen in a hand but not taken, and why (evidence).
+        passed: dict[str, str] = {}
+        body = _body_scale_change(analyses)
+        evidence["body_scale_change"] = round(body, 3)
         for obj in ids:
+            if body > BODY_SCALE_CHANGE:
+                break  # the person turns or moves: the shoulders are no frame for a carry
             if world is not None and world.holder(obj) not in (None, prompt.person_id):
                 continue
             # Crops from before this person last put the object down show the old carry.
@@ -412,42 +436,74 @@ class LocalReasoner(Reasoner):
                 p0 = analyses[first_i].rel(c0)
                 p1 = analyses[-1].rel(c1)
                 travel = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
+                # A slow carry spreads over more crops than one window: where the object
+                # lay before (its resting place, from earlier prompts) measures it too.
+                rest = state.rest.get(obj)
+                from_rest = float(np.hypot(p1[0] - rest[0], p1[1] - rest[1])) if rest is not None else 0.0
+                reach = (
+                    min(
+                        (
+                            float(np.hypot(a.rel(c.grasp)[0] - rest[0], a.rel(c.grasp)[1] - rest[1]))
+                            for a in analyses
+                            for c in a.contents
+                        ),
+                        default=np.inf,
+                    )
+                    if rest is not None
+                    else None
+                )
                 depth = p1[1]
                 lifted = depth <= LIFTED_DEPTH
                 share = float(np.mean([c.shares[obj] for _, c in track]))
-                if travel < CARRY_DISTANCE and not lifted:
+                if max(travel, from_rest) < CARRY_DISTANCE and not lifted:
+                    passed[obj] = (
+                        f"in the {side} hand, not carried ({travel:.2f} sw, {from_rest:.2f} from its rest, "
+                        f"depth {depth:.2f})"
+                    )
                     continue
                 still = self._resting(analyses, obj, usable)
                 if still is not None:
-                    continue  # the localiser sees it where it was: the hand only passes by
+                    passed[obj] = "localised where it was: the hand only passes by"
+                    continue
                 if self._still_at_rest(state, analyses[-1], obj) is not None:
-                    continue  # it still lies where it was last seen lying
+                    passed[obj] = "still lies where it was last seen lying"
+                    continue
                 score = share * (1.0 + min(travel, 1.0))
                 ev = {
                     "hand": side,
                     "share": round(share, 3),
                     "travel_sw": round(travel, 3),
+                    "from_rest_sw": round(from_rest, 3),
+                    "reach_rest_sw": None if reach is None else round(reach, 3),
                     "depth_sw": round(depth, 3),
                     "lifted": lifted,
                     "crops_in_hand": idx,
                 }
                 if best is None or score > best[0]:
                     best = (score, obj, side, ev)
+        if passed:
+            evidence["not_taken"] = passed
         if best is None:
-            taken = self._left_rest(state, analyses, ids, world, prompt.person_id)
+            moving = body > BODY_SCALE_CHANGE
+            taken = None if moving else self._left_rest(state, analyses, ids, world, prompt.person_id)
             if taken is not None:
                 obj, ev = taken
                 evidence.update(ev)
                 evidence["reason"] = f"{obj} left its resting place under the {ev['hand']} hand"
                 return Triplet(action=Action.GRASP.value, object=obj), 0.6, evidence
+            why = (
+                f"the person's size changes {body:.2f}x in the window (turning, moving): no carry judged"
+                if moving
+                else "no object moves with a hand"
+            )
             placed = state.last_place
             if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
                 # Nothing new: the last placement still describes what this person did (the
                 # answer repeats, so nothing is written twice).
-                evidence["reason"] = f"no object moves with a hand; {placed.object} stays where it was put"
-                return placed, 0.5, evidence
-            evidence["reason"] = "no object moves with a hand"
-            return Triplet.idle(), 0.5, evidence
+                evidence["reason"] = f"{why}; {placed.object} stays where it was put"
+                return placed, 0.2 if moving else 0.5, evidence
+            evidence["reason"] = why
+            return Triplet.idle(), 0.2 if moving else 0.5, evidence
         score, obj, side, ev = best
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
