@@ -80,13 +80,7 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
 
 #: Variants under which the reasoner is known to lose more than 0.1 of F1 (measured, see
 #: benchmarks/results/local.md); strict, so a fix shows up as an unexpected pass.
-KNOWN_WEAK = {
-    "2x farther, edges replicated": "objects of ~10 px: the red apple's plate under it read at 0.22 of the ring, "
-    "short of SUPPORT_SHARE; placed later on the bowl (0.667)",
-    "2x farther + warm + noise 8": "noise on the padding hides it; the red apple's plate read at 0.17 of the ring: "
-    "its placement missed (0.727)",
-    "0.7x farther + gamma 1.4 + jpeg 25": "one placement missed (0.727)",
-}
+KNOWN_WEAK: dict[str, str] = {}
 
 
 @pytest.mark.slow

@@ -102,6 +102,11 @@ REACH_SPAN = 1.5
 #: it, no carry is judged from the window.
 BODY_SCALE_CHANGE = 1.0 / (1.0 - CARRY_DISTANCE / REACH_SPAN)
 
+#: How far (pixels of the crop as given) the pose model may place a shoulder: a person
+#: seen small (a distant camera, prompt tiles) has a noisier shoulder width, so the bound
+#: above widens by the ratio this error allows.
+POSE_PX_ERROR = 2.0
+
 #: An object whose centre is at most this far below the shoulder line is off the table
 #: (lifted); one at least TABLE_DEPTH below it is down at table height.
 LIFTED_DEPTH = 0.95
@@ -171,10 +176,19 @@ def _consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
 
 
 def _body_scale_change(analyses: Sequence[CropMeasurement]) -> float:
-    """Factor between the largest and the smallest shoulder width of the window's crops
-    (1.0 without poses): how much the person turned or moved in depth."""
-    sizes = [a.person_px for a in analyses if a.person_px]
-    return max(sizes) / min(sizes) if sizes else 1.0
+    """How much the person turned or moved in depth over the window: the factor between
+    the largest and the smallest shoulder width of its crops (failed poses, see
+    :func:`_consistent_poses`, left out), beyond what the pose's error
+    (:data:`POSE_PX_ERROR` on each shoulder) explains; 1.0 without poses."""
+    sizes = [v for a in analyses if (v := a.person_px)]
+    if len(sizes) >= 3:
+        median = float(np.median(sizes))
+        sizes = [v for v in sizes if abs(np.log(v / median)) <= np.log(POSE_SCALE_JUMP)]
+    if len(sizes) < 2:
+        return 1.0
+    lo, hi = min(sizes), max(sizes)
+    noise = (1.0 + 2.0 * POSE_PX_ERROR / hi) / max(1e-6, 1.0 - 2.0 * POSE_PX_ERROR / lo)
+    return max(1.0, hi / lo / noise)
 
 
 @dataclass
