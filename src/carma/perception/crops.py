@@ -21,7 +21,8 @@ decision in it:
   face, taken out), then the whole appearance in a window at the hand decides which one;
 * **object locations**: where each coloured object (and the robot's hand) is;
 * **support**: which larger object (or the table) is under a point, from the colours of a
-  ring around it;
+  ring around it; shadowed neutral pixels (the placed object's and the hand's shadow, in
+  which a pale support and the table look alike) count for neither;
 * **tilt** (:meth:`CropMeasurer.tilt`): how far a held elongated, coloured object (a cup) is
   turned from its reference pose, from the principal axis of its colour at the hand; such
   an object held turned is matched at the hand turned back upright. Round or achromatic

@@ -7,9 +7,10 @@ constancy from the table, hand contents, object locations, supports) and decides
 physical rules, per person:
 
 * **grasp**: an object that stays in one hand while the hand travels (relative to the
-  shoulders) or lifts it off the table, and that is no longer seen lying where it lay; or
-  an object seen lying at its resting place, gone from there once a hand reached it and
-  left again, and seen nowhere else;
+  shoulders; within the window, or from where the object was last seen lying, so a slow
+  carry spread over more crops than one window counts) or lifts it off the table, and
+  that is no longer seen lying where it lay; or an object seen lying at its resting place,
+  gone from there once a hand reached it and left again, and seen nowhere else;
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
   held; the support is the larger object whose colour surrounds it, else the table;
@@ -52,6 +53,11 @@ What it assumes about a scene, and what happens when an assumption fails:
   giver's hand is seen without it. With one person in view neither is ever answered;
 * a crop whose pose gives a shoulder width more than :data:`POSE_SCALE_JUMP` off the
   window's other crops is a failed pose and is measured as showing nothing;
+* the person stays in place while handling things: positions are relative to the
+  shoulders, so while the person's size in the crop changes by more than
+  :data:`BODY_SCALE_CHANGE` (beyond the pose's pixel error) within a window (turning,
+  standing up, walking away) objects lying still seem to move, and no grasp is judged
+  from that window (the answer stays what it was, or idle with low confidence);
 * a placement's support is read in the newest crop (an older one shows the object on its
   way); a released object not seen clearly anywhere is looked for where it was last held.
 
