@@ -457,9 +457,10 @@ class LocalReasoner(Reasoner):
                 p1 = analyses[-1].rel(c1)
                 travel = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
                 # A slow carry spreads over more crops than one window: where the object
-                # lay before (its resting place, from earlier prompts) measures it too.
+                # lay before (its resting place, from earlier prompts) measures it too, once
+                # a hand of the window was there to take it (an object does not jump into a
+                # hand that never reached it: that is another thing of its colour).
                 rest = state.rest.get(obj)
-                from_rest = float(np.hypot(p1[0] - rest[0], p1[1] - rest[1])) if rest is not None else 0.0
                 reach = (
                     min(
                         (
@@ -471,6 +472,11 @@ class LocalReasoner(Reasoner):
                     )
                     if rest is not None
                     else None
+                )
+                from_rest = (
+                    float(np.hypot(p1[0] - rest[0], p1[1] - rest[1]))
+                    if rest is not None and reach is not None and reach <= REACH_DISTANCE
+                    else 0.0
                 )
                 depth = p1[1]
                 lifted = depth <= LIFTED_DEPTH
