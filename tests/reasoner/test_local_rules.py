@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from carma.perception.crops import CropMeasurement
+from carma.perception.crops import CropMeasurement, HandContent
 from carma.perception.hands import HandObservation
 from carma.reasoner.local import BODY_SCALE_CHANGE, CARRY_DISTANCE, REACH_SPAN, _body_scale_change
 
@@ -40,3 +40,71 @@ def test_the_bound_keeps_a_lying_object_within_a_carry() -> None:
 def test_body_scale_change(sizes: list[float | None], low: float, high: float) -> None:
     change = _body_scale_change([_measured(v) for v in sizes])
     assert low <= change <= high, change
+
+
+def _crop_with_hand(rel: tuple[float, float], holds: bool, person_px: float = 110.0) -> CropMeasurement:
+    """A crop with one right hand at ``rel`` (shoulder widths from the shoulders), holding
+    ``fruit`` there or nothing."""
+    sx, sy = 150.0, 60.0
+    point = (sx + rel[0] * 120.0, sy + rel[1] * 120.0)
+    content = HandContent(
+        side="right",
+        grasp=point,
+        shares={"fruit": 1.0 if holds else 0.0},
+        visibility=1.0,
+        centroids={"fruit": point} if holds else {},
+    )
+    hands = HandObservation(image_size=(300, 300), scale=120.0, shoulders=(sx, sy), found=True)
+    empty = np.zeros((4, 4, 3), np.uint8)
+    return CropMeasurement(hands, (content,), {}, empty, empty, resample=120.0 / person_px)
+
+
+#: The hand's path over the window: at the fruit's resting place (0, 1.5) empty, then with
+#: the fruit, slowly (0.27 shoulder widths within the window, 0.36 from the resting place).
+SLOW = [((0.0, 1.5), False), ((0.1, 1.5), True), ((0.2, 1.45), True), ((0.35, 1.4), True)]
+#: A quick carry, lifting the fruit off the table.
+QUICK = [((0.0, 1.5), False), ((0.1, 1.4), True), ((0.4, 1.1), True), ((0.7, 0.8), True)]
+
+
+@pytest.mark.parametrize(
+    ("path", "rest", "sizes", "action"),
+    [
+        (SLOW, (0.0, 1.5), None, "grasp"),  # slow, but away from where it lay: taken
+        (SLOW, None, None, "idle"),  # slow, and nothing known of where it lay: not judged a carry
+        # The same colour in a hand that never came near where the fruit lies: not the fruit.
+        ([((0.1 + 2.0, 1.5), h) for (_, _), h in SLOW], (0.0, 1.5), None, "idle"),
+        (QUICK, (0.0, 1.5), None, "grasp"),
+        # The person's size changes 1.5x in the window (standing up): no carry judged.
+        (QUICK, (0.0, 1.5), [110.0, 125.0, 145.0, 165.0], "idle"),
+    ],
+)
+def test_carry(
+    path: list[tuple[tuple[float, float], bool]],
+    rest: tuple[float, float] | None,
+    sizes: list[float] | None,
+    action: str,
+) -> None:
+    from types import SimpleNamespace
+
+    from carma.reasoner.local import LocalReasoner, _PersonState
+
+    sizes = sizes or [110.0] * len(path)
+    analyses = [_crop_with_hand(p, h, s) for (p, h), s in zip(path, sizes, strict=True)]
+    state = _PersonState(rest={"fruit": rest} if rest else {})
+    reasoner = LocalReasoner()
+    try:
+        triplet, confidence, evidence = reasoner._while_free(
+            SimpleNamespace(person_id="p"),  # type: ignore[arg-type]
+            analyses,
+            ["fruit"],
+            evidence={},
+            world=None,
+            times=[],
+            released={},
+            state=state,
+        )
+    finally:
+        reasoner.close()
+    assert triplet.action == action, evidence
+    assert triplet.object == ("fruit" if action == "grasp" else "")
+    assert 0.0 <= confidence <= (1.0 if action == "grasp" else 0.5)
