@@ -7,9 +7,10 @@ constancy from the table, hand contents, object locations, supports) and decides
 physical rules, per person:
 
 * **grasp**: an object that stays in one hand while the hand travels (relative to the
-  shoulders) or lifts it off the table, and that is no longer seen lying where it lay; or
-  an object seen lying at its resting place, gone from there once a hand reached it and
-  left again, and seen nowhere else;
+  shoulders; within the window, or from where the object was last seen lying, so a slow
+  carry spread over more crops than one window counts) or lifts it off the table, and
+  that is no longer seen lying where it lay; or an object seen lying at its resting place,
+  gone from there once a hand reached it and left again, and seen nowhere else;
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
   held; the support is the larger object whose colour surrounds it, else the table;
@@ -52,6 +53,11 @@ What it assumes about a scene, and what happens when an assumption fails:
   giver's hand is seen without it. With one person in view neither is ever answered;
 * a crop whose pose gives a shoulder width more than :data:`POSE_SCALE_JUMP` off the
   window's other crops is a failed pose and is measured as showing nothing;
+* the person stays in place while handling things: positions are relative to the
+  shoulders, so while the person's size in the crop changes by more than
+  :data:`BODY_SCALE_CHANGE` (beyond the pose's pixel error) within a window (turning,
+  standing up, walking away) objects lying still seem to move, and no grasp is judged
+  from that window (the answer stays what it was, or idle with low confidence);
 * a placement's support is read in the newest crop (an older one shows the object on its
   way); a released object not seen clearly anywhere is looked for where it was last held.
 
@@ -90,6 +96,22 @@ from carma.types import ROBOT_HAND, Action, Triplet, eval_action
 #: How far (shoulder widths, relative to the shoulders) a hand must travel with the object
 #: in it between two crops of the window for the object to count as taken.
 CARRY_DISTANCE = 0.30
+
+#: Objects a person at a table handles lie up to about this far (shoulder widths) from the
+#: shoulders.
+REACH_SPAN = 1.5
+
+#: Positions relative to the shoulders measure a carry only while the person's size in the
+#: crop holds: when the shoulder width changes by a factor ``k`` (the person turns, stands
+#: up, walks towards or away from the camera) an object lying still REACH_SPAN away seems
+#: to move by ``REACH_SPAN * (1 - 1/k)``; at this factor that is CARRY_DISTANCE. Beyond
+#: it, no carry is judged from the window.
+BODY_SCALE_CHANGE = 1.0 / (1.0 - CARRY_DISTANCE / REACH_SPAN)
+
+#: How far (pixels of the crop as given) the pose model may place a shoulder: a person
+#: seen small (a distant camera, prompt tiles) has a noisier shoulder width, so the bound
+#: above widens by the ratio this error allows.
+POSE_PX_ERROR = 2.0
 
 #: An object whose centre is at most this far below the shoulder line is off the table
 #: (lifted); one at least TABLE_DEPTH below it is down at table height.
@@ -157,6 +179,22 @@ def _consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
         else a
         for a, v in zip(analyses, sizes, strict=True)
     ]
+
+
+def _body_scale_change(analyses: Sequence[CropMeasurement]) -> float:
+    """How much the person turned or moved in depth over the window: the factor between
+    the largest and the smallest shoulder width of its crops (failed poses, see
+    :func:`_consistent_poses`, left out), beyond what the pose's error
+    (:data:`POSE_PX_ERROR` on each shoulder) explains; 1.0 without poses."""
+    sizes = [v for a in analyses if (v := a.person_px)]
+    if len(sizes) >= 3:
+        median = float(np.median(sizes))
+        sizes = [v for v in sizes if abs(np.log(v / median)) <= np.log(POSE_SCALE_JUMP)]
+    if len(sizes) < 2:
+        return 1.0
+    lo, hi = min(sizes), max(sizes)
+    noise = (1.0 + 2.0 * POSE_PX_ERROR / hi) / max(1e-6, 1.0 - 2.0 * POSE_PX_ERROR / lo)
+    return max(1.0, hi / lo / noise)
 
 
 @dataclass
@@ -394,7 +432,13 @@ class LocalReasoner(Reasoner):
         if taking is not None:
             return taking
         best: tuple[float, str, str, dict[str, Any]] | None = None
+        #: Objects seen in a hand but not taken, and why (evidence).
+        passed: dict[str, str] = {}
+        body = _body_scale_change(analyses)
+        evidence["body_scale_change"] = round(body, 3)
         for obj in ids:
+            if body > BODY_SCALE_CHANGE:
+                break  # the person turns or moves: the shoulders are no frame for a carry
             if world is not None and world.holder(obj) not in (None, prompt.person_id):
                 continue
             # Crops from before this person last put the object down show the old carry.
@@ -412,42 +456,80 @@ class LocalReasoner(Reasoner):
                 p0 = analyses[first_i].rel(c0)
                 p1 = analyses[-1].rel(c1)
                 travel = float(np.hypot(p1[0] - p0[0], p1[1] - p0[1]))
+                # A slow carry spreads over more crops than one window: where the object
+                # lay before (its resting place, from earlier prompts) measures it too, once
+                # a hand of the window was there to take it (an object does not jump into a
+                # hand that never reached it: that is another thing of its colour).
+                rest = state.rest.get(obj)
+                reach = (
+                    min(
+                        (
+                            float(np.hypot(a.rel(c.grasp)[0] - rest[0], a.rel(c.grasp)[1] - rest[1]))
+                            for a in analyses
+                            for c in a.contents
+                        ),
+                        default=np.inf,
+                    )
+                    if rest is not None
+                    else None
+                )
+                from_rest = (
+                    float(np.hypot(p1[0] - rest[0], p1[1] - rest[1]))
+                    if rest is not None and reach is not None and reach <= REACH_DISTANCE
+                    else 0.0
+                )
                 depth = p1[1]
                 lifted = depth <= LIFTED_DEPTH
                 share = float(np.mean([c.shares[obj] for _, c in track]))
-                if travel < CARRY_DISTANCE and not lifted:
+                if max(travel, from_rest) < CARRY_DISTANCE and not lifted:
+                    passed[obj] = (
+                        f"in the {side} hand, not carried ({travel:.2f} sw, {from_rest:.2f} from its rest, "
+                        f"depth {depth:.2f})"
+                    )
                     continue
                 still = self._resting(analyses, obj, usable)
                 if still is not None:
-                    continue  # the localiser sees it where it was: the hand only passes by
+                    passed[obj] = "localised where it was: the hand only passes by"
+                    continue
                 if self._still_at_rest(state, analyses[-1], obj) is not None:
-                    continue  # it still lies where it was last seen lying
+                    passed[obj] = "still lies where it was last seen lying"
+                    continue
                 score = share * (1.0 + min(travel, 1.0))
                 ev = {
                     "hand": side,
                     "share": round(share, 3),
                     "travel_sw": round(travel, 3),
+                    "from_rest_sw": round(from_rest, 3),
+                    "reach_rest_sw": None if reach is None else round(reach, 3),
                     "depth_sw": round(depth, 3),
                     "lifted": lifted,
                     "crops_in_hand": idx,
                 }
                 if best is None or score > best[0]:
                     best = (score, obj, side, ev)
+        if passed:
+            evidence["not_taken"] = passed
         if best is None:
-            taken = self._left_rest(state, analyses, ids, world, prompt.person_id)
+            moving = body > BODY_SCALE_CHANGE
+            taken = None if moving else self._left_rest(state, analyses, ids, world, prompt.person_id)
             if taken is not None:
                 obj, ev = taken
                 evidence.update(ev)
                 evidence["reason"] = f"{obj} left its resting place under the {ev['hand']} hand"
                 return Triplet(action=Action.GRASP.value, object=obj), 0.6, evidence
+            why = (
+                f"the person's size changes {body:.2f}x in the window (turning, moving): no carry judged"
+                if moving
+                else "no object moves with a hand"
+            )
             placed = state.last_place
             if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
                 # Nothing new: the last placement still describes what this person did (the
                 # answer repeats, so nothing is written twice).
-                evidence["reason"] = f"no object moves with a hand; {placed.object} stays where it was put"
-                return placed, 0.5, evidence
-            evidence["reason"] = "no object moves with a hand"
-            return Triplet.idle(), 0.5, evidence
+                evidence["reason"] = f"{why}; {placed.object} stays where it was put"
+                return placed, 0.2 if moving else 0.5, evidence
+            evidence["reason"] = why
+            return Triplet.idle(), 0.2 if moving else 0.5, evidence
         score, obj, side, ev = best
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
