@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import base64
 import socket
-import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,7 +15,6 @@ from carma.publish import McapPublisher, RosbridgePublisher, open_publisher
 from carma.types import TimedTriplet, Triplet
 
 pytest.importorskip("websockets")
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fakes.ros_recordings import read_mcap
 from fakes.rosbridge_server import FakeRosbridge
 

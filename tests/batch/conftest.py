@@ -3,16 +3,10 @@
 from __future__ import annotations
 
 import logging
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
-
-_TESTS = str(Path(__file__).resolve().parents[1])
-if _TESTS not in sys.path:  # ``fakes`` lives in tests/
-    sys.path.insert(0, _TESTS)
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,7 +10,6 @@ from carma.perception.rosbag import RosbagSource
 from carma.perception.sources import open_source
 
 pytest.importorskip("rosbags")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.ros_recordings import T0, TS, StoragePlugin, write_bag
 from fakes.ros_recordings import camera_info_msg as _info
 from fakes.ros_recordings import compressed_msg as _compressed

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import base64
-import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,7 +13,6 @@ from carma.errors import ConfigError
 from carma.perception.sources import open_source
 
 pytest.importorskip("websockets")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.rosbridge_server import FakeRosbridge
 
 TOPIC = "/camera/color/image_raw/compressed"

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -19,8 +18,6 @@ import pytest
 from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.memory import open_memory
 from carma.pipeline import run_pipeline
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import MODEL, FakeOpenAIServer, RecordedRequest, Reply
 from fakes.scenes import two_person_scene
 

@@ -26,8 +26,6 @@ from typing import Any
 import pytest
 
 from carma.memory import open_memory
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer, RecordedRequest, Reply, Stall
 
 pytestmark = pytest.mark.slow

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import socket
-import sys
 from pathlib import Path
 
 import pytest
@@ -19,8 +18,6 @@ from carma.config import Configuration, RunConfig
 from carma.pipeline import run_pipeline
 from carma.reasoner import get_reasoner
 from carma.reasoner.transport import EndpointUnavailable
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import MODEL, Fail, FakeOpenAIServer
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -13,8 +12,6 @@ from carma.datasets import CarmaScene
 from carma.pipeline import run_pipeline
 from carma.pipeline.live import LivePipeline
 from carma.reasoner import get_reasoner
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall, valid_answer
 
 

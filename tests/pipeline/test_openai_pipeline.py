@@ -8,7 +8,6 @@ answered exactly once and the answers written in frame order.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,8 +15,6 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.pipeline import run_pipeline
 from carma.reasoner import get_reasoner
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Raw, Reply, Stall
 
 

@@ -15,8 +15,6 @@ import pytest
 from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.memory import open_memory
 from carma.pipeline import OutputFolder, run_pipeline
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer
 
 CFG = Configuration.TRIGGER

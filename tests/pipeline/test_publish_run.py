@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +11,6 @@ from carma.cli import cli
 
 pytest.importorskip("websockets")
 pytest.importorskip("mcap")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fakes.ros_recordings import read_mcap
 from fakes.rosbridge_server import FakeRosbridge
 

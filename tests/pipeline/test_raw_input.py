@@ -167,9 +167,7 @@ def test_source_options_on_a_dataset_scene_are_refused(scene_dir: Path, tmp_path
 def test_rosbag_with_several_topics_runs_with_topic(scene_dir: Path, tmp_path: Path, capsys) -> None:
     """A robot's bag (JPEG CompressedImage at 4 Hz, a second camera beside it) through the whole pipeline."""
     pytest.importorskip("rosbags")
-    import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from fakes.ros_recordings import T0, TS, header, image_msg, write_bag
 
     def jpeg(image: np.ndarray, t: float):

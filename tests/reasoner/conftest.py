@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
 
-_TESTS = str(Path(__file__).resolve().parents[1])
-if _TESTS not in sys.path:  # ``fakes`` lives in tests/; make it importable however pytest is run
-    sys.path.insert(0, _TESTS)
-
-from carma.reasoner import Prompt  # noqa: E402
-from fakes.clock import Sleeps  # noqa: E402
-from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer  # noqa: E402
-from fakes.prompts import make_prompt  # noqa: E402
+from carma.reasoner import Prompt
+from fakes.clock import Sleeps
+from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer
+from fakes.prompts import make_prompt
 
 
 @pytest.fixture
