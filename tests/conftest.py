@@ -1,4 +1,11 @@
-"""Shared fixtures: the real CARMA data (``CARMA_DATA``), PostgreSQL, and the network guard.
+"""Shared fixtures: the real CARMA data (``CARMA_DATA``), PostgreSQL, the network guard, and
+the marks that split the suite into tiers.
+
+Tiers (see the README's Development section): ``make test`` runs ``-m "not slow"``, the default
+tier; ``make test-all`` runs every test, on two xdist workers. Marks that say what a test needs
+(``dataset``, ``postgres``, ``ray``, ``browser``, ``mediapipe``) are set here from the fixtures a
+test uses (:data:`FIXTURE_MARKS`), so no one has to remember them; tests in one
+``xdist_group`` (Ray, the browser, PostgreSQL) never run at the same time as each other.
 
 The guard (autouse, every test): API keys and OpenAI environment variables are removed,
 carma's own switch :data:`carma.reasoner.transport.ALLOW_REMOTE_REQUESTS` is off, and
@@ -19,8 +26,66 @@ from typing import Any
 import pytest
 
 from carma.reasoner import transport as transport_module
+from runs import LocalRun, local_run
 
 SCENE_NAME = "scene_009_PsortO"
+
+#: What a fixture (or any fixture it depends on) needs, as a mark on every test that uses it.
+FIXTURE_MARKS: dict[str, tuple[str, ...]] = {
+    "carma_data": ("dataset",),
+    "pg_url": ("postgres",),
+    "ray_local": ("ray",),
+    "chromium": ("browser",),
+    "pose_model": ("mediapipe",),
+    "local_demo_run": ("mediapipe",),
+}
+#: A test parametrised with one of these values reaches PostgreSQL through ``request.getfixturevalue``
+#: (the fixture closure cannot see that), e.g. ``memory_url[postgresql]``.
+POSTGRES_PARAMS = frozenset({"postgresql", "postgres"})
+#: Marks whose tests share one machine-wide resource: one xdist worker runs each group.
+GROUPS = ("ray", "browser", "postgres")
+
+try:  # few examples in the default tier, many in the full one (CARMA_TEST_TIER=all)
+    from hypothesis import settings as _hsettings
+
+    _hsettings.register_profile("fast", max_examples=30, deadline=None)
+    _hsettings.register_profile("all", max_examples=400, deadline=None)
+    _hsettings.load_profile("all" if os.environ.get("CARMA_TEST_TIER") == "all" else "fast")
+except ImportError:  # pragma: no cover - hypothesis is in the dev extra
+    pass
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        needs = {mark for fixture in getattr(item, "fixturenames", ()) for mark in FIXTURE_MARKS.get(fixture, ())}
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and POSTGRES_PARAMS & {v for v in callspec.params.values() if isinstance(v, str)}:
+            needs.add("postgres")
+        for mark in sorted(needs - {m.name for m in item.iter_markers()}):
+            item.add_marker(getattr(pytest.mark, mark))
+        group = next((g for g in GROUPS if item.get_closest_marker(g)), None)
+        if group is not None and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+_deselected: list[pytest.Item] = []
+
+
+def pytest_deselected(items: list[pytest.Item]) -> None:
+    _deselected.extend(items)
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """Say what a tier left out, by mark, so a green default tier is not mistaken for the whole suite."""
+    if not _deselected:
+        return
+    counts: dict[str, int] = {}
+    for item in _deselected:
+        for name in {m.name for m in item.iter_markers()} - {"parametrize", "xdist_group", "usefixtures"}:
+            counts[name] = counts.get(name, 0) + 1
+    marks = ", ".join(f"{n} {name}" for name, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+    tier = "; make test-all runs them" if config.getoption("markexpr") == "not slow" else ""
+    terminalreporter.write_line(f"deselected {len(_deselected)} tests (marks among them: {marks}){tier}")
 
 
 def data_root() -> Path | None:
@@ -42,6 +107,12 @@ def scene_dir(carma_data: Path) -> Path:
     if not path.is_dir():
         pytest.skip(f"{path} missing")
     return path
+
+
+@pytest.fixture(scope="session")
+def local_demo_run(scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> LocalRun:
+    """Made once per session: the view tests read its folder, the local tests score its triplets."""
+    return local_run(scene_dir, tmp_path_factory.mktemp("local-demo") / "demo")
 
 
 PG_ENV = "CARMA_TEST_POSTGRES_URL"

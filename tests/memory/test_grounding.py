@@ -175,7 +175,7 @@ answer_st = st.builds(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(deadline=None)
 @given(st.lists(answer_st, max_size=25))
 def test_grounding_is_idempotent_and_invents_no_id(answers: list[TimedTriplet]) -> None:
     once = ground_answers(answers, objects=OBJECTS).events
@@ -205,7 +205,7 @@ def _possible(draw: st.DrawFn) -> list[TimedTriplet]:
     return out
 
 
-@settings(max_examples=200, deadline=None)
+@settings(deadline=None)
 @given(st.composite(_possible)())
 def test_with_no_impossible_answer_nothing_changes(answers: list[TimedTriplet]) -> None:
     result = ground_answers(answers, objects=OBJECTS)

@@ -78,6 +78,25 @@ def test_a_slow_consumer_gets_the_newest_image_not_a_backlog():
         finally:
             source.close()
     assert len(frames) == 1 and np.array_equal(frames[0].image, images[-1])
+    assert source.replaced == 4
+
+
+def test_a_queue_keeps_a_backlog_in_order_and_counts_what_it_replaced():
+    images = _images(7)
+    with FakeRosbridge() as bridge:
+        source = open_source(f"rosbridge://127.0.0.1:{bridge.port}", topic=TOPIC, idle_s=0.5, queue=5)
+        try:
+            _wait(lambda: bridge.subscribed(TOPIC) == 1)
+            for i, image in enumerate(images):
+                bridge.send(TOPIC, _compressed(image, T0 + i))
+            _wait(lambda: source.received == 7)
+            frames = list(source)
+        finally:
+            source.close()
+    # the five newest, oldest first; the two oldest were replaced before anyone read them
+    assert [f.timestamp for f in frames] == pytest.approx([T0 + i for i in range(2, 7)])
+    assert all(np.array_equal(f.image, im) for f, im in zip(frames, images[2:], strict=True))
+    assert source.replaced == 2
 
 
 def test_bridge_restart_subscribes_again():

@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +29,23 @@ import pytest
 from carma.memory import open_memory
 from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer, RecordedRequest, Reply, Stall
 
-pytestmark = pytest.mark.slow
-
 TRIGGER_PROMPTS = 32  # scene_009, configurations with the trigger
 EXHAUSTIVE = os.environ.get("CARMA_EXHAUSTIVE") == "1"
 LOCAL_SQLITE = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (1, 4, 8, 12, 16, 20, 24, 28, 31)
 LOCAL_POSTGRES = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (2, 15, 30)
+#: The thin slice the default tier keeps (the first line, one in the middle, the last); the
+#: full tier (make test-all) takes every case above.
+FAST = {("sqlite", "openai", 0), ("sqlite", "openai", 17), ("sqlite", "openai", 31), ("postgresql", "openai", 16),
+        ("sqlite", "local", 16)}  # fmt: skip
+
+
+def cases(reasoner: str, kinds: dict[str, Iterable[int]]) -> list[Any]:
+    """``(kind, k)`` parameters, all but the default tier's slice marked slow."""
+    return [
+        pytest.param(kind, k, marks=() if (kind, reasoner, k) in FAST else pytest.mark.slow)
+        for kind, lines in kinds.items()
+        for k in lines
+    ]
 
 
 def scripted_answer(request: RecordedRequest) -> str:
@@ -134,8 +146,7 @@ def kill_at_request(server: FakeOpenAIServer, cmd: list[str], k: int) -> None:
 
 
 @pytest.mark.parametrize(
-    ("kind", "k"),
-    [("sqlite", k) for k in range(TRIGGER_PROMPTS)] + [("postgresql", k) for k in range(0, TRIGGER_PROMPTS, 4)],
+    ("kind", "k"), cases("openai", {"sqlite": range(TRIGGER_PROMPTS), "postgresql": range(0, TRIGGER_PROMPTS, 4)})
 )
 def test_openai_run_killed_at_a_journal_line_resumes_to_the_clean_result(
     scene_dir: Path,
@@ -175,10 +186,7 @@ def kill_after_lines(cmd: list[str], out: Path, k: int) -> None:
     assert proc.returncode == -signal.SIGKILL, "the run was not killed: it ended on its own"
 
 
-@pytest.mark.parametrize(
-    ("kind", "k"),
-    [("sqlite", k) for k in LOCAL_SQLITE] + [("postgresql", k) for k in LOCAL_POSTGRES],
-)
+@pytest.mark.parametrize(("kind", "k"), cases("local", {"sqlite": LOCAL_SQLITE, "postgresql": LOCAL_POSTGRES}))
 def test_local_run_killed_at_a_journal_line_resumes_to_the_clean_result(
     scene_dir: Path, local_clean: dict[str, Any], tmp_path: Path, request: pytest.FixtureRequest, kind: str, k: int
 ) -> None:

@@ -6,6 +6,7 @@ import asyncio
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
@@ -13,6 +14,7 @@ from carma.pipeline import run_pipeline
 from carma.pipeline.live import LivePipeline
 from carma.reasoner import get_reasoner
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall, valid_answer
+from fakes.rosbridge_server import FakeRosbridge
 
 
 def _config(scene_dir: Path, out: Path, reasoner: str, concurrency: int = 4) -> RunConfig:
@@ -112,37 +114,75 @@ def test_cli_live_plays_a_recording_and_publishes(clip: Path, scene_dir: Path, t
     assert run["live"]["triplet_latency_n"] == summary["live"]["triplet_latency_n"]
 
 
-def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp_path: Path) -> None:
-    """`carma run rosbridge://…  --topic …  --publish rosbridge://…`: a camera topic in, triplets
-    out, through one (fake) bridge; Ctrl-C ends it after the answers still out are written."""
+def _send_person_frames(bridge: Any, topic: str, scene_dir: Path, t0: int = 1742756700) -> int:
+    """scene_009's person as camera images on a bridge topic, stamped at 4 Hz from ``t0``; returns the count."""
     import base64
-    import signal
-    import subprocess
 
     import cv2
-    from raw_clips import person_frames, run_argv, run_env
+    from raw_clips import person_frames
 
-    from fakes.rosbridge_server import FakeRosbridge
+    images = person_frames(scene_dir)
+    for i, image in enumerate(images):
+        data = base64.b64encode(cv2.imencode(".jpg", image)[1].tobytes()).decode()
+        stamp = {"sec": t0 + i // 4, "nanosec": (i % 4) * 250_000_000}
+        bridge.send(topic, {"header": {"stamp": stamp, "frame_id": "cam"}, "format": "jpeg", "data": data})
+        time.sleep(0.25)
+    return len(images)
 
-    topic = "/camera/color/image_raw/compressed"
+
+def _start_bridge_run(bridge: Any, topic: str, scene_dir: Path, out: Path, *extra: str) -> Any:
+    import subprocess
+
+    from raw_clips import run_argv, run_env
+
+    url = f"rosbridge://127.0.0.1:{bridge.port}"
+    argv = ["run", url, "--topic", topic, *extra, "--objects", str(scene_dir / "object_images"), "--out", str(out),
+            "--publish", url, "--json"]  # fmt: skip
+    proc = subprocess.Popen(run_argv(*argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=run_env())
+    deadline = time.monotonic() + 120
+    while bridge.subscribed(topic) == 0:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr and proc.stderr.read()
+        time.sleep(0.1)
+    return proc
+
+
+TOPIC = "/camera/color/image_raw/compressed"
+
+
+def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp_path: Path) -> None:
+    """`carma run rosbridge://…  --topic …  --publish rosbridge://…`: a camera topic in, triplets
+    out, through one (fake) bridge. A recording played through the bridge: the source keeps a
+    backlog (``--topic-queue``), so every frame is perceived however slow the machine, and the
+    run ends by itself once the topic is quiet (``--topic-idle``)."""
     with FakeRosbridge() as bridge:
-        url = f"rosbridge://127.0.0.1:{bridge.port}"
-        argv = ["run", url, "--topic", topic, "--objects", str(scene_dir / "object_images"), "--out",
-                str(tmp_path / "o"), "--publish", url, "--json"]  # fmt: skip
-        proc = subprocess.Popen(
-            run_argv(*argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=run_env()
-        )
+        proc = _start_bridge_run(bridge, TOPIC, scene_dir, tmp_path / "o", "--topic-queue", "64", "--topic-idle", "3")
         try:
-            deadline = time.monotonic() + 120
-            while bridge.subscribed(topic) == 0:
-                assert proc.poll() is None and time.monotonic() < deadline, proc.stderr and proc.stderr.read()
-                time.sleep(0.1)
-            for i, image in enumerate(person_frames(scene_dir)):
-                data = base64.b64encode(cv2.imencode(".jpg", image)[1].tobytes()).decode()
-                stamp = {"sec": 1742756700 + i // 4, "nanosec": (i % 4) * 250_000_000}
-                bridge.send(topic, {"header": {"stamp": stamp, "frame_id": "cam"}, "format": "jpeg", "data": data})
-                time.sleep(0.25)  # a 4 Hz camera
-            time.sleep(2.0)
+            sent = _send_person_frames(bridge, TOPIC, scene_dir)
+            out, err = proc.communicate(timeout=300)
+        finally:
+            proc.kill()
+        assert proc.returncode == 0, err[-2000:]
+        assert not bridge.problems, bridge.problems
+        received = bridge.published()
+    summary = json.loads(out)
+    assert summary["counts"]["frames"] == sent == 24 and summary["triplets"]
+    assert all(1742756700 <= t["t"] < 1742756706 for t in summary["triplets"])  # the camera's stamps
+    assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]
+
+
+def test_ctrl_c_on_a_topic_run_writes_and_publishes_what_is_still_out(scene_dir: Path, tmp_path: Path) -> None:
+    """The operator stops a live topic run (newest-only source): carma waits for the answers
+    still out, writes and publishes them, and exits 0. Stopped once a first triplet is
+    published, so the verdict does not depend on how many frames the machine kept up with."""
+    import signal
+
+    with FakeRosbridge() as bridge:
+        proc = _start_bridge_run(bridge, TOPIC, scene_dir, tmp_path / "o")
+        try:
+            t0, deadline = 1742756700, time.monotonic() + 300
+            while not bridge.published():
+                assert proc.poll() is None and time.monotonic() < deadline, "no triplet published"
+                t0 += _send_person_frames(bridge, TOPIC, scene_dir, t0) // 4 + 10  # the recording again, later
             proc.send_signal(signal.SIGINT)  # the operator stops carma
             out, err = proc.communicate(timeout=120)
         finally:
@@ -151,6 +191,5 @@ def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp
         assert not bridge.problems, bridge.problems
         received = bridge.published()
     summary = json.loads(out)
-    assert summary["counts"]["frames"] >= 12 and summary["triplets"]  # newest-only: a slow loop skips frames
-    assert all(1742756700 <= t["t"] < 1742756706 for t in summary["triplets"])  # the camera's stamps
+    assert summary["counts"]["frames"] >= 1 and summary["triplets"]
     assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]

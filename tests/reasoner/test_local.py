@@ -22,6 +22,7 @@ from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
 from carma.testing.variants import VARIANTS, Variant, variant_pipeline
 from carma.types import PersonView, TimedTriplet, Triplet
+from runs import LocalRun
 
 pytestmark = pytest.mark.dataset
 
@@ -47,8 +48,8 @@ def _f1(scene_dir: Path, pred: list[TimedTriplet]) -> float:
 
 
 @pytest.fixture(scope="module")
-def original_f1(scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> float:
-    return _f1(scene_dir, _run(scene_dir, tmp_path_factory.mktemp("original") / "run"))
+def original_f1(scene_dir: Path, local_demo_run: LocalRun) -> float:
+    return _f1(scene_dir, list(local_demo_run.triplets))
 
 
 def test_factory_builds_local() -> None:

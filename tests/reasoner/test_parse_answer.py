@@ -147,25 +147,25 @@ def _check(text: str) -> None:
     assert isinstance(triplet.robot_interaction, bool)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.text())
 def test_any_text_parses_or_raises_vlm_error(text: str) -> None:
     _check(text)
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(answer_dicts, st.integers(0, 4), st.sampled_from([10, 4400, 6000]))
 def test_any_json_answer_parses_or_raises_vlm_error(data: dict[str, Any], how: int, big: int) -> None:
     _check(_wrap(_dump(data, big), how))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(deadline=None)
 @given(json_values, st.integers(0, 4))
 def test_any_json_value_parses_or_raises_vlm_error(value: Any, how: int) -> None:
     _check(_wrap(_dump(value, 4400), how))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(deadline=None)
 @given(
     st.sampled_from([a.value for a in Action]),
     st.sampled_from([*KNOWN, ""]),

@@ -8,23 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from carma.config import Configuration, RunConfig
-from carma.pipeline import run_pipeline
+from runs import LocalRun
 
 
 @pytest.fixture(scope="session")
-def demo_run(scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("view") / "demo"
-    run_pipeline(
-        RunConfig(
-            scene=scene_dir,
-            configuration=Configuration.TRIGGER,
-            reasoner="local",
-            out=out,
-            save_prompts=True,
-        )
-    )
-    return out
+def demo_run(local_demo_run: LocalRun) -> Path:
+    return local_demo_run.out
 
 
 @pytest.fixture

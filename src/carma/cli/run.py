@@ -51,6 +51,19 @@ def add_parser(sub: Any) -> None:
         "--topic", help="a ROS 2 bag's image topic (sensor_msgs/Image or CompressedImage); needed when it has several"
     )
     p.add_argument(
+        "--topic-queue",
+        type=int,
+        metavar="N",
+        help="rosbridge: keep up to N unread messages (default 1: the newest only, as a camera driver does; "
+        "more for a recording played through a bridge, where every frame counts)",
+    )
+    p.add_argument(
+        "--topic-idle",
+        type=float,
+        metavar="S",
+        help="rosbridge: end the run once no message came for S seconds (default: never; stop with Ctrl-C)",
+    )
+    p.add_argument(
         "--publish",
         action="append",
         default=[],
@@ -98,7 +111,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         write_rule=args.write_rule,
         objects=args.objects,
         save_prompts=args.save_prompts,
-        source_options={"start_time": args.start_time, "fps": args.fps, "topic": args.topic},
+        source_options={
+            "start_time": args.start_time,
+            "fps": args.fps,
+            "topic": args.topic,
+            "queue": args.topic_queue,
+            "idle_s": args.topic_idle,
+        },
     )
     from carma.pipeline.inputs import LIVE_INPUTS
     from carma.publish import open_publisher

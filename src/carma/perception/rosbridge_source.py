@@ -4,9 +4,12 @@
 subscribes over rosbridge's v2 JSON protocol to a ``sensor_msgs/CompressedImage`` or
 ``sensor_msgs/Image`` topic (rosbridge sends ``uint8[]`` as base64). Like a camera driver
 with a one-frame buffer, the source keeps only the newest message: a slow consumer gets
-the latest image, not a growing backlog. It reconnects (and subscribes again) when the
-bridge restarts; the stream ends when ``idle_s`` pass without a message (``None``: never,
-stop with Ctrl-C) or after ``max_frames``. Times are the messages' header stamps.
+the latest image, not a growing backlog. ``queue`` (``--topic-queue N``) keeps up to N
+messages instead, for a recording played through a bridge where every frame counts; the
+oldest is replaced when it is full, and ``replaced`` counts what was never read. It
+reconnects (and subscribes again) when the bridge restarts; the stream ends when ``idle_s``
+pass without a message (``None``: never, stop with Ctrl-C; ``--topic-idle S``) or after
+``max_frames``. Times are the messages' header stamps.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any
@@ -30,6 +34,9 @@ from carma.registry import as_kwargs
 from carma.types import Frame
 
 logger = logging.getLogger(__name__)
+
+#: The longest backlog ``queue`` may keep (each message is one camera image).
+MAX_QUEUE = 1024
 
 
 def is_rosbridge(spec: str) -> bool:
@@ -59,6 +66,7 @@ class RosbridgeSource(FrameSource):
         idle_s: float | None = None,
         max_frames: int | None = None,
         max_backoff_s: float = 5.0,
+        queue: int = 1,
     ) -> None:
         try:
             import websockets.sync.client  # noqa: F401
@@ -76,15 +84,18 @@ class RosbridgeSource(FrameSource):
         self.idle_s = idle_s
         self.max_frames = max_frames
         self.max_backoff_s = max_backoff_s
+        if not 1 <= queue <= MAX_QUEUE:
+            raise ConfigError(f"--topic-queue {queue}: expected 1 to {MAX_QUEUE} messages")
         self._cond = threading.Condition()
-        self._latest: dict[str, Any] | None = None
+        self._queue: deque[dict[str, Any]] = deque(maxlen=queue)
         self._received = 0
+        self._read = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._receive, name="carma-rosbridge-in", daemon=True)
         self._thread.start()
 
     def _subscribe_op(self) -> str:
-        op: dict[str, Any] = {"op": "subscribe", "topic": self.topic, "queue_length": 1}
+        op: dict[str, Any] = {"op": "subscribe", "topic": self.topic, "queue_length": self._queue.maxlen}
         if self.topic.endswith("/compressed"):
             op["type"] = "sensor_msgs/msg/CompressedImage"  # else rosbridge takes the topic's own type
         return json.dumps(op)
@@ -107,7 +118,7 @@ class RosbridgeSource(FrameSource):
                         op = json.loads(raw)
                         if op.get("op") == "publish" and op.get("topic") == self.topic:
                             with self._cond:
-                                self._latest = op.get("msg") or {}
+                                self._queue.append(op.get("msg") or {})  # full: the oldest goes
                                 self._received += 1
                                 self._cond.notify_all()
             except Exception as e:  # the bridge went away or refused: retry, like a camera driver
@@ -120,16 +131,17 @@ class RosbridgeSource(FrameSource):
         while self.max_frames is None or index < self.max_frames:
             deadline = None if self.idle_s is None else time.monotonic() + self.idle_s
             with self._cond:
-                while self._latest is None and not self._stop.is_set():
+                while not self._queue and not self._stop.is_set():
                     left = None if deadline is None else deadline - time.monotonic()
                     if left is not None and left <= 0:
                         logger.info("%s: no message for %g s; stream ended after %d frames", self.name, self.idle_s,
                                     index)  # fmt: skip
                         return
                     self._cond.wait(0.5 if left is None else min(left, 0.5))
-                msg, self._latest = self._latest, None
-            if msg is None:
-                return
+                if not self._queue:
+                    return
+                msg = self._queue.popleft()
+                self._read += 1
             where = f"{self.name} message {index}"
             try:
                 image, stamp = message_image(msg, where)
@@ -147,6 +159,12 @@ class RosbridgeSource(FrameSource):
         """Messages received (kept or replaced by a newer one before being read)."""
         with self._cond:
             return self._received
+
+    @property
+    def replaced(self) -> int:
+        """Messages received but never read: replaced by newer ones while the consumer was busy."""
+        with self._cond:
+            return self._received - self._read - len(self._queue)
 
     def close(self) -> None:
         self._stop.set()

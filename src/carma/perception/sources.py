@@ -500,6 +500,7 @@ class TopicOptions:
     idle_s: float | None = None
     max_frames: int | None = None
     max_backoff_s: float | None = None
+    queue: int | None = None
 
 
 #: Frame sources by kind; :func:`source_kind` tells which kind a spec is.
