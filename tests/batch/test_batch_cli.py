@@ -56,6 +56,7 @@ def test_bad_input_is_one_line_and_exit_2(
     assert not any((tmp_path / "grid").rglob("run.json"))  # nothing ran
 
 
+@pytest.mark.slow  # the default tier's Ray cell is test_batch_ray's
 def test_grid_on_a_ray_the_batch_starts_itself(scene_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "grid"
     env = {**os.environ, "PYTHONPATH": str(SRC)}

@@ -108,7 +108,7 @@ def test_a_cell_that_crashed_is_resumed_not_restarted(scene_dir: Path, tmp_path:
     ("limit", "bounded"),
     [
         (1, True),  # one request at a time for the whole batch
-        (None, False),  # control: without a budget the workers overlap
+        pytest.param(None, False, marks=pytest.mark.slow),  # control: without a budget the workers overlap
     ],
 )
 def test_one_budget_holds_across_worker_processes(tmp_path: Path, limit: int | None, bounded: bool) -> None:

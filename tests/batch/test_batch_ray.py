@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from carma.batch import BatchConfig, run_batch
 from carma.config import Configuration
 from fakes.grids import openai_grid, result_files
@@ -38,6 +40,7 @@ def test_ray_cells_write_what_local_cells_write(ray_local: Any, scene_dir: Path,
     assert ray_local.is_initialized()
 
 
+@pytest.mark.slow  # the default tier keeps one Ray cell
 def test_ray_workers_share_one_budget(ray_local: Any, tmp_path: Path) -> None:
     with FakeOpenAIServer(expected_model=MODEL, delay_s=0.05) as server:
         config = openai_grid(tmp_path, server.base_url, 2, concurrent=1, engine="ray", run_options={"concurrency": 8})

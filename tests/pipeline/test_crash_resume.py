@@ -33,10 +33,10 @@ TRIGGER_PROMPTS = 32  # scene_009, configurations with the trigger
 EXHAUSTIVE = os.environ.get("CARMA_EXHAUSTIVE") == "1"
 LOCAL_SQLITE = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (1, 4, 8, 12, 16, 20, 24, 28, 31)
 LOCAL_POSTGRES = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (2, 15, 30)
-#: The thin slice the default tier keeps (the first line, one in the middle, the last); the
-#: full tier (make test-all) takes every case above.
-FAST = {("sqlite", "openai", 0), ("sqlite", "openai", 17), ("sqlite", "openai", 31), ("postgresql", "openai", 16),
-        ("sqlite", "local", 16)}  # fmt: skip
+#: The thin slice the default tier keeps (the first line, one in the middle, the last, one on
+#: PostgreSQL; the local cases, each two whole scenes of MediaPipe, only in the full tier);
+#: the full tier (make test-all) takes every case above.
+FAST = {("sqlite", "openai", 0), ("sqlite", "openai", 17), ("sqlite", "openai", 31), ("postgresql", "openai", 16)}
 
 
 def cases(reasoner: str, kinds: dict[str, Iterable[int]]) -> list[Any]:

@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.pipeline import run_pipeline
@@ -170,6 +172,7 @@ def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp
     assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]
 
 
+@pytest.mark.slow  # the default tier has one rosbridge loop
 def test_ctrl_c_on_a_topic_run_writes_and_publishes_what_is_still_out(scene_dir: Path, tmp_path: Path) -> None:
     """The operator stops a live topic run (newest-only source): carma waits for the answers
     still out, writes and publishes them, and exits 0. Stopped once a first triplet is

@@ -164,6 +164,7 @@ def test_source_options_on_a_dataset_scene_are_refused(scene_dir: Path, tmp_path
     assert "--start-time only for raw input" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # bags are read in the default tier by tests/perception/test_rosbag.py
 def test_rosbag_with_several_topics_runs_with_topic(scene_dir: Path, tmp_path: Path, capsys) -> None:
     """A robot's bag (JPEG CompressedImage at 4 Hz, a second camera beside it) through the whole pipeline."""
     pytest.importorskip("rosbags")

@@ -56,6 +56,17 @@ def test_factory_builds_local() -> None:
     assert isinstance(get_reasoner("local"), LocalReasoner)
 
 
+def test_trigger_config_beats_published_gpt4o(scene_dir: Path, local_demo_run: LocalRun) -> None:
+    """The default tier's one whole-scene local run (shared with the view tests), scored."""
+    triplets = list(local_demo_run.triplets)
+    # Published CARMA with GPT-4o on this scene: 0.588. The best reachable here is 5/6
+    # (the annotated "orange on the red apple" contradicts the images; not tuned to).
+    assert _f1(scene_dir, triplets) >= 0.80
+    gt = flatten_timeline(CarmaScene.open(scene_dir).timeline)
+    assert sequence_accuracy(gt, triplets).accuracy >= 0.5
+    assert all((row.meta.get("evidence") or {}).get("reason") for row in triplets)  # each explains itself
+
+
 @pytest.mark.slow
 def test_trigger_config_beats_published_gpt4o_and_is_deterministic(
     scene_dir: Path, tmp_path: Path, original_f1: float
@@ -212,6 +223,7 @@ def test_robot_hand_next_to_the_persons_hand_sets_robot_interaction(
     assert answer.triplet.robot_interaction is expected, answer.evidence
 
 
+@pytest.mark.slow  # a whole scene of MediaPipe work
 def test_a_held_object_not_seen_for_a_while_is_let_go(scene_dir: Path) -> None:
     """The record says the person holds a (purple) cup that is nowhere in view and the hands
     are empty: belief decays instead of freezing the person for good."""
