@@ -94,14 +94,16 @@ def _print_json(data: Any) -> None:
 
 def cmd_tsr(args: argparse.Namespace) -> int:
     from carma.evaluation import task_success_rate
+    from carma.evaluation.tsr import answer_stream
 
     result = task_success_rate(args.pred_dir, args.gt_dir)
+    scored = answer_stream(args.pred_dir)
     if args.json:
-        _print_json(result.to_json())
+        _print_json({**result.to_json(), "scored": str(scored)})
         return 0
     out = console()
     out.print(
-        f"TSR {result.tsr:.3f}  ({result.matched}/{result.compared} entries, {result.files} files)\n"
+        f"TSR {result.tsr:.3f}  ({result.matched}/{result.compared} entries, {result.files} files of {scored})\n"
         f"  action {result.action_accuracy:.3f}  object {result.object_accuracy:.3f}  "
         f"on {result.on_accuracy:.3f}  robot {result.robot_accuracy:.3f}"
     )

@@ -252,8 +252,8 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
         summary["events"] = {k: v for k, v in events.to_json().items() if k != "matches"}
         summary["sequence_accuracy"] = sequence_accuracy(gt, result.triplets).accuracy
     gt_dir = scene.root / "ground_truth" / config.configuration.folder
-    # TSR scores the answers themselves, file by file: only the paper's rule writes them as given.
-    if gt_dir.is_dir() and result.triplets and config.write_rule == "answer-changes":
+    # TSR scores the answer stream (OUT/answers/), file by file, whatever the events are.
+    if gt_dir.is_dir() and any((Path(config.out) / "answers").glob("*_id_*.json")):
         # TSR compares files by name with the published run's per-prompt annotation: it only
         # means something when this run wrote at (mostly) the same frames, as a replay does.
         tsr = task_success_rate(Path(config.out), gt_dir).to_json()

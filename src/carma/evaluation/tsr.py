@@ -5,6 +5,10 @@ file by file (matched by name), entry by entry; an entry counts when action, obj
 robot_interaction all match; TSR = matches / compared positions, where each file
 contributes the length of the longer of its two lists. A file present on one side only
 contributes its entries as misses.
+
+TSR is defined on the answers as the paper's system wrote them: a carma run folder keeps that
+stream in ``OUT/answers/`` (its top-level files are the grounded events), and
+:func:`answer_stream` picks it, so ``task_success_rate(OUT, GT)`` scores the right files.
 """
 
 from __future__ import annotations
@@ -59,9 +63,17 @@ def same_action(a: str, b: str) -> bool:
     return canon(a) == canon(b)
 
 
+def answer_stream(folder: Path) -> Path:
+    """The folder holding a run's answer stream: ``folder/answers`` in a carma run folder,
+    else ``folder`` itself (a published run, another tool's)."""
+    answers = Path(folder) / "answers"
+    return answers if answers.is_dir() else Path(folder)
+
+
 def task_success_rate(pred_dir: Path, gt_dir: Path) -> TsrResult:
-    """Score a predictions folder against a per-prompt ground-truth folder."""
-    pred = _result_files(pred_dir, "prediction")
+    """Score a predictions folder (its answer stream, :func:`answer_stream`) against a
+    per-prompt ground-truth folder."""
+    pred = _result_files(answer_stream(pred_dir), "prediction")
     gt = _result_files(gt_dir, "ground-truth")
     if not gt:
         raise DatasetError(f"{gt_dir}: no <ts>_id_<person>.json ground-truth files")

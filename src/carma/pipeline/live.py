@@ -245,6 +245,7 @@ class LivePipeline:
         self._collect(wait=True)
         self._finished = True
         p, result = self.pipeline, self.result
+        p.finish_events(result, self._store)
         result.missing_frames = p.scene.missing_frames
         total = time.perf_counter() - self._t0
         reasoner_time = sum(r.latency_s for r in result.prompts)

@@ -4,8 +4,11 @@ Layout of ``OUT/``::
 
     run.json                  configuration, counts, timings, every reasoner call (at the end)
     prompts.jsonl             the journal: one line per answered prompt, a resumed run's input
-    grounding.jsonl           answers the world state changed or rejected (write rule grounded)
-    <ts>_id_<person>.json     the triplets, in the dataset's format
+    grounding.jsonl           answers the world state changed, corrected or rejected, and why
+    <ts>_id_<person>.json     the events (what Memory holds), in the dataset's format
+    triplets.jsonl, .csv      the same events as one table, in time order
+    answers/<ts>_id_<person>.json  the answer stream as the paper's system wrote it (a file
+                              when a person's answer changes and is not idle): what TSR scores
     prompts/<ts>_id_<person>.jpg   prompt mosaics (``--save-prompts``)
     cache/                    the VLM response cache
     memory.db                 the default Memory
@@ -40,6 +43,9 @@ logger = logging.getLogger(__name__)
 JOURNAL = "prompts.jsonl"
 RUN_FILE = "run.json"
 GROUNDING_FILE = "grounding.jsonl"
+TRIPLETS_JSONL = "triplets.jsonl"
+TRIPLETS_CSV = "triplets.csv"
+ANSWERS_DIR = "answers"
 CACHE_DIR = "cache"
 PROMPTS_DIR = "prompts"
 STATE_DIR = ".carma"
@@ -47,7 +53,7 @@ LOCK_FILE = f"{STATE_DIR}/lock"
 MANIFEST = f"{STATE_DIR}/files"
 
 #: Files with fixed names that only carma writes into an output folder.
-_OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE)
+_OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE, TRIPLETS_JSONL, TRIPLETS_CSV)
 
 
 class OutputFolder:
@@ -136,6 +142,10 @@ class OutputFolder:
     def result_file(self, t: float, person: str, suffix: str = "json") -> str:
         name = result_name(t, person, suffix)
         return f"{PROMPTS_DIR}/{name}" if suffix == "jpg" else name
+
+    def answer_file(self, t: float, person: str) -> str:
+        """Where the answer stream's file of ``person`` at ``t`` goes (``answers/``)."""
+        return f"{ANSWERS_DIR}/{result_name(t, person)}"
 
     def _list(self, name: str) -> None:
         if name in self._listed or self._manifest is None:
@@ -228,8 +238,9 @@ class OutputFolder:
         for path in list(self._own_files()):
             path.unlink(missing_ok=True)
             removed += 1
-        with contextlib.suppress(OSError):
-            (self.path / PROMPTS_DIR).rmdir()  # only when nothing else is in it
+        for folder in (PROMPTS_DIR, ANSWERS_DIR):
+            with contextlib.suppress(OSError):
+                (self.path / folder).rmdir()  # only when nothing else is in it
         cache = self.path / CACHE_DIR
         if cache.is_dir() and not self.keep_cache:
             shutil.rmtree(cache)
@@ -237,4 +248,69 @@ class OutputFolder:
         logger.info("%s: --overwrite removed %d files of earlier runs", self.path, removed)
 
 
-__all__ = ["GROUNDING_FILE", "JOURNAL", "RUN_FILE", "OutputFolder"]
+# -- the run's triplet table ------------------------------------------------------------
+
+#: The columns of ``triplets.jsonl`` / ``triplets.csv`` (docs/output-folder.md).
+TRIPLET_COLUMNS = (
+    "t",
+    "actor",
+    "action",
+    "object",
+    "on",
+    "relation",
+    "receiver",
+    "robot",
+    "confidence",
+    "prompt",
+    "grounding",
+)
+
+
+def triplet_rows(events: Iterable[Any]) -> list[dict[str, Any]]:
+    """One row per event (a ``TimedTriplet``), in time order: the run's one table."""
+    rows = []
+    for e in sorted(events, key=lambda e: (e.t, e.actor)):  # stable: a file's order is kept
+        tr = e.triplet
+        rows.append(
+            {
+                "t": e.t,
+                "actor": e.actor,
+                "action": tr.action,
+                "object": tr.object,
+                "on": tr.on,
+                "relation": tr.relation,
+                "receiver": tr.receiver,
+                "robot": tr.robot_interaction,
+                "confidence": e.meta.get("confidence"),
+                "prompt": e.meta.get("prompt") or None,
+                "grounding": e.meta.get("grounding"),
+            }
+        )
+    return rows
+
+
+def triplet_tables(events: Iterable[Any]) -> dict[str, str]:
+    """``{TRIPLETS_JSONL: text, TRIPLETS_CSV: text}`` of the events."""
+    import csv
+    import io
+
+    rows = triplet_rows(events)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=TRIPLET_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+    return {TRIPLETS_JSONL: "".join(json.dumps(row) + "\n" for row in rows), TRIPLETS_CSV: buf.getvalue()}
+
+
+__all__ = [
+    "ANSWERS_DIR",
+    "GROUNDING_FILE",
+    "JOURNAL",
+    "RUN_FILE",
+    "TRIPLETS_CSV",
+    "TRIPLETS_JSONL",
+    "TRIPLET_COLUMNS",
+    "OutputFolder",
+    "triplet_rows",
+    "triplet_tables",
+]

@@ -3,11 +3,13 @@
 Per frame and person: the action detector labels the crop and may trigger; the last
 ``window`` crops are kept (each JPEG-encoded once); the configuration decides whether the
 reasoner is asked (every ``sampling_interval``-th frame, or on a trigger) and whether the
-prompt carries the previous triplet and/or the label. An answer is validated and grounded
-against the known instances and written when it differs from that person's previous
-answer and is not idle: to Memory and to ``out/<ts>_id_<person>.json`` in the dataset's
-format. ``out/run.json`` records the configuration, backend, counts, timings and every
-reasoner call; ``out/prompts.jsonl`` is the journal a resumed run continues from.
+prompt carries the previous triplet and/or the label. Every run keeps both streams: the
+answers as the paper's system writes them (a file when a person's answer differs from their
+previous one and is not idle, ``out/answers/``: what TSR scores), and the events Memory's
+world state lets through (:mod:`carma.memory.grounding`), in Memory, as
+``out/<ts>_id_<person>.json`` in the dataset's format and as ``out/triplets.jsonl``/``.csv``.
+``out/run.json`` records the configuration, backend, counts, timings and every reasoner
+call; ``out/prompts.jsonl`` is the journal a resumed run continues from.
 
 Example::
 
@@ -38,12 +40,12 @@ from carma.config import RunConfig
 from carma.datasets.carma import CarmaScene
 from carma.datasets.paths import OBJECT_IMAGES, is_dataset_scene
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
-from carma.memory.grounding import GROUNDED
+from carma.memory.grounding import GROUNDED, EventLog
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
 from carma.pipeline.dispatch import Answered, Ask, Dispatcher
 from carma.pipeline.inputs import check_input, source_options
-from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder
+from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder, triplet_tables
 from carma.reasoner.base import Reasoner, ReasonerAnswer
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.reasoner.transport import EndpointUnavailable
@@ -59,7 +61,7 @@ class PromptRecord:
     t: float
     person: str
     frame: int
-    outcome: str  # written | unchanged | idle | rejected | no-change | failed
+    outcome: str  # written | corrected | unchanged | idle | rejected | no-change | failed
     latency_s: float = 0.0
     tokens_in: int = 0
     tokens_out: int = 0
@@ -72,11 +74,13 @@ class PromptRecord:
     evidence: dict[str, Any] | None = None
     #: The prompt's image captions, in order (what ``carma view`` shows of the question).
     captions: list[str] | None = None
+    #: The reasoner's confidence in its answer, when it gives one (``local``).
+    confidence: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         data = dict(self.__dict__)
-        for optional in ("evidence", "captions"):
-            if not data[optional]:
+        for optional in ("evidence", "captions", "confidence"):
+            if data[optional] is None or data[optional] in ({}, []):
                 data.pop(optional)
         return data
 
@@ -172,6 +176,8 @@ class Pipeline:
 
         self.grounder = Grounder()
         self.decisions: list[Any] = []
+        # Events wait here while a later answer may still correct them (a placement's support).
+        self.events = EventLog(self.grounder.rules.correction_s)
         self.out = OutputFolder(Path(config.out))
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
         self._preflight_done = False
@@ -346,6 +352,7 @@ class Pipeline:
             dispatcher.drain()
         finally:
             dispatcher.close()
+        self.finish_events(result, store)
         reasoner_time = timing["reasoner_s"]
         total = time.perf_counter() - t0
         result.missing_frames = self.scene.missing_frames
@@ -434,6 +441,7 @@ class Pipeline:
                     cached=answer.cached,
                     answer=answer.triplet.to_dict() if answer.triplet else None,
                     evidence=answer.evidence or None,
+                    confidence=answer.confidence,
                 )
         if record.error is None:
             record.outcome = self._apply(frame, view, state, triplet, result, record, store)
@@ -480,37 +488,49 @@ class Pipeline:
     ) -> str:
         if answer is None:
             return "no-change"
-        if self.config.write_rule == GROUNDED:
-            # The prompt's "previous triplet" stays the previous answer (the paper's prompt);
-            # what becomes an event is Memory's world state's decision.
-            state.previous = answer
-            decision = self.grounder.ground(frame.timestamp, view.person_id, answer)
-            self.decisions.append(decision)
-            if not decision.events:
-                return "idle" if answer.is_idle else "rejected"
-            events = list(decision.events)
-        else:
-            if answer == state.previous:
-                return "unchanged"
-            state.previous = answer
-            if answer.is_idle:
-                return "idle"
-            events = [answer]
+        t, person = frame.timestamp, view.person_id
         meta = {
             "configuration": self.config.configuration.value,
             "reasoner": self.config.reasoner.spec,
             "prompt": record.key,
             "evidence": record.evidence or {},
+            "confidence": record.confidence,
         }
-        # An implied event (a missed grasp before a place_down) shares the answer's time and
-        # comes first, in the file as in Memory (which keeps the order of equal times).
-        timed = [TimedTriplet(t=frame.timestamp, actor=view.person_id, triplet=e, meta=meta) for e in events]
-        result.triplets.extend(timed)
-        self.out.write(
-            self.out.result_file(frame.timestamp, view.person_id), json.dumps([e.to_dict() for e in events], indent=4)
-        )
-        store.add_triplets(self.run_id, timed)
-        return "written"
+        # The answer stream (the paper's write rule): a file when the answer changes and is not idle.
+        changed = answer != state.previous
+        state.previous = answer  # the prompt's "previous triplet" is the previous answer (the paper's)
+        if changed and not answer.is_idle:
+            self.out.write(self.out.answer_file(t, person), json.dumps([answer.to_dict()], indent=4))
+        # The events: Memory's world state decides (write rule grounded, the default).
+        decision = self.grounder.ground(t, person, answer)
+        self.decisions.append(decision)
+        if self.config.write_rule != GROUNDED:
+            if not changed:
+                return "unchanged"
+            if answer.is_idle:
+                return "idle"
+            self._commit([[TimedTriplet(t=t, actor=person, triplet=answer, meta=meta)]], result, store)
+            return "written"
+        self.events.add(decision, meta)
+        self._commit(self.events.settle(t), result, store)
+        if decision.events:
+            return "written"
+        if decision.corrects is not None:
+            return "corrected"
+        return "idle" if answer.is_idle else "rejected"
+
+    def _commit(self, groups: list[list[TimedTriplet]], result: RunResult, store: Any) -> None:
+        """Write settled events: one dataset-format file per person and time, and Memory."""
+        for group in groups:
+            result.triplets.extend(group)
+            name = self.out.result_file(group[0].t, group[0].actor)
+            self.out.write(name, json.dumps([e.triplet.to_dict() for e in group], indent=4))
+            store.add_triplets(self.run_id, group)
+
+    def finish_events(self, result: RunResult, store: Any) -> None:
+        """At the end of a run: write the events still open to correction; time order."""
+        self._commit(self.events.settle(), result, store)
+        result.triplets.sort(key=lambda e: (e.t, e.actor))  # stable: a file's order is kept
 
     def _check_rebuilt(self, done: dict[str, Any], again: ReasonerAnswer | None) -> None:
         """A stateful reasoner asked a journaled prompt again should answer as before."""
@@ -576,6 +596,8 @@ class Pipeline:
             "prompts": [p.to_json() for p in result.prompts],
         }
         self.out.write(RUN_FILE, json.dumps(data, indent=2))
+        for name, text in triplet_tables(result.triplets).items():
+            self.out.write(name, text)
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             self.out.write(GROUNDING_FILE, "".join(lines))
