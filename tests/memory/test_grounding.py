@@ -18,7 +18,7 @@ from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.errors import ConfigError
 from carma.evaluation import flatten_timeline, score_events
-from carma.memory.grounding import ground_answers, parse_write_rule
+from carma.memory.grounding import GroundingRules, ground_answers, parse_write_rule
 from carma.pipeline import run_pipeline
 from carma.types import TimedTriplet, Triplet
 
@@ -152,13 +152,64 @@ def test_answers_yield_events(answers: list[TimedTriplet], expected: list[tuple[
     assert len(result.decisions) == len(answers) and all(d.reason for d in result.decisions)
 
 
-def test_implied_grasp_comes_first_at_the_same_time_and_reasons_are_recorded() -> None:
-    result = ground_answers([ans(2, A, "place_down", "object_1")], objects=OBJECTS)
+def test_a_repaired_grasp_is_dated_before_its_place_down_and_reasons_are_recorded() -> None:
+    # nothing known before: the grasp is dated one carry (GroundingRules.carry_s) earlier
+    result = ground_answers([ans(5, A, "place_down", "object_1")], objects=OBJECTS)
     grasp, place = result.events
-    assert (grasp.triplet.action, place.triplet.action) == ("grasp", "place_down") and grasp.t == place.t == 2
+    assert (grasp.triplet.action, place.triplet.action) == ("grasp", "place_down")
+    assert grasp.t == 5 - GroundingRules().carry_s and place.t == 5
     (decision,) = result.changed
     assert decision.decision == "repaired" and "missed" in decision.reason
-    assert json.loads(json.dumps(decision.to_json()))["events"][0]["action"] == "grasp"
+    data = json.loads(json.dumps(decision.to_json()))
+    assert [(e["action"], e["t"]) for e in data["events"]] == [("grasp", grasp.t), ("place_down", 5)]
+    # the person's last event 0.4 s before: the grasp lies between it and the place_down, never at either
+    result = ground_answers(
+        [
+            ans(1, A, "grasp", "object_2"),
+            ans(4.6, A, "place_down", "object_2", "object_3"),
+            ans(5, A, "place_down", "object_1"),
+        ],
+        objects=OBJECTS,
+    )
+    times = {(e.triplet.action, e.triplet.object): e.t for e in result.events}
+    assert 4.6 < times[("grasp", "object_1")] < 5 and times[("grasp", "object_1")] == pytest.approx(4.8)
+
+
+def test_support_flicker_is_one_placement_corrected() -> None:
+    # configuration 3's answers of scene_009 at 725.61-726.15 and 730.42, as hand-built answers:
+    # object_1 put on object_5, "then" object_2, "then" object_5 within 0.54 s; later object_2,
+    # which lies on object_5 since 710.41, is said to be put down on object_5 again
+    answers = [
+        ans(709.61, A, "hold", "object_2"),
+        ans(710.41, A, "place_down", "object_2", "object_5"),
+        ans(724.28, A, "hold", "object_1"),
+        ans(725.61, A, "place_down", "object_1", "object_5"),
+        ans(725.88, A, "place_down", "object_1", "object_2"),
+        ans(726.15, A, "place_down", "object_1", "object_5"),
+        ans(730.42, A, "place_down", "object_2", "object_5"),
+    ]
+    result = ground_answers(answers, objects=[*OBJECTS, "object_4", "object_5"])
+    assert story(result.events) == [
+        (A, "hold", "object_2", "", False),
+        (A, "place_down", "object_2", "object_5", False),
+        (A, "hold", "object_1", "", False),
+        (A, "place_down", "object_1", "object_5", False),
+    ]
+    assert [e.t for e in result.events] == [709.61, 710.41, 724.28, 725.61]
+    kinds = [d.decision for d in result.decisions]
+    assert kinds == ["accepted", "accepted", "accepted", "accepted", "corrected", "corrected", "rejected"]
+    second = result.decisions[4].to_json()
+    assert second["corrects"] == {**Triplet("place_down", "object_1", "object_2").to_dict(), "t": 725.61}
+    assert "already lies on object_5" in result.decisions[6].reason
+    # the corrected support is what is recorded, when the last report differs from the first
+    result = ground_answers(answers[2:5], objects=[*OBJECTS, "object_4", "object_5"])
+    assert story(result.events)[-1] == (A, "place_down", "object_1", "object_2", False)
+    assert result.events[-1].meta["corrected_at"] == 725.88
+    # past the correction time, a placement on another support is a new one (a missed grasp)
+    late = ground_answers(
+        [*answers[2:4], ans(729.0, A, "place_down", "object_1", "object_2")], objects=OBJECTS + ["object_5"]
+    )
+    assert [e.triplet.action for e in late.events] == ["hold", "place_down", "grasp", "place_down"]
 
 
 # -- properties -------------------------------------------------------------------------

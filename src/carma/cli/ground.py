@@ -18,10 +18,11 @@ from carma.cli.common import console
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "ground",
-        help="check a run's answers against the world state: grounded triplet files + grounding.jsonl",
-        description="Fold a run folder's answers into the scene's world state (who holds what, what stands "
-        "on what) and write the events it lets through, in the dataset's format, with grounding.jsonl: "
-        "every answer rejected or repaired, and why.",
+        help="check a run's answers against the world state: a run folder's layout, events + answer stream",
+        description="Fold a run folder's answers (a carma run's journal, else its triplet files) into the "
+        "scene's world state (who holds what, what stands on what) and write what a new run writes: the "
+        "events as triplet files and triplets.jsonl, the answer stream in answers/, and grounding.jsonl: "
+        "every answer rejected, repaired or corrected, and why.",
     )
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a folder of <ts>_id_<person>.json answers")
     p.add_argument("--scene", required=True, metavar="SCENE_DIR", help="its scene (folder or name under the data root)")
@@ -54,6 +55,7 @@ def cmd_ground(args: argparse.Namespace) -> int:
     out = console()
     out.print(
         f"{summary['answers']} answers: {counts.get('accepted', 0)} accepted, {counts.get('repaired', 0)} repaired, "
-        f"{counts.get('rejected', 0)} rejected → {summary['events']} events in {args.out} (reasons: grounding.jsonl)"
+        f"{counts.get('corrected', 0)} corrected, {counts.get('rejected', 0)} rejected → {summary['events']} events "
+        f"in {args.out}, the answer stream in {args.out / 'answers'} (reasons: grounding.jsonl)"
     )
     return 0

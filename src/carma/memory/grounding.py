@@ -171,8 +171,10 @@ class Grounder:
         grasp = Triplet(Action.GRASP.value, obj, robot_interaction=answer.robot_interaction)
         known = [x for x in (self.last_event.get(actor), (self.world.moved.get(obj) or (None,))[0]) if x is not None]
         when = t - self.rules.carry_s
-        if known and when <= max(known) < t:
-            when = (max(known) + t) / 2
+        if known and when <= max(known):
+            # after what is known to have happened; at the answer's instant only when that is
+            # as late (two answers of one person at one time)
+            when = (max(known) + t) / 2 if max(known) < t else t
         return grasp, when
 
     def _decide(self, t: float, actor: str, answer: Triplet) -> Decision:
@@ -345,41 +347,92 @@ def ground_scene(scene: Any, answers: list[TimedTriplet]) -> list[TimedTriplet]:
     return ground_answers(answers, objects=scene.object_ids()).events
 
 
-def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = False) -> GroundingResult:
-    """Ground an existing run folder (a published run, carma's, another tool's) and write
-    the grounded triplet files (the dataset's format, one file per answer that became
-    events) to ``out``, with ``grounding.jsonl``: every answer rejected or repaired, and why.
+def answer_changes(answers: Iterable[TimedTriplet]) -> list[TimedTriplet]:
+    """The paper's write rule over every answer of a run: a person's answer is written when it
+    differs from their previous one and is not idle (the stream TSR scores)."""
+    previous: dict[str, Triplet] = {}
+    out: list[TimedTriplet] = []
+    for row in sorted(answers, key=lambda r: (r.t, r.actor)):
+        changed = row.triplet != previous.get(row.actor)
+        previous[row.actor] = row.triplet
+        if changed and not row.triplet.is_idle:
+            out.append(row)
+    return out
 
-    ``out`` must not hold triplet files already unless ``overwrite``. A run's
-    ``processing_time.json`` is copied along, so the grounded run reports the same time.
+
+def journal_answers(path: Path) -> list[TimedTriplet]:
+    """Every answer a run's journal (``OUT/prompts.jsonl``) holds, with its prompt and confidence."""
+    import json
+
+    out: list[TimedTriplet] = []
+    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            entry = json.loads(line)
+            if entry.get("error") or not entry.get("answer"):
+                continue  # a failed prompt, or one the reasoner left unanswered
+            triplet = Triplet.from_dict(entry["answer"])
+            meta = {"prompt": entry.get("key", ""), "confidence": entry.get("confidence")}
+            out.append(TimedTriplet(t=float(entry["t"]), actor=str(entry["person"]), triplet=triplet, meta=meta))
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise ConfigError(f"{path} line {n}: not a journal entry ({e})") from None
+    return out
+
+
+def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = False) -> GroundingResult:
+    """Ground an existing run folder (a published run, carma's, another tool's) into ``out``
+    with the layout of a new run (docs/output-folder.md): the answer stream in ``answers/``,
+    the events as the top-level triplet files and ``triplets.jsonl``/``.csv``, and
+    ``grounding.jsonl``: every answer rejected, repaired or corrected, and why.
+
+    A carma run folder is grounded from its journal (``prompts.jsonl``: every answer, as a
+    new run grounds them), so the result is what a new run of the same answers writes; any
+    other folder from its triplet files (the answer stream). ``out`` must not hold triplet
+    files already unless ``overwrite``. A run's ``processing_time.json`` is copied along, so
+    the grounded run reports the same time.
     """
     import json
     import shutil
 
     from carma.datasets.carma import _RESULT_NAME, read_result_folder, result_name
+    from carma.pipeline.outdir import ANSWERS_DIR, GROUNDING_FILE, JOURNAL, triplet_tables
 
     run_dir, out = Path(run_dir), Path(out)
-    answers = read_result_folder(run_dir)
     if out.resolve() == run_dir.resolve():
         raise ConfigError(f"{out}: --out must not be the run folder itself")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: --out exists and is not a folder")
+    if (run_dir / JOURNAL).is_file():
+        answers = journal_answers(run_dir / JOURNAL)
+        stream = answer_changes(answers)
+    else:
+        answers = stream = read_result_folder(run_dir)
+    tables = triplet_tables([])
+    own = {GROUNDING_FILE, *tables}
     if out.is_dir() and any(_RESULT_NAME.match(p.name) for p in out.iterdir()):
         if not overwrite:
             raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
-        for p in out.iterdir():
-            if _RESULT_NAME.match(p.name) or p.name == "grounding.jsonl":
-                p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+        for folder in (out, out / ANSWERS_DIR):
+            for p in folder.iterdir() if folder.is_dir() else ():
+                if _RESULT_NAME.match(p.name) or (folder == out and p.name in own):
+                    p.unlink()
+    (out / ANSWERS_DIR).mkdir(parents=True, exist_ok=True)
     result = ground_answers(answers, objects=scene.object_ids())
-    files: dict[tuple[float, str], list[dict[str, Any]]] = {}
-    for decision in result.decisions:
-        if decision.events:
-            files.setdefault((decision.t, decision.actor), []).extend(e.to_dict() for e in decision.events)
-    for (t, actor), entries in files.items():
-        write_private(out / result_name(t, actor), json.dumps(entries, indent=4))
+
+    def write_files(folder: Path, rows: Iterable[TimedTriplet]) -> None:
+        files: dict[tuple[float, str], list[dict[str, Any]]] = {}
+        for row in rows:
+            files.setdefault((row.t, row.actor), []).append(row.triplet.to_dict())
+        for (t, actor), entries in files.items():
+            write_private(folder / result_name(t, actor), json.dumps(entries, indent=4))
+
+    write_files(out / ANSWERS_DIR, stream)
+    write_files(out, result.events)
+    for name, text in triplet_tables(result.events).items():
+        write_private(out / name, text)
     lines = [json.dumps(d.to_json()) for d in result.changed]
-    write_private(out / "grounding.jsonl", "".join(line + "\n" for line in lines))
+    write_private(out / GROUNDING_FILE, "".join(line + "\n" for line in lines))
     if (run_dir / "processing_time.json").exists():
         shutil.copy(run_dir / "processing_time.json", out / "processing_time.json")
     return result
@@ -398,8 +451,10 @@ __all__ = [
     "Grounder",
     "GroundingResult",
     "GroundingRules",
+    "answer_changes",
     "ground_answers",
     "ground_run_folder",
     "ground_scene",
+    "journal_answers",
     "parse_write_rule",
 ]
