@@ -153,9 +153,11 @@ class RunConfig:
         concurrency: reasoner calls in flight: persons of one frame, and (for backends whose answer
             depends only on the prompt) prompts of later frames the configuration lets be asked
             ahead (:mod:`carma.pipeline.dispatch`).
-        write_rule: what turns answers into events: ``grounded`` (Memory's world state decides,
-            :mod:`carma.memory.grounding`) or ``answer-changes`` (the paper's: an answer that
-            differs from the person's previous one and is not idle).
+        write_rule: what the top-level triplet files and Memory hold: ``grounded`` (the events
+            Memory's world state lets through, :mod:`carma.memory.grounding`) or
+            ``answer-changes`` (the paper's answer stream: an answer that differs from the
+            person's previous one and is not idle). Every run also writes the answer stream
+            to ``out/answers/`` whatever this says: that is what TSR scores.
         objects: reference crops ``object_x.jpg`` of the known objects for raw input
             (default: ``object_images/`` beside it).
         save_prompts: also write each prompt as an image mosaic to ``out/prompts/``.

@@ -207,7 +207,7 @@ def test_support_flicker_is_one_placement_corrected() -> None:
     assert result.events[-1].meta["corrected_at"] == 725.88
     # past the correction time, a placement on another support is a new one (a missed grasp)
     late = ground_answers(
-        [*answers[2:4], ans(729.0, A, "place_down", "object_1", "object_2")], objects=OBJECTS + ["object_5"]
+        [*answers[2:4], ans(729.0, A, "place_down", "object_1", "object_2")], objects=[*OBJECTS, "object_5"]
     )
     assert [e.triplet.action for e in late.events] == ["hold", "place_down", "grasp", "place_down"]
 
@@ -313,9 +313,37 @@ def test_carma_ground_and_grounded_scores(scene_dir: Path, tmp_path: Path, capsy
     assert cli(["ground", str(run), "--scene", str(scene_dir), "--out", str(out)]) == 2
 
 
+#: Event F1 of every published family grounded before placements could be corrected and
+#: missed grasps were dated (3 decimals, rounded down): grounding must not fall below them.
+GROUNDED_BEFORE = {
+    5.0: {
+        "trigger-label-gpt-4o*": 0.686,
+        "trigger-label-gpt-5*": 0.671,
+        "trigger-label-gemini-2.5-flash*": 0.520,
+        "trigger-label-full-gpt-4o*": 0.502,
+        "trigger-label-full-gpt-5*": 0.517,
+        "trigger-label-full-gemini-2.5-flash*": 0.453,
+        "gpt-4o*": 0.325,
+        "gpt-5*": 0.387,
+        "gemini-2.5-flash*": 0.266,
+    },
+    1.0: {
+        "trigger-label-gpt-4o*": 0.465,
+        "trigger-label-gpt-5*": 0.503,
+        "trigger-label-gemini-2.5-flash*": 0.355,
+        "trigger-label-full-gpt-4o*": 0.357,
+        "trigger-label-full-gpt-5*": 0.359,
+        "trigger-label-full-gemini-2.5-flash*": 0.342,
+        "gpt-4o*": 0.236,
+        "gpt-5*": 0.278,
+        "gemini-2.5-flash*": 0.203,
+    },
+}
+
+
 @pytest.mark.dataset
 def test_every_published_family_scores_higher_grounded(carma_data: Path) -> None:
-    # issue 16's bar over the 16 scenes, at ±5 s and ±1 s
+    # over the 16 scenes, at ±5 s and ±1 s: above the raw answers, and not below the figures before
     from carma.datasets import find_scenes
     from carma.evaluation.report import score_dataset
     from carma.memory.grounding import ground_scene
@@ -324,10 +352,10 @@ def test_every_published_family_scores_higher_grounded(carma_data: Path) -> None
     if len(scenes) < 16:
         pytest.skip("needs the 16 public scenes")
     for report in score_dataset(scenes, (5.0, 1.0), variants={"grounded": ground_scene}):
-        for family in [f for f in report.families if not f.endswith(" grounded") and f.endswith("*")]:
+        families = [f for f in report.families if not f.endswith(" grounded") and f.endswith("*")]
+        assert set(families) == set(GROUNDED_BEFORE[report.tolerance])
+        for family in families:
             raw = report.overall[family].result.counts.f1
             grounded = report.overall[f"{family} grounded"].result.counts.f1
             assert grounded > raw, (report.tolerance, family)
-        if report.tolerance == 5.0:
-            assert report.overall["trigger-label-gpt-4o* grounded"].result.counts.f1 >= 0.63
-            assert report.overall["trigger-label-gpt-5* grounded"].result.counts.f1 >= 0.62
+            assert grounded >= GROUNDED_BEFORE[report.tolerance][family], (report.tolerance, family, grounded)

@@ -88,8 +88,9 @@ def add_run_settings(p: Any) -> None:
     p.add_argument(
         "--write-rule",
         default=d("write_rule"),
-        help="what turns answers into events: grounded (Memory's world state decides; default) | "
-        "answer-changes (the paper's: an answer that differs from the previous one and is not idle)",
+        help="what the top-level triplet files and Memory hold: grounded (the events Memory's world state "
+        "lets through; default) | answer-changes (the paper's answer stream). Every run also keeps the "
+        "answer stream in OUT/answers/, which eval tsr scores",
     )
     add_reasoner_settings(p)
     p.add_argument(
