@@ -283,15 +283,20 @@ class Grounder:
 @dataclass
 class EventLog:
     """The events of grounded answers with every correction applied, handed out once no later
-    answer can change them: a placement may still be corrected for ``correction_s``.
+    answer can change them: a placement may still be corrected for ``correction_s``; every
+    event waits ``hold_s`` (``max(correction_s, carry_s)``), so they come out in time order.
 
     ``add`` each decision in answer order; ``settle(now)`` returns the settled events as
     groups of one person at one time (one dataset-format file each), in time order;
     ``settle()`` at the end returns the rest.
     """
 
-    correction_s: float = GroundingRules.correction_s
+    hold_s: float = max(GroundingRules.correction_s, GroundingRules.carry_s)
     pending: list[TimedTriplet] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, rules: GroundingRules) -> EventLog:
+        return cls(max(rules.correction_s, rules.carry_s))
 
     def add(self, decision: Decision, meta: Mapping[str, Any]) -> None:
         if decision.corrects is not None:
@@ -304,8 +309,10 @@ class EventLog:
         self.pending += [TimedTriplet(t=w, actor=decision.actor, triplet=e, meta=meta) for w, e in decision.timed()]
 
     def settle(self, now: float | None = None) -> list[list[TimedTriplet]]:
-        done = [e for e in self.pending if now is None or e.t <= now - self.correction_s]
-        self.pending = [e for e in self.pending if not (now is None or e.t <= now - self.correction_s)]
+        # Every event waits as long, so the stream stays in time order: a missed grasp is dated
+        # at most GroundingRules.carry_s back, less than the wait.
+        done = [e for e in self.pending if now is None or e.t <= now - self.hold_s]
+        self.pending = [e for e in self.pending if not (now is None or e.t <= now - self.hold_s)]
         groups: dict[tuple[float, str], list[TimedTriplet]] = {}
         for e in sorted(done, key=lambda e: (e.t, e.actor)):  # stable: a file's order is kept
             groups.setdefault((e.t, e.actor), []).append(e)
@@ -333,7 +340,7 @@ def ground_answers(
     """Ground a time-ordered record of answers (all persons of one scene) into events."""
     known = frozenset([*objects, ROBOT_HAND]) if objects is not None else None
     grounder = Grounder(objects=known, rules=rules or GroundingRules())
-    log = EventLog(grounder.rules.correction_s)
+    log = EventLog.of(grounder.rules)
     decisions: list[Decision] = []
     for row in sorted(answers, key=lambda r: (r.t, r.actor)):
         decision = grounder.ground(row.t, row.actor, row.triplet)

@@ -231,11 +231,12 @@ class LivePipeline:
                 p._check_rebuilt(entry.done, reply)
         elif self._latest.get(entry.view.person_id, 0) > entry.serial:
             self.result.late += 1
-        p._settle(entry.frame, entry.view, entry.prompt, entry.done, reply, error, state, result, self._store)
-        new = result.triplets[before:]
-        if new:
+        record = p._settle(entry.frame, entry.view, entry.prompt, entry.done, reply, error, state, result, self._store)
+        # The latency to the decided events; a placement's files and Memory follow once no
+        # later answer can correct its support (GroundingRules.correction_s of recording time).
+        if record.outcome == "written":
             self.latencies.append(time.perf_counter() - entry.asked_at)
-        return new
+        return result.triplets[before:]
 
     def finish(self) -> LiveResult:
         """Wait for the answers still out, write them and ``run.json``; returns the result."""
@@ -264,7 +265,8 @@ class LivePipeline:
         return result
 
     def latency_summary(self) -> dict[str, Any]:
-        """Trigger-to-written-triplet latency over this run: count, median and p95 (seconds)."""
+        """Trigger-to-event latency over this run (until grounding decided the prompt's
+        events): count, median and p95 (seconds)."""
         values = sorted(self.latencies)
         if not values:
             return {"triplet_latency_n": 0, "triplet_latency_median_s": None, "triplet_latency_p95_s": None}

@@ -177,7 +177,7 @@ class Pipeline:
         self.grounder = Grounder()
         self.decisions: list[Any] = []
         # Events wait here while a later answer may still correct them (a placement's support).
-        self.events = EventLog(self.grounder.rules.correction_s)
+        self.events = EventLog.of(self.grounder.rules)
         self.out = OutputFolder(Path(config.out))
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
         self._preflight_done = False
@@ -378,6 +378,8 @@ class Pipeline:
         calls, is known only once the person's earlier answer is in)."""
         config = self.config
         asked: list[tuple[PersonView, Callable[..., Prompt]]] = []
+        # What Memory holds and will hold: the events still open to correction are known too.
+        known = (*history, *self.events.pending)
         for raw_view in frame.persons:
             view = self.detector.update(raw_view)
             state = persons.setdefault(view.person_id, _PersonState(config.window))
@@ -394,7 +396,7 @@ class Pipeline:
                 person_images=list(state.images),
                 label=view.label,
                 frame_index=frame.index,
-                context={"history": tuple(history), "views": tuple(state.views), "frame_index": frame.index},
+                context={"history": known, "views": tuple(state.views), "frame_index": frame.index},
             )
             asked.append((view, build))
         return asked
