@@ -204,7 +204,7 @@ def test_support_flicker_is_one_placement_corrected() -> None:
     # the corrected support is what is recorded, when the last report differs from the first
     result = ground_answers(answers[2:5], objects=[*OBJECTS, "object_4", "object_5"])
     assert story(result.events)[-1] == (A, "place_down", "object_1", "object_2", False)
-    assert result.events[-1].meta["corrected_at"] == 725.88
+    assert result.events[-1].meta["corrected_at"] == 725.88 and result.events[-1].meta["grounding"] == "corrected"
     # past the correction time, a placement on another support is a new one (a missed grasp)
     late = ground_answers(
         [*answers[2:4], ans(729.0, A, "place_down", "object_1", "object_2")], objects=[*OBJECTS, "object_5"]

@@ -99,6 +99,9 @@ def test_a_real_runs_files_match_their_schemas(scene_dir: Path, tmp_path: Path) 
     for row in rows:
         _schema("triplets.schema.json").validate(row)
     assert [r["t"] for r in rows] == sorted(r["t"] for r in rows) and len(rows) == run["counts"]["triplets"]
+    # configuration 3's flicker: one placement, its support corrected, no second grasp + placement
+    (fixed,) = [r for r in rows if r["grounding"] == "corrected"]
+    assert (fixed["action"], fixed["object"], fixed["on"]) == ("place_down", "object_1", "object_5")
     with (out / "triplets.csv").open(newline="") as f:
         table = list(csv.DictReader(f))
     assert [(float(r["t"]), r["action"], r["object"], r["on"]) for r in table] == [

@@ -303,7 +303,9 @@ class EventLog:
             t0, placed = decision.corrects
             for i, e in enumerate(self.pending):
                 if e.t == t0 and e.triplet.object == placed.object and _action(e.triplet) is Action.PLACE_DOWN:
-                    self.pending[i] = replace(e, triplet=placed, meta={**e.meta, "corrected_at": decision.t})
+                    self.pending[i] = replace(
+                        e, triplet=placed, meta={**e.meta, "grounding": CORRECTED, "corrected_at": decision.t}
+                    )
             return
         meta = {**meta, "grounding": decision.decision}
         self.pending += [TimedTriplet(t=w, actor=decision.actor, triplet=e, meta=meta) for w, e in decision.timed()]
