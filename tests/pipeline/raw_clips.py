@@ -65,3 +65,55 @@ def set_mp4_creation_time(path: Path, epoch_s: float) -> Path:
     data[at + 8 : at + 12] = int(epoch_s + 2082844800).to_bytes(4, "big")  # seconds since 1904
     path.write_bytes(bytes(data))
     return path
+
+
+def whole_scene(scene_dir: Path) -> tuple[list[np.ndarray], list[float]]:
+    """Every frame of a scene as a 640x480 camera image (its person crop on a plain background), with its time."""
+    scene = CarmaScene.open(scene_dir)
+    frames, times = [], []
+    for ref in scene.frames:
+        crop = ref.load().persons[0].crop[:390, :470]
+        canvas = np.full((480, 640, 3), 235, np.uint8)
+        h, w = crop.shape[:2]
+        canvas[45 : 45 + h, 85 : 85 + w] = crop
+        frames.append(canvas)
+        times.append(ref.timestamp)
+    return frames, times
+
+
+def scene_as_video(scene_dir: Path, path: Path, fps: float = 4.0) -> tuple[Path, float]:
+    """The scene as a camera would have filmed it: a constant-rate MP4 (each frame the newest
+    recorded image at its time, so the scene's gaps last as long as they did); returns the
+    file and the time of its first frame (for ``--start-time``)."""
+    frames, times = whole_scene(scene_dir)
+    n = int((times[-1] - times[0]) * fps) + 1
+    at = [max(i for i, t in enumerate(times) if t <= times[0] + k / fps + 1e-6) for k in range(n)]
+    return write_video(path, [frames[i] for i in at], fps), times[0]
+
+
+def scene_as_image_folder(scene_dir: Path, folder: Path) -> Path:
+    """The scene as an image folder with its clock in ``timestamps.txt``."""
+    import cv2
+
+    frames, times = whole_scene(scene_dir)
+    folder.mkdir(parents=True)
+    for i, frame in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i:04d}.jpg"), frame)
+    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in times))
+    return folder
+
+
+def scene_as_rosbag(scene_dir: Path, path: Path, topic: str = "/camera/color/image_raw/compressed") -> Path:
+    """The scene as a ROS 2 bag (MCAP) of JPEG CompressedImage messages stamped with the scene's times."""
+    import cv2
+
+    from fakes.ros_recordings import TS, header, write_bag
+
+    frames, times = whole_scene(scene_dir)
+    msgs = [
+        TS.types["sensor_msgs/msg/CompressedImage"](
+            header=header(t), format="jpeg", data=np.frombuffer(cv2.imencode(".jpg", f)[1].tobytes(), np.uint8)
+        )
+        for f, t in zip(frames, times, strict=True)
+    ]
+    return write_bag(path, {topic: msgs})

@@ -13,6 +13,13 @@ def console() -> Any:
     return Console(highlight=False, soft_wrap=True)
 
 
+def warn(line: str) -> None:
+    """One line on stderr that is never wrapped (a log record is, by the terminal's width)."""
+    from rich.console import Console
+
+    Console(stderr=True, highlight=False, soft_wrap=True).print(f"carma: warning: {line}", markup=False)
+
+
 def progress(transient: bool = False) -> Any:
     """A rich progress bar on stderr (so ``--json`` output on stdout stays clean)."""
     from rich.console import Console

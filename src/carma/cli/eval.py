@@ -8,10 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console
+from carma.cli.common import console, warn
 from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_scene
 from carma.datasets.paths import data_root
 from carma.errors import DatasetError
+from carma.evaluation.events import flatten_timeline
 
 
 def add_parser(sub: Any) -> None:
@@ -22,6 +23,7 @@ def add_parser(sub: Any) -> None:
     tsr.add_argument("pred_dir", type=Path, metavar="PRED_DIR")
     tsr.add_argument("gt_dir", type=Path, metavar="GT_DIR")
     tsr.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_match_actors(tsr)
     tsr.set_defaults(func=cmd_tsr)
 
     from carma.cli.prompts import add_eval_parser  # ``eval prompts`` lives in its own module
@@ -43,6 +45,7 @@ def add_parser(sub: Any) -> None:
             "--grounded", action="store_true", help="also score the answers grounded in the world state (carma ground)"
         )
         p.add_argument("--json", action="store_true", help="print one JSON object")
+        _add_match_actors(p)
         p.set_defaults(func=func)
 
     rep = sub.add_parser(
@@ -80,6 +83,7 @@ def add_parser(sub: Any) -> None:
     rep.add_argument(
         "--grounded", action="store_true", help="also score each run grounded in Memory's world state (carma ground)"
     )
+    _add_match_actors(rep, "--pred folders' ")
     rep.set_defaults(func=cmd_report)
 
     # `carma ground` lives in its own module; registered here with the other scoring commands.
@@ -88,18 +92,61 @@ def add_parser(sub: Any) -> None:
     add_ground(sub)
 
 
+def _add_match_actors(p: Any, whose: str = "") -> None:
+    p.add_argument(
+        "--match-actors",
+        action="store_true",
+        help=f"map the {whose}tracked persons (person_1…) one-to-one to the annotated ones, by the assignment "
+        "that matches the most events; the mapping is printed and in the JSON",
+    )
+
+
+def _actors(args: argparse.Namespace, gt: list[Any], pred: list[Any], where: str) -> tuple[list[Any], Any]:
+    """``pred`` with its actors mapped (``--match-actors``) and the mapping; without the flag,
+    ``pred`` as is, and one warning line when none of its actors is an annotated one."""
+    from carma.evaluation.actors import foreign_actors_note, match_actors
+
+    if not args.match_actors:
+        note = foreign_actors_note(gt, pred, where)
+        if note:
+            warn(note)
+        return pred, None
+    mapping = match_actors(gt, pred, args.tolerance)
+    return mapping.apply(pred), mapping
+
+
+def _print_mappings(mappings: list[tuple[str, Any]]) -> None:
+    out = console()
+    for where, mapping in mappings:
+        out.print(f"{where}: {mapping.describe()}")
+
+
+def _mappings_json(mappings: list[tuple[str, Any]]) -> list[dict[str, Any]]:
+    return [{"folder": where, **mapping.to_json()} for where, mapping in mappings]
+
+
 def _print_json(data: Any) -> None:
     sys.stdout.write(json.dumps(data, indent=2) + "\n")
 
 
 def cmd_tsr(args: argparse.Namespace) -> int:
     from carma.evaluation import task_success_rate
+    from carma.evaluation.actors import match_tsr_actors, tsr_actors_note
 
-    result = task_success_rate(args.pred_dir, args.gt_dir)
+    mapping = match_tsr_actors(args.pred_dir, args.gt_dir) if args.match_actors else None
+    result = task_success_rate(args.pred_dir, args.gt_dir, mapping.mapping if mapping else None)
+    note = None if mapping else tsr_actors_note(args.pred_dir, args.gt_dir)
+    if note:
+        warn(note)
     if args.json:
-        _print_json(result.to_json())
+        data = result.to_json()
+        if mapping is not None:
+            data["actor_mapping"] = _mappings_json([(str(args.pred_dir), mapping)])
+        _print_json(data)
         return 0
     out = console()
+    if mapping is not None:
+        _print_mappings([(str(args.pred_dir), mapping)])
     out.print(
         f"TSR {result.tsr:.3f}  ({result.matched}/{result.compared} entries, {result.files} files)\n"
         f"  action {result.action_accuracy:.3f}  object {result.object_accuracy:.3f}  "
@@ -114,13 +161,14 @@ def _scenes(args: argparse.Namespace) -> list[CarmaScene]:
     return [CarmaScene.open(resolve_scene(s, args.data), need_frames=False) for s in args.scenes]
 
 
-def _predictions(args: argparse.Namespace, scene: CarmaScene) -> list[list[Any]]:
+def _predictions(args: argparse.Namespace, scene: CarmaScene) -> list[tuple[str, list[Any]]]:
+    """The prediction sets to score against ``scene``, as (folder, rows) pairs."""
     if args.pred is not None:
-        return [read_result_folder(args.pred)]
+        return [(str(args.pred), read_result_folder(args.pred))]
     runs = scene.runs(args.run)
     if not runs:
         raise DatasetError(f"{scene.root / 'runs'}: no run folder matches {args.run}*")
-    return [run.results for run in runs]
+    return [(str(run.path), run.results) for run in runs]
 
 
 def cmd_events(args: argparse.Namespace) -> int:
@@ -129,19 +177,26 @@ def cmd_events(args: argparse.Namespace) -> int:
 
     total = EventResult(tolerance=args.tolerance)
     grounded = EventResult(tolerance=args.tolerance)
+    mappings: list[tuple[str, Any]] = []
     for scene in _scenes(args):
         gt = flatten_timeline(scene.timeline)
-        for pred in _predictions(args, scene):
+        for where, pred in _predictions(args, scene):
+            pred, mapping = _actors(args, gt, pred, where)
+            if mapping is not None:
+                mappings.append((where, mapping))
             total.add(score_events(gt, pred, args.tolerance))
             if args.grounded:
                 grounded.add(score_events(gt, ground_scene(scene, pred), args.tolerance))
     data = total.to_json()
     if args.grounded:
         data["grounded"] = grounded.to_json()
+    if args.match_actors:
+        data["actor_mapping"] = _mappings_json(mappings)
     if args.json:
         _print_json(data)
         return 0
     out = console()
+    _print_mappings(mappings)
     versions = [("events", data)] + ([("grounded", data["grounded"])] if args.grounded else [])
     for label, d in versions:
         out.print(
@@ -159,16 +214,24 @@ def cmd_sequence(args: argparse.Namespace) -> int:
     from carma.evaluation import flatten_timeline, sequence_accuracy
 
     matched = length = 0
+    mappings: list[tuple[str, Any]] = []
     for scene in _scenes(args):
         gt = flatten_timeline(scene.timeline)
-        for pred in _predictions(args, scene):
+        for where, pred in _predictions(args, scene):
+            pred, mapping = _actors(args, gt, pred, where)
+            if mapping is not None:
+                mappings.append((where, mapping))
             r = sequence_accuracy(gt, pred)
             matched += r.matched
             length += r.length
     acc = matched / length if length else 1.0
     if args.json:
-        _print_json({"accuracy": acc, "matched": matched, "length": length})
+        data: dict[str, Any] = {"accuracy": acc, "matched": matched, "length": length}
+        if args.match_actors:
+            data["actor_mapping"] = _mappings_json(mappings)
+        _print_json(data)
     else:
+        _print_mappings(mappings)
         console().print(f"sequence accuracy {acc:.3f} ({matched}/{length} steps)")
     return 0
 
@@ -189,7 +252,13 @@ def _report_scenes(args: argparse.Namespace) -> list[CarmaScene]:
     return [CarmaScene.open(p, need_frames=False) for p in paths]
 
 
-def _pred_args(values: list[str], scenes: list[CarmaScene]) -> list[Any]:
+def _pred_args(
+    values: list[str], scenes: list[CarmaScene], match: bool = False, tolerance: float = 5.0
+) -> tuple[list[Any], list[tuple[str, Any]]]:
+    """The ``--pred NAME=DIR`` folders, with ``match`` their actors mapped (and the mappings)."""
+    import dataclasses
+
+    from carma.evaluation.actors import foreign_actors_note, match_actors
     from carma.evaluation.report import user_folders
 
     refs = []
@@ -198,7 +267,19 @@ def _pred_args(values: list[str], scenes: list[CarmaScene]) -> list[Any]:
         if not sep or not name or not folder:
             raise DatasetError(f"--pred {value!r}: expected NAME=DIR")
         refs += user_folders(name, Path(folder), scenes)
-    return refs
+    by_name = {s.name: s for s in scenes}
+    mappings: list[tuple[str, Any]] = []
+    out = []
+    for ref in refs:
+        gt, rows = flatten_timeline(by_name[ref.scene].timeline), read_result_folder(ref.path)
+        if match:
+            mapping = match_actors(gt, rows, tolerance)
+            mappings.append((str(ref.path), mapping))
+            ref = dataclasses.replace(ref, actors=tuple(mapping.mapping.items()))
+        elif note := foreign_actors_note(gt, rows, str(ref.path)):
+            warn(note)
+        out.append(ref)
+    return out, mappings
 
 
 def print_tables(tables: list[Any]) -> None:
@@ -217,14 +298,23 @@ def print_tables(tables: list[Any]) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     scenes = _report_scenes(args)
-    extra = _pred_args(args.pred, scenes)
+    tolerances = args.tolerance or [5.0, 1.0]
+    extra, mappings = _pred_args(args.pred, scenes, args.match_actors, tolerances[0])
     fmt = "json" if args.json else "latex" if args.latex else "markdown" if args.markdown else "console"
-    print_report(scenes, extra, args.tolerance or [5.0, 1.0], grounded=args.grounded, fmt=fmt)
+    if fmt == "console":
+        _print_mappings(mappings)
+    print_report(scenes, extra, tolerances, grounded=args.grounded, fmt=fmt, mappings=_mappings_json(mappings) or None)
     return 0
 
 
 def print_report(
-    scenes: list[CarmaScene], extra: list[Any], tolerances: list[float], *, grounded: bool = False, fmt: str = "console"
+    scenes: list[CarmaScene],
+    extra: list[Any],
+    tolerances: list[float],
+    *,
+    grounded: bool = False,
+    fmt: str = "console",
+    mappings: list[dict[str, Any]] | None = None,
 ) -> None:
     """``carma report``'s output for ``scenes`` and the ``extra`` run folders (also ``carma batch``'s end)."""
     from carma.evaluation import roles_table, tsr_results, tsr_table
@@ -249,6 +339,7 @@ def print_report(
                     for name, results in tsr.items()
                     if results
                 },
+                **({"actor_mapping": mappings} if mappings is not None else {}),
             }
         )
         return

@@ -108,8 +108,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     pipeline = Pipeline(config)
     publishers: list[Any] = []
     try:
-        pipeline.open_out()  # a folder another run holds is refused before anything is shown
+        # Refusals first, then every check (reasoner, Memory; the input is opened when the pipeline
+        # is built), and only then is anything made in OUT: a start that fails leaves nothing behind.
+        pipeline.check_out()
         pipeline.preflight()  # before the progress bar: an unreachable endpoint is one line
+        pipeline.open_out()
         publishers = [open_publisher(spec) for spec in args.publish]
         with progress() as bar:
             total = len(pipeline.scene.frames) or None

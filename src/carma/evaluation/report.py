@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +91,8 @@ class RunFolderRef:
     path: Path
     seconds: float | None = None
     images: int = 0
+    #: (predicted, annotated) actor names to rename the folder's answers by (``--match-actors``).
+    actors: tuple[tuple[str, str], ...] = ()
 
 
 def folder_timing(path: Path, family: str) -> tuple[float | None, int]:
@@ -308,6 +310,9 @@ def score_dataset(
         if scene is None:
             continue
         rows = read_result_folder(ref.path)
+        if ref.actors:
+            names = dict(ref.actors)
+            rows = [replace(r, actor=names.get(r.actor, r.actor)) for r in rows]
         versions = [(ref.family, rows)]
         versions += [(f"{ref.family} {suffix}", fn(scene, rows)) for suffix, fn in (variants or {}).items()]
         for name, version in versions:

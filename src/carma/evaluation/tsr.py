@@ -9,6 +9,7 @@ contributes its entries as misses.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,13 @@ def _result_files(folder: Path, side: str) -> dict[str, Path]:
     return {p.name: p for p in folder.iterdir() if p.suffix == ".json" and _RESULT_NAME.match(p.name)}
 
 
+def _renamed(name: str, actors: Mapping[str, str]) -> str:
+    match = _RESULT_NAME.match(name)
+    if match is None or match["person"] not in actors:
+        return name
+    return f"{match['ts']}_id_{actors[match['person']]}.{match['ext']}"
+
+
 def same_action(a: str, b: str) -> bool:
     """TSR's action equality: the word itself, up to the dataset's synonyms.
 
@@ -59,9 +67,12 @@ def same_action(a: str, b: str) -> bool:
     return canon(a) == canon(b)
 
 
-def task_success_rate(pred_dir: Path, gt_dir: Path) -> TsrResult:
-    """Score a predictions folder against a per-prompt ground-truth folder."""
+def task_success_rate(pred_dir: Path, gt_dir: Path, actors: Mapping[str, str] | None = None) -> TsrResult:
+    """Score a predictions folder against a per-prompt ground-truth folder; ``actors`` renames
+    predicted persons to annotated ones first (:func:`carma.evaluation.actors.match_tsr_actors`)."""
     pred = _result_files(pred_dir, "prediction")
+    if actors:
+        pred = {_renamed(name, actors): path for name, path in pred.items()}
     gt = _result_files(gt_dir, "ground-truth")
     if not gt:
         raise DatasetError(f"{gt_dir}: no <ts>_id_<person>.json ground-truth files")

@@ -51,6 +51,53 @@ def message_image(msg: dict[str, Any], where: str) -> tuple[np.ndarray, float | 
     return image, (float(sec) + float(nsec) * 1e-9) if (sec or nsec) else None
 
 
+#: Seconds :func:`check_bridge` waits for a rosbridge to answer before the run is refused.
+CHECK_TIMEOUT_S = 5.0
+
+
+def _address(spec: str) -> tuple[str, str]:
+    """(``HOST:PORT``, websocket URL) of a ``rosbridge://HOST:PORT`` spec; a bad one is one line."""
+    rest = spec.split(":", 1)[1].lstrip("/").split("/", 1)[0]
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"{spec!r}: expected rosbridge://HOST:PORT (rosbridge's default port is 9090)")
+    return rest, f"ws://{host}:{port}"
+
+
+def _require_topic(spec: str, topic: str | None) -> str:
+    if not topic:
+        raise ConfigError(f"{spec}: name the image topic with --topic (e.g. /camera/color/image_raw/compressed)")
+    return topic
+
+
+def check_bridge(spec: str, topic: str | None, timeout_s: float = CHECK_TIMEOUT_S) -> None:
+    """Before the first frame: is ``spec`` with ``topic`` a valid input, and does a rosbridge
+    answer there? Tried until ``timeout_s`` (a bridge that is starting up gets that long);
+    then a one-line :class:`PerceptionError`."""
+    try:
+        from websockets.sync.client import connect
+    except ImportError as e:
+        raise ConfigError(f"{spec}: reading a ROS 2 topic needs websockets: pip install 'carma-hri[ros]'") from e
+
+    _require_topic(spec, topic)
+    rest, url = _address(spec)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            with connect(url, open_timeout=max(0.5, min(2.0, left)), close_timeout=1.0):
+                return
+        except Exception as e:  # refused, timed out, not a websocket: the same answer for the user
+            if time.monotonic() + 0.5 >= deadline:
+                raise PerceptionError(
+                    f"rosbridge://{rest}: no rosbridge answers at {url} ({type(e).__name__}: {e}) within "
+                    f"{timeout_s:g} s; start rosbridge_server there or check HOST:PORT"
+                ) from None
+            # -v shows the retries; without it the one line below is the whole story.
+            logger.info("rosbridge://%s: not answering (%s); trying again", rest, type(e).__name__)
+            time.sleep(0.5)
+
+
 class RosbridgeSource(FrameSource):
     def __init__(
         self,
@@ -64,14 +111,9 @@ class RosbridgeSource(FrameSource):
             import websockets.sync.client  # noqa: F401
         except ImportError as e:
             raise ConfigError(f"{spec}: reading a ROS 2 topic needs websockets: pip install 'carma-hri[ros]'") from e
-        if not topic:
-            raise ConfigError(f"{spec}: name the image topic with --topic (e.g. /camera/color/image_raw/compressed)")
-        rest = spec.split(":", 1)[1].lstrip("/").split("/", 1)[0]
-        host, _, port = rest.rpartition(":")
-        if not host or not port.isdigit():
-            raise ConfigError(f"{spec!r}: expected rosbridge://HOST:PORT (rosbridge's default port is 9090)")
+        topic = _require_topic(spec, topic)
+        rest, self.url = _address(spec)
         self.name = f"rosbridge://{rest}{topic}"
-        self.url = f"ws://{host}:{port}"
         self.topic = topic
         self.idle_s = idle_s
         self.max_frames = max_frames
@@ -93,12 +135,13 @@ class RosbridgeSource(FrameSource):
         from websockets.sync.client import connect
 
         backoff = 0.2
+        failing = False  # a lost bridge is one warning, not one per retry
         while not self._stop.is_set():
             try:
                 with connect(self.url, open_timeout=2.0, close_timeout=1.0, max_size=64 * 2**20) as ws:
                     ws.send(self._subscribe_op())
-                    logger.info("%s: subscribed to %s", self.url, self.topic)
-                    backoff = 0.2
+                    (logger.warning if failing else logger.info)("%s: subscribed to %s", self.url, self.topic)
+                    backoff, failing = 0.2, False
                     while not self._stop.is_set():
                         try:
                             raw = ws.recv(timeout=0.5)
@@ -111,7 +154,11 @@ class RosbridgeSource(FrameSource):
                                 self._received += 1
                                 self._cond.notify_all()
             except Exception as e:  # the bridge went away or refused: retry, like a camera driver
-                logger.debug("%s: %s (%s); reconnecting", self.url, type(e).__name__, e)
+                if not failing and not self._stop.is_set():
+                    logger.warning("%s: %s (%s); reconnecting until it answers", self.url, type(e).__name__, e)
+                else:
+                    logger.debug("%s: %s (%s); reconnecting", self.url, type(e).__name__, e)
+                failing = True
             self._stop.wait(backoff)
             backoff = min(self.max_backoff_s, backoff * 2)
 

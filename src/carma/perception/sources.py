@@ -574,6 +574,13 @@ def open_source(spec: str | Path, **options: Any) -> FrameSource:
     the fields of its options dataclass); those given as ``None`` are left out, and one the
     source does not take is a one-line :class:`ConfigError` naming the spec.
     """
+    kind, options = source_options_of(spec, **options)
+    return SOURCES.create(kind, str(spec), **options)
+
+
+def source_options_of(spec: str | Path, **options: Any) -> tuple[str, dict[str, Any]]:
+    """The kind of source ``spec`` is and the ``options`` it takes (``None`` values left out,
+    ``start_time`` parsed), without opening it; an option it does not take is one line."""
     options = {k: v for k, v in options.items() if v is not None}
     if "start_time" in options:
         options["start_time"] = parse_start_time(options["start_time"])
@@ -583,7 +590,7 @@ def open_source(spec: str | Path, **options: Any) -> FrameSource:
     if unknown:
         takes = ", ".join(entry.option_names()) or "none"
         raise ConfigError(f"{spec}: {', '.join(unknown)}: not an option of {_KIND_NAMES[kind]}; its options: {takes}")
-    return SOURCES.create(kind, str(spec), **options)
+    return kind, options
 
 
 def write_rgbd_recording(

@@ -3,8 +3,9 @@
 Raw input (a video, images, a camera, a bag, a ROS topic) gets the ``pose`` action detector
 unless told otherwise and refuses ``recorded``; the source's options (``--fps``,
 ``--start-time``, ``--topic``) are parsed and refused for dataset scenes; a missing
-MediaPipe is named with its extra; a file input is opened once so that its errors (a bag
-without ``--topic``, a bad ``timestamps.txt``) are one line before anything runs.
+MediaPipe is named with its extra; the input is opened once so that its errors (a bag
+without ``--topic``, a bad ``timestamps.txt``, a camera that does not open, a rosbridge that
+does not answer) are one line before anything runs.
 """
 
 from __future__ import annotations
@@ -77,8 +78,21 @@ def check_input(config: RunConfig, raw: bool, builds_reasoner: bool = True, buil
         flags = ", ".join("--" + k.replace("_", "-") for k in sorted(given))
         raise ConfigError(f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene")
     check_extras(config, raw, builds_reasoner, builds_detector)
-    if raw and not str(config.scene).startswith(LIVE_INPUTS):
-        from carma.perception.sources import open_source
-
-        open_source(str(config.scene), **given).close()
+    if raw:
+        check_source(str(config.scene), given)
     return config
+
+
+def check_source(spec: str, options: dict[str, Any]) -> None:
+    """Open the input once, so that a dead one is one line before anything runs: a file input
+    (its errors: a bag without the topic, a bad ``timestamps.txt``), a camera that does not
+    open, a rosbridge that does not answer (within a few seconds)."""
+    from carma.perception.sources import open_source, source_options_of
+
+    kind, given = source_options_of(spec, **options)
+    if kind == "rosbridge":  # opened, it would subscribe: only asked whether it answers
+        from carma.perception.rosbridge_source import check_bridge
+
+        check_bridge(spec, given.get("topic"))
+        return
+    open_source(spec, **options).close()

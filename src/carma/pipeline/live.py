@@ -99,6 +99,7 @@ class LivePipeline:
         if self._started:
             return self
         p, config = self.pipeline, self.config
+        p.check_out()
         p.preflight()
         p.open_out()
         entries = p._entries or []
@@ -158,6 +159,7 @@ class LivePipeline:
         # Answers in first: a prompt made now carries the newest previous triplet.
         written = self._collect(wait=False)
         frame = replace(frame, index=result.frames)
+        p._frames_seen += 1  # a run that saw a frame is kept when it ends (Pipeline.close)
         if self._tracker is not None and frame.image is not None and not frame.persons:
             if result.frames == 0:
                 p._objects_seen_at(self._store, frame.timestamp)

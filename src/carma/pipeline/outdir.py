@@ -71,25 +71,52 @@ class OutputFolder:
         self._manifest: IO[str] | None = None
         self._journal: IO[str] | None = None
         self._listed: set[str] = set()
+        self._made: list[Path] = []  # folders open() created, innermost first
+        self._fresh = False  # open() found no run here
 
     # -- open / close ---------------------------------------------------------------------
+    def holds_run(self) -> bool:
+        """Did a run here get as far as its first answer? A start that failed before (it made
+        only the lock and an empty journal) holds none: the same command again just runs."""
+        out = self.path
+        if (out / RUN_FILE).exists() or any(name != JOURNAL for name in self._read_manifest()):
+            return True
+        journal = out / JOURNAL
+        return journal.is_file() and journal.stat().st_size > 0
+
+    def check(self) -> None:
+        """:meth:`open`'s refusals (not a folder; holds a run without ``resume``/``overwrite``),
+        without creating anything: a start is refused before it checks the reasoner and input."""
+        out = self.path
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"{out}: --out exists and is not a folder")
+        if (out / LOCK_FILE).is_file():
+            with open(out / LOCK_FILE, encoding="utf-8") as handle:
+                self._refuse_if_held(handle)
+        self._refuse_a_run()
+
+    def _refuse_a_run(self) -> None:
+        if self.path.is_dir() and self.holds_run() and not (self.resume or self.overwrite):
+            raise ConfigError(
+                f"{self.path}: output folder already holds a run; pass --resume to continue it or --overwrite"
+            )
+
     def open(self, configuration: str) -> list[dict[str, Any]]:
         """Lock the folder and make it ready; returns the journal of a resumed run."""
         out = self.path
         if out.exists() and not out.is_dir():
             raise ConfigError(f"{out}: --out exists and is not a folder")
+        self._made = [p for p in (out, *out.parents) if not p.exists()]
         out.mkdir(parents=True, exist_ok=True)
         self._acquire()
         try:
-            existing = any((out / name).exists() for name in (JOURNAL, RUN_FILE)) or bool(self._read_manifest())
-            if existing and not (self.resume or self.overwrite):
-                raise ConfigError(
-                    f"{out}: output folder already holds a run; pass --resume to continue it or --overwrite"
-                )
+            existing = self.holds_run()
+            self._refuse_a_run()
             if existing and self.overwrite:
                 self._remove_own_files()
                 existing = False
             journal = self._read_journal() if existing else []
+            self._fresh = not existing
             if existing:
                 self._check_configuration(configuration)
             self._listed = set(self._read_manifest())
@@ -111,6 +138,23 @@ class OutputFolder:
                 fcntl.flock(self._lock, fcntl.LOCK_UN)
             self._lock.close()
             self._lock = None
+
+    def discard(self, also: Iterable[str] = ()) -> None:
+        """Undo :meth:`open` of a start that failed before its first answer: remove the lock,
+        the empty journal and file list, the files named in ``also`` (e.g. a Memory file
+        created for the run), and the folders open() created, if they are empty then.
+        Nothing is removed from a folder that held a run or got an answer."""
+        journal = self.path / JOURNAL
+        answered = journal.is_file() and journal.stat().st_size > 0
+        self.close()
+        if not self._fresh or answered or any(n != JOURNAL for n in self._listed):
+            return
+        for name in (JOURNAL, MANIFEST, LOCK_FILE, *also):
+            (self.path / name).unlink(missing_ok=True)
+        for folder in (self.path / STATE_DIR, *self._made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty: nothing of the user's goes
+        self._fresh = False
 
     def __enter__(self) -> OutputFolder:
         return self
@@ -152,19 +196,29 @@ class OutputFolder:
         fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
         handle = os.fdopen(fd, "r+", encoding="utf-8")
         try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = handle.read().strip() or "another process"
+            self._refuse_if_held(handle, keep=True)
+        except ConfigError:
             handle.close()
-            raise ConfigError(
-                f"{self.path}: in use by {holder}; wait for it to finish or choose another --out"
-            ) from None
+            raise
         handle.seek(0)
         handle.truncate()
         started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime())
         handle.write(f"carma run pid {os.getpid()} on {socket.gethostname()} since {started}")
         handle.flush()
         self._lock = handle
+
+    def _refuse_if_held(self, handle: IO[str], keep: bool = False) -> None:
+        """Take the lock on ``handle`` (kept with ``keep``, else released at once); held by
+        another run: a one-line error naming it."""
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = handle.read().strip() or "another process"
+            raise ConfigError(
+                f"{self.path}: in use by {holder}; wait for it to finish or choose another --out"
+            ) from None
+        if not keep:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
     def _read_manifest(self) -> list[str]:
         path = self.path / MANIFEST

@@ -175,6 +175,8 @@ class Pipeline:
         self.out = OutputFolder(Path(config.out))
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
         self._preflight_done = False
+        self._frames_seen = 0
+        self._made_memory: list[Path] = []  # a SQLite Memory's files this run created
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -182,16 +184,29 @@ class Pipeline:
             return self._memory
         from carma.memory import open_memory
 
-        self._memory = open_memory(self.config.memory_url)
+        url = self.config.memory_url
+        if url.lower().startswith("sqlite:///") and ":memory:" not in url:
+            from carma.memory.sqlite import sqlite_path
+
+            path = Path(sqlite_path(url))
+            if not path.exists():
+                self._made_memory = [path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")]
+        self._memory = open_memory(url)
         return self._memory
 
     def close(self) -> None:
-        """Close the reasoner, the output folder, and the Memory if this pipeline opened it."""
-        self.out.close()
+        """Close the reasoner, the output folder, and the Memory if this pipeline opened it.
+        A start that failed before its first frame leaves nothing behind that it made
+        (:meth:`OutputFolder.discard`): the same command, once the cause is fixed, just runs."""
         self.reasoner.close()
         if self._memory is not None and self._owns_memory:
             self._memory.close()
             self._memory = None
+        if self._frames_seen == 0:
+            out = self.out.path.resolve()
+            made = [str(p.resolve().relative_to(out)) for p in self._made_memory if p.resolve().is_relative_to(out)]
+            self.out.discard(also=made if self._owns_memory else ())
+        self.out.close()
 
     def _import_scene(self, store: Any) -> None:
         if self.raw:
@@ -218,6 +233,7 @@ class Pipeline:
             source = DatasetSource(self.scene)
         with source:
             for index, frame in enumerate(source):
+                self._frames_seen += 1
                 if frame.image is not None and not frame.persons:
                     if tracker is None:
                         from carma.perception.tracker import PersonTracker
@@ -237,10 +253,20 @@ class Pipeline:
         for obj in self.scene.objects:
             store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
 
+    def check_out(self) -> None:
+        """Refuse an output folder that holds a run (without ``resume``/``overwrite``) or that
+        another run uses, creating nothing (:meth:`OutputFolder.check`)."""
+        config = self.config
+        OutputFolder(Path(config.out), resume=config.resume, overwrite=config.overwrite).check()
+
     def preflight(self) -> None:
-        """Check the reasoner's endpoint once, before the first frame (``run`` does it too)."""
+        """Check once, before the first frame and before anything is made in ``out``, that the
+        reasoner's endpoint answers and that a Memory given by URL opens (``run`` does it too;
+        the input was opened when the pipeline was built)."""
         if not self._preflight_done:
             self.reasoner.preflight()
+            if self.config.memory.url is not None:
+                self._open_memory()
             self._preflight_done = True
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
