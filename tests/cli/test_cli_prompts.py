@@ -77,3 +77,42 @@ def test_bad_input_is_one_line_and_exit_2(
     assert "Traceback" not in err
     if breakage in ("unreadable", "few-tiles"):
         assert first.name in line
+
+
+def test_a_dead_endpoint_is_checked_before_the_first_prompt(
+    scene_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    from fakes.openai_server import MODEL
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        url = f"http://127.0.0.1:{s.getsockname()[1]}/v1"
+    argv = ["eval", "prompts", str(scene_dir), "--config", "4", "--reasoner", f"openai:{MODEL}", "--base-url", url]
+    assert cli(argv) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("carma: error:")]
+    assert len(errors) == 1 and "cannot reach" in errors[0] and url in errors[0]
+    assert "--resume" not in err and err.count("cannot reach") == 1  # no warning per prompt
+
+
+def test_an_endpoint_failing_midway_stops_without_a_resume_hint(
+    scene_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fakes.openai_server import MODEL, Fail, FakeOpenAIServer
+
+    with FakeOpenAIServer() as server:
+        answer, served = server.default, []
+
+        def two_then_down(request):
+            served.append(request)
+            return answer(request) if len(served) <= 2 else Fail(503, "overloaded")
+
+        server.default = two_then_down
+        argv = ["eval", "prompts", str(scene_dir), "--config", "4", "--reasoner", f"openai:{MODEL}"]
+        assert cli([*argv, "--base-url", server.base_url]) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("carma: error:") and "endpoint failing" in last and "eval prompts stopped" in last
+    assert "--resume" not in err

@@ -264,7 +264,7 @@ def test_raw_input_images_are_checked_for_pixels_too(tmp_path: Path) -> None:
 
     (tmp_path / "frame_000.png").write_bytes(png_header(70_000, 70_000))
     with pytest.raises(DatasetError, match="over the cap"):
-        list(ImageFolderSource(tmp_path))
+        list(ImageFolderSource(tmp_path, fps=4.0))
 
 
 def test_a_fifo_in_an_image_folder_is_skipped_not_waited_on(tmp_path: Path) -> None:
@@ -275,5 +275,5 @@ def test_a_fifo_in_an_image_folder_is_skipped_not_waited_on(tmp_path: Path) -> N
     os.mkfifo(tmp_path / "frame_000.png")
     _, buf = cv2.imencode(".png", np.zeros((8, 8, 3), np.uint8))
     (tmp_path / "frame_001.png").write_bytes(buf.tobytes())
-    frames = list(ImageFolderSource(tmp_path))
+    frames = list(ImageFolderSource(tmp_path, fps=4.0))
     assert [f.source for f in frames] == [str(tmp_path / "frame_001.png")]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
@@ -121,3 +122,42 @@ def test_cli_errors_are_one_line(
     assert err.startswith("carma: error: ") and message in err and err.count("\n") == 1
     assert ":pw@" not in err
     assert not (tmp_path / "none.db").exists()
+
+
+def test_piped_tables_keep_ids_and_times_whole_and_prefixes_are_taken(
+    scene: CarmaScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Piped (capsys is no terminal): every id and time whole; an id's unique prefix is taken
+    wherever an id is, as git takes a commit's; an ambiguous one names the candidates."""
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    assert _cli(["memory", "import", url, str(scene.root), "--run", RUN]) == 0
+    capsys.readouterr()
+    run_id = f"{scene.name}/{RUN}"
+    first = scene.run(RUN).results[0]
+    when = datetime.fromtimestamp(first.t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+
+    assert _cli(["memory", "show", url]) == 0
+    shown = capsys.readouterr().out
+    assert PERSON in shown and run_id in shown and when in shown and "…" not in shown
+    assert _cli(["memory", "runs", url]) == 0
+    listed = capsys.readouterr().out
+    assert run_id in listed and "…" not in listed
+
+    assert _cli(["memory", "history", url, PERSON[:8], "--run", scene.name[:9], "--json"]) == 0
+    hist = json.loads(capsys.readouterr().out)
+    assert hist["instance_id"] == PERSON and len(hist["triplets"]) == len(scene.run(RUN).results)
+    assert _cli(["memory", "history", url, PERSON[:8]]) == 0
+    assert PERSON in capsys.readouterr().out
+    assert _cli(["memory", "export", url, scene.name[:9]]) == 0
+    assert json.loads(capsys.readouterr().out)["run"]["id"] == run_id
+
+    assert _cli(["memory", "state", url, "object_"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'object_' is ambiguous: object_1, object_2, object_3, object_4, object_5" in err
+
+    # `show`'s "last seen" of an object is the one `state` gives
+    assert _cli(["memory", "state", url, "object_2", "--json"]) == 0
+    seen = json.loads(capsys.readouterr().out)["last_seen"]
+    row = next(line for line in shown.splitlines() if line.startswith("object_2 "))
+    stamp = datetime.fromtimestamp(seen, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    assert row.rstrip().endswith(stamp)

@@ -38,6 +38,7 @@ def test_bag_frames_decode_with_their_header_times(tmp_path, storage, make):
     bag = write_bag(tmp_path / "bag", {"/camera/color/image_raw": messages}, storage)
     with open_source(bag) as source:
         assert isinstance(source, RosbagSource)
+        assert source.total == 4  # from the bag's index, before a message is read (progress bars)
         frames = list(source)
     assert [f.index for f in frames] == [0, 1, 2, 3]
     assert [f.timestamp for f in frames] == pytest.approx([T0 + i / 15 for i in range(4)], abs=1e-6)
@@ -85,6 +86,7 @@ def test_topic_chooses_among_several(tmp_path):
     a, b = _frames(2)
     bag = write_bag(tmp_path / "two", {"/left/image": [_image(a, T0)], "/right/image": [_compressed(b, T0)]})
     with open_source(bag, topic="/right/image") as source:
+        assert source.total == 1  # the chosen topic's messages, not the bag's
         (frame,) = list(source)
     assert np.array_equal(frame.image, b)
 

@@ -39,6 +39,13 @@ def _images(folder: Path, n: int = 3) -> Path:
     return folder
 
 
+def _timed(folder: Path) -> Path:
+    """The folder with its clock: a ``timestamps.txt`` of one epoch time per image."""
+    n = sum(1 for p in folder.iterdir() if p.suffix == ".png")
+    (folder / "timestamps.txt").write_text("".join(f"{1742756700.0 + i / 4}\n" for i in range(n)))
+    return folder
+
+
 def _rgbd(folder: Path, n: int = 3) -> Path:
     rendered = TableScene.random(0).render(0)
     k = rendered.intrinsics
@@ -49,7 +56,7 @@ def _rgbd(folder: Path, n: int = 3) -> Path:
     ("make", "expected"),
     [
         (lambda p: _video(p / "clip.avi"), VideoSource),  # a video suffix
-        (lambda p: _images(p / "imgs"), ImageFolderSource),  # a folder of images
+        (lambda p: _timed(_images(p / "imgs")), ImageFolderSource),  # a folder of images (and its clock)
         (lambda p: _rgbd(p / "rec"), RGBDSource),  # color/ + depth/
     ],
 )
@@ -220,7 +227,6 @@ def test_mp4_creation_time_absent_or_not_mp4(tmp_path):
         ([5.0, 5.5, 7.0], None, 1000.0, [1000.0, 1000.5, 1002.0]),  # relative times placed at --start-time
         ([5.0, 5.5, 7.0], None, None, [1.7e9, 1.7e9 + 0.5, 1.7e9 + 2.0]),  # ... or at the first image's file time
         (None, 2.0, 1000.0, [1000.0, 1000.5, 1001.0]),  # no timestamps.txt: --fps
-        (None, None, None, [1.7e9, 1.7e9 + 1 / 15, 1.7e9 + 2 / 15]),  # neither: 15 fps from the file time
     ],
 )
 def test_image_folder_clock(tmp_path, timestamps, fps, start_time, expected):
@@ -240,6 +246,8 @@ def test_image_folder_clock(tmp_path, timestamps, fps, start_time, expected):
         (lambda f: (f / "timestamps.txt").write_text("0.0\nnan\n1\n"), {}, PerceptionError, "finite"),
         (lambda f: (f / "timestamps.txt").write_text("a\nb\nc\n"), {}, PerceptionError, "numbers"),
         (lambda f: None, {"fps": -3.0}, ConfigError, "--fps"),
+        # neither timestamps.txt nor --fps: no rate is guessed, the error names both ways to give the clock
+        (lambda f: None, {}, ConfigError, r"imgs: no clock for these 3 images: add timestamps.txt .* or pass --fps N"),
         (lambda f: None, {"start_time": "yesterday"}, ConfigError, "yesterday"),
     ],
 )
@@ -248,3 +256,13 @@ def test_bad_clock_input_is_a_clear_error(tmp_path, setup, options, error, messa
     setup(folder)
     with pytest.raises(error, match=message):
         open_source(folder, **options)
+
+
+def test_sources_that_know_their_length_say_it(tmp_path):
+    """For progress bars with a total (``124/124``, not ``124/?``)."""
+    with open_source(_mp4(tmp_path / "a.mp4", n=8)) as video:
+        assert video.total == 8 == len(list(video))
+    with open_source(_mp4(tmp_path / "b.mp4", n=8), max_frames=3) as video:
+        assert video.total == 3 == len(list(video))
+    with open_source(_images(tmp_path / "imgs", n=3), fps=2.0) as folder:
+        assert folder.total == 3 == len(list(folder))

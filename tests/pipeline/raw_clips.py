@@ -29,10 +29,10 @@ def person_frames(scene_dir: Path, start: int = 20, stop: int = 44) -> list[np.n
     return frames
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0) -> Path:
+def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0, codec: str = "mp4v") -> Path:
     import cv2
 
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (640, 480))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*codec), fps, (640, 480))
     for frame in frames:
         writer.write(frame)
     writer.release()
@@ -81,14 +81,23 @@ def whole_scene(scene_dir: Path) -> tuple[list[np.ndarray], list[float]]:
     return frames, times
 
 
-def scene_as_video(scene_dir: Path, path: Path, fps: float = 4.0) -> tuple[Path, float]:
-    """The scene as a camera would have filmed it: a constant-rate MP4 (each frame the newest
-    recorded image at its time, so the scene's gaps last as long as they did); returns the
-    file and the time of its first frame (for ``--start-time``)."""
+def scene_as_video(scene_dir: Path, path: Path) -> tuple[Path, float]:
+    """The scene as a camera at its own rate would have filmed it: an MP4 at the recording's
+    median frame rate, each frame at its time's slot, the recording's gaps (dropped frames)
+    filled with the frame before, so that a video time is the recorded time within about
+    one frame, and the recording's start in the MP4's header (as cameras write it).
+
+    Motion-JPEG in the MP4, as a good camera's quality: OpenCV's default MPEG-4 encoder
+    (about 38 dB PSNR here, against 45) changes the crops enough to change ``local``'s answers.
+    Returns the file and the time of its first frame."""
     frames, times = whole_scene(scene_dir)
-    n = int((times[-1] - times[0]) * fps) + 1
-    at = [max(i for i, t in enumerate(times) if t <= times[0] + k / fps + 1e-6) for k in range(n)]
-    return write_video(path, [frames[i] for i in at], fps), times[0]
+    fps = 1.0 / float(np.median(np.diff(times)))
+    video: list[np.ndarray] = []
+    for frame, t in zip(frames, times, strict=True):
+        slot = max(len(video), round((t - times[0]) * fps))
+        video += [video[-1]] * (slot - len(video)) if video else []
+        video.append(frame)
+    return set_mp4_creation_time(write_video(path, video, fps, codec="MJPG"), times[0]), times[0]
 
 
 def scene_as_image_folder(scene_dir: Path, folder: Path) -> Path:

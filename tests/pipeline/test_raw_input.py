@@ -40,6 +40,10 @@ def test_image_folder_runs_through_tracker_detector_and_local_reasoner(
         str(out),
         "--json",
     ]
+    # No timestamps.txt: the clock must be given (no rate is guessed), here as the camera's 4 fps.
+    assert cli(argv) == 2
+    assert "no clock for these 24 images" in capsys.readouterr().err and not out.exists()
+    argv += ["--fps", "4"]
     assert cli(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["frames"] == 24

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from typing import Any
 
 
@@ -11,6 +12,20 @@ def console() -> Any:
     from rich.console import Console
 
     return Console(highlight=False, soft_wrap=True)
+
+
+def print_tables(tables: list[Any]) -> None:
+    """Tables on stdout: rich in a terminal, split into column blocks that fit its width (names
+    are never cut); plain aligned text when piped or redirected, every cell whole."""
+    if sys.stdout.isatty():
+        out = console()
+        for t in tables:
+            for block in t.split(out.width):
+                out.print(block.rich())
+            for note in t.notes:
+                out.print(note)
+        return
+    sys.stdout.write("\n\n".join(t.text() for t in tables) + "\n")
 
 
 def warn(line: str) -> None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console, warn
+from carma.cli.common import console, print_tables, warn
 from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_scene
 from carma.datasets.paths import data_root
 from carma.errors import DatasetError
@@ -280,20 +280,6 @@ def _pred_args(
             warn(note)
         out.append(ref)
     return out, mappings
-
-
-def print_tables(tables: list[Any]) -> None:
-    """Tables on stdout: rich in a terminal, split into column blocks that fit its width (names
-    are never cut); plain aligned text when piped or redirected, every cell whole."""
-    if sys.stdout.isatty():
-        out = console()
-        for t in tables:
-            for block in t.split(out.width):
-                out.print(block.rich())
-            for note in t.notes:
-                out.print(note)
-        return
-    sys.stdout.write("\n\n".join(t.text() for t in tables) + "\n")
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -19,8 +19,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from carma.cli.common import console
-from carma.errors import CarmaError
+from carma.cli.common import console, print_tables
+from carma.errors import CarmaError, UnknownInstanceError
 from carma.memory import open_memory, triplet_to_json
 from carma.types import TimedTriplet
 
@@ -85,55 +85,74 @@ def _when(t: float | None) -> str:
 
 
 def _triplet_table(title: str, triplets: list[TimedTriplet]) -> Any:
-    from rich.table import Table
+    from carma.evaluation.tables import Table
 
-    table = Table(title=title)
-    for col in ("t (UTC)", "actor", "action", "object", "on/in", "receiver", "robot", "run"):
-        table.add_column(col)
+    rows = []
     for tt in triplets:
         tr = tt.triplet
         on = f"{tr.relation} {tr.on}" if tr.on else ""
-        table.add_row(
-            _when(tt.t),
-            tt.actor,
-            tr.action,
-            tr.object,
-            on,
-            tr.receiver,
-            "yes" if tr.robot_interaction else "",
-            str(tt.meta.get("run_id", "")),
+        robot = "yes" if tr.robot_interaction else ""
+        rows.append(
+            [_when(tt.t), tt.actor, tr.action, tr.object, on, tr.receiver, robot, str(tt.meta.get("run_id", ""))]
         )
-    return table
+    header = ["t (UTC)", "actor", "action", "object", "on/in", "receiver", "robot", "run"]
+    return Table(title, header, rows)
+
+
+def unique_id(given: str, known: list[str], what: str) -> str:
+    """``given`` itself, or the one ``known`` id it is a prefix of (as git takes a commit's
+    first characters); a prefix of several is a one-line error naming them. An id matching
+    none is returned as is, for the store to say it does not hold it."""
+    if given in known:
+        return given
+    matches = sorted(k for k in known if k.startswith(given))
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        shown = ", ".join(matches[:8]) + (f" and {len(matches) - 8} more" if len(matches) > 8 else "")
+        raise UnknownInstanceError(f"{what} {given!r} is ambiguous: {shown} begin with it (give more of the id)")
+    return given
+
+
+def _run_id(store: Any, given: str | None) -> str | None:
+    if given is None:
+        return None
+    run_id = unique_id(given, [r.id for r in store.runs()], "run")
+    store.get_run(run_id)
+    return run_id
+
+
+def _instance_id(store: Any, given: str) -> str:
+    return unique_id(given, [i.id for i in store.instances()], "instance")
 
 
 def cmd_show(args: argparse.Namespace) -> int:
     with open_memory(args.url, create=False) as store:
-        if args.run is not None:
-            store.get_run(args.run)
+        run_id = _run_id(store, args.run)
         instances = store.instances()
-        triplets = store.triplets(run_id=args.run)
+        triplets = store.triplets(run_id=run_id)
+        # An object's "last seen" is what `carma memory state` says: its latest observation or
+        # the latest triplet about it, whichever is later.
+        last_seen = {
+            i.id: store.object_state(i.id, run_id=run_id).last_seen if i.kind == "object" else i.last_seen
+            for i in instances
+        }
     if args.json:
         _print_json({"instances": [i.to_json() for i in instances], "triplets": [triplet_to_json(t) for t in triplets]})
         return 0
-    from rich.table import Table
+    from carma.evaluation.tables import Table
 
-    out = console()
-    table = Table(title=f"{len(instances)} instances")
-    table.add_column("id", no_wrap=True, min_width=max([len(i.id) for i in instances] + [2]))
-    for col in ("kind", "label", "first seen (UTC)", "last seen (UTC)"):
-        table.add_column(col)
-    for inst in instances:
-        table.add_row(inst.id, inst.kind, inst.label, _when(inst.first_seen), _when(inst.last_seen))
-    out.print(table)
-    out.print(_triplet_table(f"{len(triplets)} triplets" + (f" of run {args.run}" if args.run else ""), triplets))
+    rows = [[i.id, i.kind, i.label, _when(i.first_seen), _when(last_seen[i.id])] for i in instances]
+    header = ["id", "kind", "label", "first seen (UTC)", "last seen (UTC)"]
+    title = f"{len(triplets)} triplets" + (f" of run {run_id}" if run_id else "")
+    print_tables([Table(f"{len(instances)} instances", header, rows), _triplet_table(title, triplets)])
     return 0
 
 
 def cmd_state(args: argparse.Namespace) -> int:
     with open_memory(args.url, create=False) as store:
-        if args.run is not None:
-            store.get_run(args.run)
-        state = store.object_state(args.object_id, run_id=args.run)
+        run_id = _run_id(store, args.run)
+        state = store.object_state(_instance_id(store, args.object_id), run_id=run_id)
     if args.json:
         _print_json(state.to_json())
         return 0
@@ -152,13 +171,13 @@ def cmd_state(args: argparse.Namespace) -> int:
 
 def cmd_history(args: argparse.Namespace) -> int:
     with open_memory(args.url, create=False) as store:
-        if args.run is not None:
-            store.get_run(args.run)
-        triplets = store.history(args.instance_id, run_id=args.run)
+        run_id = _run_id(store, args.run)
+        instance_id = _instance_id(store, args.instance_id)
+        triplets = store.history(instance_id, run_id=run_id)
     if args.json:
-        _print_json({"instance_id": args.instance_id, "triplets": [triplet_to_json(t) for t in triplets]})
+        _print_json({"instance_id": instance_id, "triplets": [triplet_to_json(t) for t in triplets]})
         return 0
-    console().print(_triplet_table(f"history of {args.instance_id} ({len(triplets)} triplets)", triplets))
+    print_tables([_triplet_table(f"history of {instance_id} ({len(triplets)} triplets)", triplets)])
     return 0
 
 
@@ -169,15 +188,11 @@ def cmd_runs(args: argparse.Namespace) -> int:
     if args.json:
         _print_json({"runs": [{**r.to_json(), "stored_triplets": counts.get(r.id)} for r in runs]})
         return 0
-    from rich.table import Table
+    from carma.evaluation.tables import Table
 
-    table = Table(title=f"{len(runs)} runs")
-    table.add_column("id", no_wrap=True, min_width=max([len(r.id) for r in runs] + [2]))
-    for col in ("configuration", "backend", "started (UTC)", "finished (UTC)", "triplets"):
-        table.add_column(col)
-    for r in runs:
-        table.add_row(r.id, r.configuration, r.backend, _when(r.started), _when(r.finished), str(counts.get(r.id, "")))
-    console().print(table)
+    header = ["id", "configuration", "backend", "started (UTC)", "finished (UTC)", "triplets"]
+    rows = [[r.id, r.configuration, r.backend, _when(r.started), _when(r.finished), counts.get(r.id)] for r in runs]
+    print_tables([Table(f"{len(runs)} runs", header, rows)])
     return 0
 
 
@@ -198,7 +213,8 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     with open_memory(args.url, create=False) as store:
-        data = store.export_run(args.run_id)
+        run_id = _run_id(store, args.run_id) or args.run_id
+        data = store.export_run(run_id)
     text = json.dumps(data, indent=2) + "\n"
     if args.output is None:
         sys.stdout.write(text)
@@ -208,5 +224,5 @@ def cmd_export(args: argparse.Namespace) -> int:
         args.output.write_text(text, encoding="utf-8")
     except OSError as e:
         raise CarmaError(f"{args.output}: cannot write ({e.strerror or e})") from e
-    console().print(f"run {args.run_id}: {len(data['triplets'])} triplets written to {args.output}")
+    console().print(f"run {run_id}: {len(data['triplets'])} triplets written to {args.output}")
     return 0

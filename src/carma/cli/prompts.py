@@ -68,6 +68,9 @@ def cmd_prompts(args: argparse.Namespace) -> int:
     with progress(transient=True) as bar:
         task = bar.add_task("prompts", total=None, status="")
 
+        def start(total: int) -> None:
+            bar.update(task, total=total)
+
         def advance(row: PromptRow) -> None:
             bar.update(task, advance=1, status=f"{row.t:.2f} {'ok' if row.correct else 'miss'}")
 
@@ -78,6 +81,7 @@ def cmd_prompts(args: argparse.Namespace) -> int:
             match=args.match,
             image_width=args.image_width,
             on_prompt=advance,
+            on_start=start,
         )
     if args.json:
         sys.stdout.write(json.dumps(score.to_json(), indent=2) + "\n")

@@ -65,7 +65,9 @@ def add_parser(sub: Any) -> None:
         "a recording is played at its own speed",
     )
     p.add_argument("--max-pending", type=int, default=8, help="live loop: prompts waiting for the reasoner at most (8)")
-    p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
+    p.add_argument(
+        "--fps", type=float, help="frame rate of an image folder without timestamps.txt (needed then: none is guessed)"
+    )
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
@@ -115,7 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         pipeline.open_out()
         publishers = [open_publisher(spec) for spec in args.publish]
         with progress() as bar:
-            total = len(pipeline.scene.frames) or None
+            total = pipeline.frame_total()
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")
             published = 0
 
@@ -180,7 +182,8 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
         else:
             source = live.pipeline.scene.iter_frames()
         with progress() as bar:
-            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=None, status="")
+            total = source.total if live.pipeline.raw else live.pipeline.frame_total()
+            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=total, status="")
             wall0, first = 0.0, None
             try:
                 for frame in source:

@@ -452,6 +452,7 @@ def score_prompts(
     match: Match = "events",
     image_width: int = 256,
     on_prompt: Callable[[PromptRow], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
 ) -> PromptScore:
     """Ask ``reasoner`` every recorded prompt of ``configuration`` and score the answers.
 
@@ -484,6 +485,9 @@ def score_prompts(
     history: list[TimedTriplet] = []
     rows: list[PromptRow] = []
     try:
+        backend.preflight()  # as `carma run` does: a dead endpoint is one line before the first prompt
+        if on_start is not None:
+            on_start(len(prompts))
         for recorded in prompts:
             tiles = slice_mosaic(read_image(recorded.mosaic), str(recorded.mosaic))
             n_person = len(tiles) - len(object_ids)
@@ -571,8 +575,12 @@ def _ask(
         for name, answers in published.items()
         if (recorded.t, recorded.person) in answers
     }
+    from carma.reasoner.transport import EndpointUnavailable
+
     try:
         answer = backend.answer(prompt)
+    except EndpointUnavailable as e:  # the endpoint is down: every later prompt would fail the same way
+        raise ReasonerError(f"{e}; eval prompts stopped at the prompt of {recorded.person} at {recorded.t:.3f}") from e
     except ReasonerError as e:  # VLMResponseError included: a miss, as the pipeline records it
         logger.warning("%s at %.3f: %s", recorded.person, recorded.t, e)
         return PromptRow(recorded.t, recorded.person, recorded.truth, None, False, runs, f"failed: {e}")

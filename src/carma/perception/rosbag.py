@@ -138,6 +138,8 @@ class RosbagSource(FrameSource):
         self.depth_topic = depth_topic
         self._colour = images[colour]
         self._depth = images.get(depth_topic) if depth_topic else None
+        count = getattr(self._colour, "msgcount", None)  # the bag's index says how many
+        self.total = int(count) if isinstance(count, int) and count > 0 else None
         self.intrinsics = self._camera_info([c for c in conns if c.msgtype == CAMERA_INFO])
         logger.info(
             "%s: colour %s, depth %s, camera info %s",

@@ -43,7 +43,8 @@ the events of several recordings correctly and "last seen" means what it says:
 * an image folder or an RGB-D recording: ``timestamps.txt`` (one time per image, as RGB-D
   recorders write it) taken as it is when it holds epoch times; relative times (a clock
   that starts near 0) and folders without the file are placed at ``start_time``, else at
-  the first image's modification time, ``1/fps`` apart without the file.
+  the first image's modification time, ``1/fps`` apart without the file (``fps`` is then
+  required: no rate is guessed, a wrong one would shift every time silently).
 """
 
 from __future__ import annotations
@@ -163,28 +164,30 @@ def folder_clock(files: list[Path], timestamps_file: Path, fps: float | None, st
             return values
     if fps is not None and not (fps > 0 and math.isfinite(fps)):
         raise ConfigError(f"--fps must be > 0, got {fps}")
+    if values is None and fps is None:
+        # No default: a guessed rate silently stretches or squeezes every time, and with it when
+        # the reasoner is asked and what is scored against the annotations (see the README).
+        raise ConfigError(
+            f"{timestamps_file.parent}: no clock for these {n} images: add {timestamps_file.name} (one time in "
+            "seconds per image, in order) or pass --fps N (and --start-time for the first frame)"
+        )
     start = start_time
     if start is None:
         start = files[0].stat().st_mtime if files else 0.0
         logger.info("%s: first frame placed at the first image's modification time", timestamps_file.parent)
     if values is not None:
         return [start + (v - values[0]) for v in values]
-    if fps is None:
-        logger.warning(
-            "%s: no timestamps.txt and no --fps: frames taken 1/%g s apart", timestamps_file.parent, DEFAULT_FPS
-        )
-        fps = DEFAULT_FPS
+    assert fps is not None
     return [start + i / fps for i in range(n)]
-
-
-#: Frame rate assumed for an image folder that has no ``timestamps.txt`` and no ``--fps``.
-DEFAULT_FPS = 15.0
 
 
 class FrameSource:
     """Iterable of frames + context manager. Subclasses implement :meth:`_frames`."""
 
     name: str = ""
+    #: How many frames the source will yield, where it knows (a file, a folder, a bag); ``None``
+    #: for a live stream. For progress bars: a frame that turns out unreadable is skipped.
+    total: int | None = None
 
     def __iter__(self) -> Iterator[Frame]:
         return self._frames()
@@ -268,6 +271,9 @@ class VideoSource(FrameSource):
             raise ConfigError(f"{self.name}: --start-time does not apply to a camera (its frames carry the wall clock)")
         #: When the video's first frame was taken (epoch seconds); cameras use the wall clock.
         self.start_time = 0.0 if self.is_camera else self._start_time(start_time)
+        count = 0.0 if self.is_camera else float(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
+        if count > 0 and math.isfinite(count):
+            self.total = int(count) if max_frames is None else min(int(count), max_frames)
 
     def _start_time(self, given: float | None) -> float:
         import cv2
@@ -334,6 +340,7 @@ class ImageFolderSource(FrameSource):
         if not self.files:
             raise PerceptionError(f"{self.folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
         self.timestamps = folder_clock(self.files, self.folder / "timestamps.txt", fps, start_time)
+        self.total = len(self.files)
 
     def _frames(self) -> Iterator[Frame]:
         for index, (path, t) in enumerate(zip(self.files, self.timestamps, strict=True)):
@@ -405,6 +412,7 @@ class RGBDSource(FrameSource):
             raise PerceptionError(f"{color}: no colour images")
         self.depth_dir = depth
         self.timestamps = folder_clock(self.color_files, self.folder / "timestamps.txt", fps, start_time)
+        self.total = len(self.color_files)
 
     def _depth_path(self, stem: str) -> Path | None:
         for suffix in (".png", ".tif", ".tiff"):

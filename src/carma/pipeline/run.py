@@ -233,7 +233,6 @@ class Pipeline:
             source = DatasetSource(self.scene)
         with source:
             for index, frame in enumerate(source):
-                self._frames_seen += 1
                 if frame.image is not None and not frame.persons:
                     if tracker is None:
                         from carma.perception.tracker import PersonTracker
@@ -243,7 +242,20 @@ class Pipeline:
                     frame = replace(tracker.update(frame), index=index)
                 for transform in self.transforms:
                     frame = transform(frame)
+                self._frames_seen += 1  # a run that got a frame this far is kept when it fails
                 yield frame
+
+    def frame_total(self) -> int | None:
+        """How many frames the run will read, where the input says (for progress bars): a
+        dataset scene's, a video file's, an image folder's, a bag's; ``None`` for a stream."""
+        if not self.raw:
+            return len(self.scene.frames) or None
+        from carma.perception.sources import open_source, source_kind
+
+        if source_kind(str(self.config.scene)) in ("camera", "rosbridge"):
+            return None
+        with open_source(str(self.config.scene), **source_options(self.config)) as source:
+            return source.total
 
     def _objects_seen_at(self, store: Any, t: float) -> None:
         """The known objects were at the table when the recording started: on its clock, not
@@ -280,8 +292,8 @@ class Pipeline:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
-        except EndpointUnavailable:
-            raise  # the endpoint is down: the run stops (what was asked is in the journal)
+        except EndpointUnavailable as e:  # the endpoint is down: the run stops (what was asked is in the journal)
+            raise EndpointUnavailable(f"{e}; run stopped (--resume continues it)", retriable=True) from e
         except ReasonerError as e:
             return None, self._redact(f"reasoner failed: {e}")
 

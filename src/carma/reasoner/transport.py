@@ -110,7 +110,7 @@ class CircuitBreaker:
         with self._lock:
             n, last = self._failures, self._last
         return EndpointUnavailable(
-            f"{last}: endpoint failing, {n} requests in a row failed; run stopped (--resume continues it)",
+            f"{last}: endpoint failing, {n} requests in a row failed",
             retriable=True,
         )
 
