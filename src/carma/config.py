@@ -158,7 +158,9 @@ class RunConfig:
             differs from the person's previous one and is not idle).
         objects: reference crops ``object_x.jpg`` of the known objects for raw input
             (default: ``object_images/`` beside it).
-        save_prompts: also write each prompt as an image mosaic to ``out/prompts/``.
+        save_prompts: also write each prompt as an image mosaic to ``out/prompts/`` (so that
+            ``carma view`` shows what the reasoner saw; at most
+            :data:`carma.pipeline.run.MOSAIC_BUDGET_BYTES` per run folder).
         source_options: the frame source's options for raw input (``fps``, ``start_time``,
             ``topic``, …; checked by the source chosen, :func:`carma.perception.sources.open_source`).
     """
@@ -178,7 +180,7 @@ class RunConfig:
     concurrency: int = 4
     write_rule: str = "grounded"
     objects: Path | None = None
-    save_prompts: bool = False
+    save_prompts: bool = True
     source_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -114,7 +114,7 @@ def _raw_input(run: Path) -> None:
         (_some_prompt_images, "3 of 32 prompt images missing"),
         (_no_memory, "Memory not readable"),
         (_scene_moved, "scene_999_gone not found (pass --scene)"),
-        (_raw_input, "clip.mp4 is not a dataset scene: no ground truth or recorded frames shown"),
+        (_raw_input, "clip.mp4 is not a dataset scene: no ground truth shown (score it with carma eval events"),
     ],
 )
 def test_missing_parts_are_named_in_the_report(

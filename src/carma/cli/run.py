@@ -39,7 +39,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     add_run_settings(p)
     p.add_argument(
-        "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
+        "--save-prompts",
+        action=argparse.BooleanOptionalAction,
+        default=default_of(RunConfig, "save_prompts"),
+        help="write each prompt as an image mosaic to OUT/prompts/, what carma view shows (default: on, "
+        "at most 256 MiB a run)",
     )
     p.add_argument(
         "--start-time",

@@ -32,6 +32,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--video", type=Path, metavar="FILE", help="also an annotated video (.mp4, .avi)")
     p.add_argument("--rerun", type=Path, metavar="FILE", help="also a rerun recording (.rrd; extra carma-hri[rerun])")
     p.add_argument("--png", type=Path, metavar="FILE", help="also the timeline against ground truth as a PNG")
+    p.add_argument(
+        "--input",
+        type=Path,
+        metavar="PATH",
+        help="where the run's video, image folder or bag is now, if it moved (default: the one run.json names)",
+    )
     p.set_defaults(func=cmd_view)
 
 
@@ -50,6 +56,10 @@ def cmd_view(args: argparse.Namespace) -> int:
 
         t = time.perf_counter()
         written.append((timeline_png(view, args.png), time.perf_counter() - t))
+    if args.video or args.rerun:
+        from carma.view.inputs import with_input_frames
+
+        view = with_input_frames(view, args.input)  # a run on a video: its frames, read again
     for wanted, module, function in (
         (args.video, "carma.view.video", "write_video"),
         (args.rerun, "carma.view.recording", "write_rerun"),

@@ -51,6 +51,10 @@ from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
 
+#: Prompt mosaics a run writes to ``OUT/prompts/`` at most (about 5000 prompts of a 5-object
+#: scene at 50 KB each); the run goes on without images beyond it.
+MOSAIC_BUDGET_BYTES = 256 * 2**20
+
 
 @dataclass
 class PromptRecord:
@@ -176,6 +180,7 @@ class Pipeline:
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
         self._preflight_done = False
         self._frames_seen = 0
+        self._mosaic_bytes = 0
         self._made_memory: list[Path] = []  # a SQLite Memory's files this run created
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
@@ -595,9 +600,19 @@ class Pipeline:
     def _save_mosaic(self, prompt: Prompt) -> None:
         import cv2
 
-        ok, buf = cv2.imencode(".jpg", prompt.mosaic())
-        if ok:
-            self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+        if self._mosaic_bytes >= MOSAIC_BUDGET_BYTES:
+            return
+        ok, buf = cv2.imencode(".jpg", prompt.mosaic(), [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if not ok:
+            return
+        self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+        self._mosaic_bytes += len(buf)
+        if self._mosaic_bytes >= MOSAIC_BUDGET_BYTES:
+            logger.warning(
+                "%s: prompt images reached %d MiB; later prompts are not saved as images (the run goes on)",
+                self.out.path / "prompts",
+                MOSAIC_BUDGET_BYTES >> 20,
+            )
 
     def _write_run_file(self, result: RunResult, started: float) -> None:
         data = {

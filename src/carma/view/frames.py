@@ -55,8 +55,8 @@ class FrameLook:
 def need_frames(view: RunView, what: str) -> None:
     if view.scene is None or not view.scene.frames:
         raise CarmaError(
-            f"{what} needs the run's recorded frames (a dataset scene with person_actions/; pass --scene); "
-            "a run on a video or camera keeps no frames"
+            f"{what} needs the run's recorded frames: a dataset scene with person_actions/ (pass --scene), or "
+            "the video, image folder or bag the run read (read again); a camera or a ROS topic keeps none"
         )
 
 

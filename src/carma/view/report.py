@@ -413,7 +413,7 @@ def _prompt_template(view: RunView, p: PromptEntry, images: _Images) -> str:
     elif images.problem:
         mosaic = f'<p class="problems">{_e(images.problem)}</p>'
     else:
-        mosaic = '<p class="sub missing">prompt image missing (run with --save-prompts to keep it)</p>'
+        mosaic = '<p class="sub missing">prompt image missing (--no-save-prompts, or the image budget was used up)</p>'
     written = [m for m in view.triplets if m.prompt == p.index]
     captions = (
         "<ol start=0>" + "".join(f"<li>{_e(c)}</li>" for c in p.captions) + "</ol>"

@@ -157,7 +157,7 @@ def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path 
     prompts = tuple(_prompt(i, row, out, reasons) for i, row in enumerate(rows))
     if prompts and not (out / PROMPTS_DIR).is_dir():
         problems.append(
-            f"no prompt images: {out / PROMPTS_DIR} does not exist (the run was made without --save-prompts)"
+            f"no prompt images: {out / PROMPTS_DIR} does not exist (the run was made with --no-save-prompts)"
         )
     elif prompts:
         missing = [p for p in prompts if p.mosaic is None]
@@ -337,9 +337,12 @@ def _open_scene(
             if scene is not None:
                 raise  # the user named it: a wrong --scene is their mistake to hear about
             logger.debug("scene %s not usable: %s", candidate, e)
-    raw = next((Path(c) for c in candidates if Path(c).is_file() or str(c).startswith("camera:")), None)
+    raw = next((c for c in candidates if Path(c).exists() or str(c).startswith(("camera:", "rosbridge:"))), None)
     if raw is not None:
-        problems.append(f"the run's input {raw} is not a dataset scene: no ground truth or recorded frames shown")
+        problems.append(
+            f"the run's input {raw} is not a dataset scene: no ground truth shown (score it with carma eval events "
+            "SCENE --pred OUT --match-actors; --video reads its frames again)"
+        )
     elif candidates:
         problems.append(f"scene {candidates[-1]} not found (pass --scene): no ground truth or frames shown")
     else:
