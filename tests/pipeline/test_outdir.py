@@ -48,7 +48,8 @@ def test_overwrite_removes_only_what_carma_wrote(scene_dir: Path, tmp_path: Path
     assert len(list((out / "prompts").glob("*.jpg"))) == len(first.prompts)
     mine = user_files(out)
     # a different run into the same folder: the old run's files go, the user's stay
-    second = run_pipeline(replay(scene_dir, out, overwrite=True, write_rule="answer-changes"))
+    # (without mosaics of its own, so that any left are the old run's)
+    second = run_pipeline(replay(scene_dir, out, overwrite=True, write_rule="answer-changes", save_prompts=False))
     for name, text in mine.items():
         assert (out / name).read_text() == text, name
     assert not list((out / "prompts").glob("*.jpg")), "the old run's mosaics stay"

@@ -75,3 +75,38 @@ def test_the_network_watch_can_fail(tmp_path: Path) -> None:
         driver.get(page.as_uri())
         urls = requested_urls(driver)
     assert remote(urls) == ["http://example.invalid/pixel.png"]
+
+
+def test_triplet_table_thumbnails_and_labelled_marks(demo_run: Path, tmp_path: Path) -> None:
+    """The run's triplets in one table, each object named with its picture beside it, and every
+    timeline mark labelled with what it is."""
+    from selenium.webdriver.common.by import By
+
+    report = build_report(demo_run)
+    view = load_run(demo_run)
+    with offline_chromium(tmp_path / "profile") as driver:
+        requested_urls(driver)  # the browser's own start page, before ours
+        driver.get(report.as_uri())
+        rows = driver.find_elements(By.CSS_SELECTOR, "table.triplets tr[id^=row-t]")
+        assert len(rows) == len(view.triplets) > 0
+        first = min(view.triplets, key=lambda m: m.event.t)
+        cells = [c.text for c in rows[0].find_elements(By.TAG_NAME, "td")]
+        assert cells[2:5] == [first.event.actor, first.event.triplet.action, first.event.triplet.object]
+        # every object named in the table has its picture, decoded by the browser
+        named = rows[0].find_elements(By.CSS_SELECTOR, "td .obj img.thumb")
+        assert named and all(driver.execute_script("return arguments[0].naturalHeight", img) == 24 for img in named)
+        legend = driver.find_elements(By.CSS_SELECTOR, ".objects .obj")
+        assert [e.text for e in legend] == [f"object_{i}" for i in range(1, 6)]
+        # the marks say what they are without a hover
+        labels = [e.text for e in driver.find_elements(By.CSS_SELECTOR, "svg text.mlt")]
+        assert len(labels) == len(view.triplets)
+        assert labels[0].startswith(first.event.triplet.action + " o")
+        assert len(driver.find_elements(By.CSS_SELECTOR, "svg text.mlg")) == len(view.ground_truth)
+        # a row's time opens the triplet in the detail pane, its objects pictured there too
+        rows[0].find_element(By.TAG_NAME, "a").click()
+        detail = driver.find_element(By.ID, "detail")
+        assert "triplet" in detail.text and first.event.triplet.describe() in detail.text
+        assert detail.find_elements(By.CSS_SELECTOR, "img.thumb")
+        urls = requested_urls(driver)
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert remote(urls) == [] and errors == []

@@ -36,6 +36,9 @@ PX_PER_S = 16
 #: The prompt mosaic's layout (``carma.reasoner.prompt.Prompt.mosaic``): tile width, gap, caption band.
 _TILE, _GAP, _CAPTION = 128, 4, 72
 
+#: Height of an object's picture beside its name, in pixels.
+THUMB_PX = 24
+
 _CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
 
 _OUTCOME_COLOURS = {
@@ -74,6 +77,9 @@ svg.tl a{cursor:pointer} svg.tl .sel{stroke:#1a73e8;stroke-width:3}
 .legend span{margin-right:14px}
 pre{white-space:pre-wrap;word-break:break-word;background:#f1f3f4;padding:6px;font-size:12px}
 .crop{height:64px}
+.thumb{height:24px;vertical-align:middle;margin-right:4px;border-radius:3px}
+.obj{white-space:nowrap;margin-right:8px}
+table.triplets td,table.triplets th{padding:2px 8px;text-align:left}
 """
 
 # Inline on purpose: a click shows the clicked item's <template> in the detail panel.
@@ -112,6 +118,7 @@ def render(view: RunView) -> str:
     """The report as one HTML string."""
     cutter = _MosaicCutter()
     images = {p.index: cutter.cut(p) for p in view.prompts}
+    thumbs = _object_thumbs(view)
     parts = [
         "<!doctype html><html lang=en><head><meta charset=utf-8>",
         f'<meta http-equiv="Content-Security-Policy" content="{_CSP}">',
@@ -126,12 +133,13 @@ def render(view: RunView) -> str:
         '<aside id="detail"><p class="sub">Click a prompt, a triplet or a ground-truth event '
         "to see it here.</p></aside>",
         "</div>",
+        _triplet_table(view, thumbs),
         _memory(view),
         _configuration(view),
         "\n".join(cutter.templates()),
         "\n".join(_prompt_template(view, p, images[p.index]) for p in view.prompts),
-        "\n".join(_event_template(view, i, m, "t") for i, m in enumerate(view.triplets)),
-        "\n".join(_event_template(view, i, m, "g") for i, m in enumerate(view.ground_truth)),
+        "\n".join(_event_template(view, i, m, "t", thumbs) for i, m in enumerate(view.triplets)),
+        "\n".join(_event_template(view, i, m, "g", thumbs) for i, m in enumerate(view.ground_truth)),
         f"</main><script>{_SCRIPT}</script></body></html>\n",
     ]
     return "\n".join(parts)
@@ -276,6 +284,8 @@ def _svg(
             f'<a href="#t{i}" data-d="t{i}" class="tm"><title>{_e(title)}</title>'
             f'<circle cx="{x(m.event.t)}" cy="{rows["triplets"]}" r="7" fill="{_STATUS_COLOURS[m.status]}"/></a>'
         )
+        # neighbours alternate above and higher up, so that two close marks' labels do not overlap
+        out.append(_mark_label(x(m.event.t), rows["triplets"] - (11 if i % 2 == 0 else 20), m, "mlt"))
     for i, m in gts:
         gx, gy = x(m.event.t), rows["ground truth"]
         title = f"{m.event.t - t0:.2f} s ground truth: {m.event.triplet.describe()} ({m.status})"
@@ -284,8 +294,82 @@ def _svg(
             f'<path d="M{gx} {gy - 8}L{gx + 8} {gy}L{gx} {gy + 8}L{gx - 8} {gy}Z" '
             f'fill="{_STATUS_COLOURS[m.status]}"/></a>'
         )
+        out.append(_mark_label(gx, gy - 11 if i % 2 == 0 else gy + 15, m, "mlg"))
     out.append("</svg></div>")
     return "".join(out)
+
+
+def _mark_label(x: float, y: float, m: MarkedEvent, kind: str) -> str:
+    """A triplet's or event's mark says what it is without a hover: ``place_down o2→o5``."""
+    tr = m.event.triplet
+
+    def short(obj: str) -> str:
+        return obj.replace("object_", "o")
+
+    text = f"{tr.action} {short(tr.object)}" + (f"→{short(tr.on)}" if tr.on else "")
+    return f'<text class="{kind}" x="{x}" y="{y}" text-anchor="middle" font-size="9" fill="#3c4043">{_e(text)}</text>'
+
+
+def _object_thumbs(view: RunView) -> dict[str, str]:
+    """A small picture of every known object (Memory's crop, else the scene's or the run's
+    ``object_images/``), as a data URI, to show beside its name."""
+    import cv2
+
+    found: dict[str, bytes] = {}
+    if view.memory is not None:
+        found.update({o.object_id: o.crop_jpeg for o in view.memory.objects if o.crop_jpeg})
+    folders = []
+    if view.scene is not None:
+        folders.append(view.scene.root / "object_images")
+    config = view.info.get("config")
+    if isinstance(config, dict) and config.get("objects"):
+        folders.append(Path(str(config["objects"])))
+    for folder in folders:
+        if folder.is_dir():
+            for path in sorted(folder.iterdir()):
+                if path.suffix.lower() in (".jpg", ".jpeg", ".png") and path.is_file():
+                    found.setdefault(path.stem, path.read_bytes())
+    thumbs = {}
+    for name, data in found.items():
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            continue
+        h, w = image.shape[:2]
+        small = cv2.resize(image, (max(1, round(w * THUMB_PX / h)), THUMB_PX), interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if ok:
+            thumbs[name] = _data_uri(buf.tobytes())
+    return thumbs
+
+
+def _named(obj: str, thumbs: Mapping[str, str]) -> str:
+    """An object's name with its picture beside it."""
+    if not obj:
+        return ""
+    img = f'<img class="thumb" alt="" src="{thumbs[obj]}">' if obj in thumbs else ""
+    return f'<span class="obj">{img}{_e(obj)}</span>'
+
+
+def _triplet_table(view: RunView, thumbs: Mapping[str, str]) -> str:
+    """Every triplet of the run, in time order, in one plain table (as ``carma run`` prints it)."""
+    t0 = view.time_range[0]
+    rows = []
+    for i, m in sorted(enumerate(view.triplets), key=lambda im: (im[1].event.t, im[0])):
+        tt, tr = m.event, m.event.triplet
+        on = f"{_e(tr.relation)} {_named(tr.on, thumbs)}" if tr.on else ""
+        rows.append(
+            f'<tr id="row-t{i}"><td><a href="#t{i}" data-d="t{i}">{tt.t - t0:.2f}</a></td><td>{_e(tt.t)}</td>'
+            f"<td>{_e(tt.actor)}</td><td>{_e(tr.action)}</td><td>{_named(tr.object, thumbs)}</td><td>{on}</td>"
+            f"<td>{_e(tr.receiver)}</td><td>{'yes' if tr.robot_interaction else ''}</td><td>{_e(m.status)}</td></tr>"
+        )
+    legend = " ".join(_named(name, thumbs) for name in sorted(thumbs))
+    return (
+        f'<h2 id="triplets">The run\'s triplets ({len(view.triplets)})</h2>'
+        f'<div class="sub objects">objects: {legend or "-"}</div>'
+        '<table class="triplets"><tr><th>t (s)</th><th>t (epoch s)</th><th>actor</th><th>action</th>'
+        "<th>object</th><th>on / in</th><th>receiver</th><th>robot</th><th>vs ground truth</th></tr>"
+        f"{''.join(rows)}</table>"
+    )
 
 
 def _tick_step(span: float) -> float:
@@ -452,12 +536,13 @@ def _prompt_template(view: RunView, p: PromptEntry, images: _Images) -> str:
     )
 
 
-def _event_template(view: RunView, i: int, m: MarkedEvent, kind: str) -> str:
+def _event_template(view: RunView, i: int, m: MarkedEvent, kind: str, thumbs: Mapping[str, str]) -> str:
     t0 = view.time_range[0]
     what = "triplet" if kind == "t" else "ground-truth event"
     other = "ground truth" if kind == "t" else "triplet"
     fields = [
         ("event", _e(m.event.triplet.describe())),
+        ("objects", " ".join(_named(o, thumbs) for o in (m.event.triplet.object, m.event.triplet.on) if o) or "-"),
         ("status", _tag(m.status, _STATUS_COLOURS[m.status])),
         ("time", f"{m.event.t:.3f} ({m.event.t - t0:.2f} s)"),
         (
