@@ -48,3 +48,38 @@ def test_own_recording_scored_with_matched_actors(kind: str, scene_dir: Path, tm
     assert data["f1"] >= 0.8, data
     (mapping,) = data["actor_mapping"]
     assert list(mapping["mapping"].values()) == ["67bc6c24b50c035c485bbf56"]
+
+
+@pytest.mark.slow
+def test_view_of_a_video_run_shows_the_prompts_and_reads_the_video_again(
+    clip: Path, scene_dir: Path, tmp_path: Path, capsys
+) -> None:
+    """`carma view` on an MP4 run: every prompt with its mosaic (kept by default), and `--video`
+    from the input run.json names; a moved input is one line, `--input` says where it is now."""
+    import shutil
+
+    import cv2
+
+    video = shutil.copy(clip, tmp_path / "clip.mp4")
+    out = tmp_path / "out"
+    argv = ["run", str(video), "--objects", str(scene_dir / "object_images"), "--out", str(out), "--json"]
+    assert cli(argv) == 0
+    prompts = json.loads(capsys.readouterr().out)["counts"]["prompts"]
+    assert prompts > 0 and len(list((out / "prompts").glob("*.jpg"))) == prompts
+
+    annotated = tmp_path / "annotated.mp4"
+    assert cli(["view", str(out), "--video", str(annotated)]) == 0
+    said = capsys.readouterr().out
+    assert "no prompt images" not in said and f"wrote {annotated}" in said
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert html.count('class="pm"') == prompts and "prompt image missing" not in html
+    frames = cv2.VideoCapture(str(annotated))
+    assert int(frames.get(cv2.CAP_PROP_FRAME_COUNT)) == 24  # every frame of the input, read again
+    frames.release()
+
+    moved = Path(shutil.move(video, tmp_path / "elsewhere.mp4"))
+    assert cli(["view", str(out), "--video", str(annotated)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{video}: the run's input" in err and "--input" in err
+    assert cli(["view", str(out), "--video", str(annotated), "--input", str(moved)]) == 0
+    assert f"note: reading the run's input from {moved} (run.json names {video})" in capsys.readouterr().out

@@ -73,7 +73,7 @@ def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys
     views = [table.render(seed) for seed in range(3)]
     recording = write_rgbd_recording(tmp_path / "rec", [(v.image, v.depth) for v in views], views[0].intrinsics)
     out = tmp_path / "out"
-    assert cli(["run", str(recording), "--out", str(out), "--json"]) == 0
+    assert cli(["run", str(recording), "--fps", "15", "--out", str(out), "--json"]) == 0  # no timestamps.txt
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["frames"] == 3 and summary["counts"]["prompts"] == 0  # nobody at this table
     assert cli(["memory", "show", f"sqlite:///{out / 'memory.db'}", "--json"]) == 0

@@ -57,8 +57,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         t = time.perf_counter()
         written.append((timeline_png(view, args.png), time.perf_counter() - t))
     if args.video or args.rerun:
-        from carma.view.inputs import with_input_frames
+        from carma.view.inputs import run_input, with_input_frames
 
+        named = run_input(view)
+        if args.input is not None and named is not None and Path(named).resolve() != args.input.resolve():
+            out.print(f"note: reading the run's input from {args.input} (run.json names {named})")
         view = with_input_frames(view, args.input)  # a run on a video: its frames, read again
     for wanted, module, function in (
         (args.video, "carma.view.video", "write_video"),

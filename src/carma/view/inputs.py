@@ -94,8 +94,6 @@ def with_input_frames(view: RunView, input: str | Path | None = None) -> RunView
             f"{named}: the run's input (named in {view.out / 'run.json'}) is not there any more; "
             "pass --input PATH to read it from where it is now"
         )
-    if input is not None and Path(spec).resolve() != Path(named).resolve():
-        logger.warning("reading the run's input from %s (run.json names %s)", spec, named)
     config = view.info.get("config") or {}
     options = {k: v for k, v in (config.get("source_options") or {}).items() if v is not None}
     scene = _input_scene(spec, config, options)
