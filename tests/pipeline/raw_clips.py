@@ -29,10 +29,10 @@ def person_frames(scene_dir: Path, start: int = 20, stop: int = 44) -> list[np.n
     return frames
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0) -> Path:
+def write_video(path: Path, frames: list[np.ndarray], fps: float = 4.0, codec: str = "mp4v") -> Path:
     import cv2
 
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (640, 480))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*codec), fps, (640, 480))
     for frame in frames:
         writer.write(frame)
     writer.release()
@@ -65,3 +65,64 @@ def set_mp4_creation_time(path: Path, epoch_s: float) -> Path:
     data[at + 8 : at + 12] = int(epoch_s + 2082844800).to_bytes(4, "big")  # seconds since 1904
     path.write_bytes(bytes(data))
     return path
+
+
+def whole_scene(scene_dir: Path) -> tuple[list[np.ndarray], list[float]]:
+    """Every frame of a scene as a 640x480 camera image (its person crop on a plain background), with its time."""
+    scene = CarmaScene.open(scene_dir)
+    frames, times = [], []
+    for ref in scene.frames:
+        crop = ref.load().persons[0].crop[:390, :470]
+        canvas = np.full((480, 640, 3), 235, np.uint8)
+        h, w = crop.shape[:2]
+        canvas[45 : 45 + h, 85 : 85 + w] = crop
+        frames.append(canvas)
+        times.append(ref.timestamp)
+    return frames, times
+
+
+def scene_as_video(scene_dir: Path, path: Path) -> tuple[Path, float]:
+    """The scene as a camera at its own rate would have filmed it: an MP4 at the recording's
+    median frame rate, each frame at its time's slot, the recording's gaps (dropped frames)
+    filled with the frame before, so that a video time is the recorded time within about
+    one frame, and the recording's start in the MP4's header (as cameras write it).
+
+    Motion-JPEG in the MP4, as a good camera's quality: OpenCV's default MPEG-4 encoder
+    (about 38 dB PSNR here, against 45) changes the crops enough to change ``local``'s answers.
+    Returns the file and the time of its first frame."""
+    frames, times = whole_scene(scene_dir)
+    fps = 1.0 / float(np.median(np.diff(times)))
+    video: list[np.ndarray] = []
+    for frame, t in zip(frames, times, strict=True):
+        slot = max(len(video), round((t - times[0]) * fps))
+        video += [video[-1]] * (slot - len(video)) if video else []
+        video.append(frame)
+    return set_mp4_creation_time(write_video(path, video, fps, codec="MJPG"), times[0]), times[0]
+
+
+def scene_as_image_folder(scene_dir: Path, folder: Path) -> Path:
+    """The scene as an image folder with its clock in ``timestamps.txt``."""
+    import cv2
+
+    frames, times = whole_scene(scene_dir)
+    folder.mkdir(parents=True)
+    for i, frame in enumerate(frames):
+        cv2.imwrite(str(folder / f"{i:04d}.jpg"), frame)
+    (folder / "timestamps.txt").write_text("".join(f"{t!r}\n" for t in times))
+    return folder
+
+
+def scene_as_rosbag(scene_dir: Path, path: Path, topic: str = "/camera/color/image_raw/compressed") -> Path:
+    """The scene as a ROS 2 bag (MCAP) of JPEG CompressedImage messages stamped with the scene's times."""
+    import cv2
+
+    from fakes.ros_recordings import TS, header, write_bag
+
+    frames, times = whole_scene(scene_dir)
+    msgs = [
+        TS.types["sensor_msgs/msg/CompressedImage"](
+            header=header(t), format="jpeg", data=np.frombuffer(cv2.imencode(".jpg", f)[1].tobytes(), np.uint8)
+        )
+        for f, t in zip(frames, times, strict=True)
+    ]
+    return write_bag(path, {topic: msgs})

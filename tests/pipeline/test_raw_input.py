@@ -40,6 +40,10 @@ def test_image_folder_runs_through_tracker_detector_and_local_reasoner(
         str(out),
         "--json",
     ]
+    # No timestamps.txt: the clock must be given (no rate is guessed), here as the camera's 4 fps.
+    assert cli(argv) == 2
+    assert "no clock for these 24 images" in capsys.readouterr().err and not out.exists()
+    argv += ["--fps", "4"]
     assert cli(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["frames"] == 24
@@ -69,7 +73,7 @@ def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys
     views = [table.render(seed) for seed in range(3)]
     recording = write_rgbd_recording(tmp_path / "rec", [(v.image, v.depth) for v in views], views[0].intrinsics)
     out = tmp_path / "out"
-    assert cli(["run", str(recording), "--out", str(out), "--json"]) == 0
+    assert cli(["run", str(recording), "--fps", "15", "--out", str(out), "--json"]) == 0  # no timestamps.txt
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["frames"] == 3 and summary["counts"]["prompts"] == 0  # nobody at this table
     assert cli(["memory", "show", f"sqlite:///{out / 'memory.db'}", "--json"]) == 0

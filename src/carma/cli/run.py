@@ -39,7 +39,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     add_run_settings(p)
     p.add_argument(
-        "--save-prompts", action="store_true", help="also write each prompt as an image mosaic to OUT/prompts/"
+        "--save-prompts",
+        action=argparse.BooleanOptionalAction,
+        default=default_of(RunConfig, "save_prompts"),
+        help="write each prompt as an image mosaic to OUT/prompts/, what carma view shows (default: on, "
+        "at most 256 MiB a run)",
     )
     p.add_argument(
         "--start-time",
@@ -78,7 +82,9 @@ def add_parser(sub: Any) -> None:
         "a recording is played at its own speed",
     )
     p.add_argument("--max-pending", type=int, default=8, help="live loop: prompts waiting for the reasoner at most (8)")
-    p.add_argument("--fps", type=float, help="frame rate of an image folder without timestamps.txt (default 15)")
+    p.add_argument(
+        "--fps", type=float, help="frame rate of an image folder without timestamps.txt (needed then: none is guessed)"
+    )
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in an existing --out folder")
@@ -127,11 +133,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     pipeline = Pipeline(config)
     publishers: list[Any] = []
     try:
-        pipeline.open_out()  # a folder another run holds is refused before anything is shown
+        # Refusals first, then every check (reasoner, Memory; the input is opened when the pipeline
+        # is built), and only then is anything made in OUT: a start that fails leaves nothing behind.
+        pipeline.check_out()
         pipeline.preflight()  # before the progress bar: an unreachable endpoint is one line
+        pipeline.open_out()
         publishers = [open_publisher(spec) for spec in args.publish]
         with progress() as bar:
-            total = len(pipeline.scene.frames) or None
+            total = pipeline.frame_total()
             task = bar.add_task(f"{pipeline.scene.name} [{config.configuration.value}]", total=total, status="")
             published = 0
 
@@ -196,7 +205,8 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
         else:
             source = live.pipeline.scene.iter_frames()
         with progress() as bar:
-            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=None, status="")
+            total = source.total if live.pipeline.raw else live.pipeline.frame_total()
+            task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=total, status="")
             wall0, first = 0.0, None
             try:
                 for frame in source:

@@ -13,6 +13,7 @@ stream in ``OUT/answers/`` (its top-level files are the grounded events), and
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,13 @@ def _result_files(folder: Path, side: str) -> dict[str, Path]:
     return {p.name: p for p in folder.iterdir() if p.suffix == ".json" and _RESULT_NAME.match(p.name)}
 
 
+def _renamed(name: str, actors: Mapping[str, str]) -> str:
+    match = _RESULT_NAME.match(name)
+    if match is None or match["person"] not in actors:
+        return name
+    return f"{match['ts']}_id_{actors[match['person']]}.{match['ext']}"
+
+
 def same_action(a: str, b: str) -> bool:
     """TSR's action equality: the word itself, up to the dataset's synonyms.
 
@@ -70,10 +78,13 @@ def answer_stream(folder: Path) -> Path:
     return answers if answers.is_dir() else Path(folder)
 
 
-def task_success_rate(pred_dir: Path, gt_dir: Path) -> TsrResult:
+def task_success_rate(pred_dir: Path, gt_dir: Path, actors: Mapping[str, str] | None = None) -> TsrResult:
     """Score a predictions folder (its answer stream, :func:`answer_stream`) against a
-    per-prompt ground-truth folder."""
+    per-prompt ground-truth folder; ``actors`` renames predicted persons to annotated ones
+    first (:func:`carma.evaluation.actors.match_tsr_actors`)."""
     pred = _result_files(answer_stream(pred_dir), "prediction")
+    if actors:
+        pred = {_renamed(name, actors): path for name, path in pred.items()}
     gt = _result_files(gt_dir, "ground-truth")
     if not gt:
         raise DatasetError(f"{gt_dir}: no <ts>_id_<person>.json ground-truth files")

@@ -53,6 +53,10 @@ from carma.types import Frame, PersonView, TimedTriplet, Triplet
 
 logger = logging.getLogger(__name__)
 
+#: Prompt mosaics a run writes to ``OUT/prompts/`` at most (about 5000 prompts of a 5-object
+#: scene at 50 KB each); the run goes on without images beyond it.
+MOSAIC_BUDGET_BYTES = 256 * 2**20
+
 
 @dataclass
 class PromptRecord:
@@ -181,6 +185,9 @@ class Pipeline:
         self.out = OutputFolder(Path(config.out))
         self._entries: list[dict[str, Any]] | None = None  # the journal, once open_out() locked the folder
         self._preflight_done = False
+        self._frames_seen = 0
+        self._mosaic_bytes = 0
+        self._made_memory: list[Path] = []  # a SQLite Memory's files this run created
 
     # Memory is opened lazily so that a bad URL fails before any frame is read, with one line.
     def _open_memory(self) -> Any:
@@ -188,16 +195,29 @@ class Pipeline:
             return self._memory
         from carma.memory import open_memory
 
-        self._memory = open_memory(self.config.memory_url)
+        url = self.config.memory_url
+        if url.lower().startswith("sqlite:///") and ":memory:" not in url:
+            from carma.memory.sqlite import sqlite_path
+
+            path = Path(sqlite_path(url))
+            if not path.exists():
+                self._made_memory = [path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")]
+        self._memory = open_memory(url)
         return self._memory
 
     def close(self) -> None:
-        """Close the reasoner, the output folder, and the Memory if this pipeline opened it."""
-        self.out.close()
+        """Close the reasoner, the output folder, and the Memory if this pipeline opened it.
+        A start that failed before its first frame leaves nothing behind that it made
+        (:meth:`OutputFolder.discard`): the same command, once the cause is fixed, just runs."""
         self.reasoner.close()
         if self._memory is not None and self._owns_memory:
             self._memory.close()
             self._memory = None
+        if self._frames_seen == 0:
+            out = self.out.path.resolve()
+            made = [str(p.resolve().relative_to(out)) for p in self._made_memory if p.resolve().is_relative_to(out)]
+            self.out.discard(also=made if self._owns_memory else ())
+        self.out.close()
 
     def _import_scene(self, store: Any) -> None:
         if self.raw:
@@ -233,7 +253,20 @@ class Pipeline:
                     frame = replace(tracker.update(frame), index=index)
                 for transform in self.transforms:
                     frame = transform(frame)
+                self._frames_seen += 1  # a run that got a frame this far is kept when it fails
                 yield frame
+
+    def frame_total(self) -> int | None:
+        """How many frames the run will read, where the input says (for progress bars): a
+        dataset scene's, a video file's, an image folder's, a bag's; ``None`` for a stream."""
+        if not self.raw:
+            return len(self.scene.frames) or None
+        from carma.perception.sources import open_source, source_kind
+
+        if source_kind(str(self.config.scene)) in ("camera", "rosbridge"):
+            return None
+        with open_source(str(self.config.scene), **source_options(self.config)) as source:
+            return source.total
 
     def _objects_seen_at(self, store: Any, t: float) -> None:
         """The known objects were at the table when the recording started: on its clock, not
@@ -243,10 +276,20 @@ class Pipeline:
         for obj in self.scene.objects:
             store.upsert_instance(Instance(id=obj.id, kind="object", label=obj.id, first_seen=t, last_seen=t))
 
+    def check_out(self) -> None:
+        """Refuse an output folder that holds a run (without ``resume``/``overwrite``) or that
+        another run uses, creating nothing (:meth:`OutputFolder.check`)."""
+        config = self.config
+        OutputFolder(Path(config.out), resume=config.resume, overwrite=config.overwrite).check()
+
     def preflight(self) -> None:
-        """Check the reasoner's endpoint once, before the first frame (``run`` does it too)."""
+        """Check once, before the first frame and before anything is made in ``out``, that the
+        reasoner's endpoint answers and that a Memory given by URL opens (``run`` does it too;
+        the input was opened when the pipeline was built)."""
         if not self._preflight_done:
             self.reasoner.preflight()
+            if self.config.memory.url is not None:
+                self._open_memory()
             self._preflight_done = True
 
     def _should_prompt(self, frame: Frame, view: PersonView) -> bool:
@@ -260,8 +303,8 @@ class Pipeline:
             return self.reasoner.answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
-        except EndpointUnavailable:
-            raise  # the endpoint is down: the run stops (what was asked is in the journal)
+        except EndpointUnavailable as e:  # the endpoint is down: the run stops (what was asked is in the journal)
+            raise EndpointUnavailable(f"{e}; run stopped (--resume continues it)", retriable=True) from e
         except ReasonerError as e:
             return None, self._redact(f"reasoner failed: {e}")
 
@@ -579,9 +622,19 @@ class Pipeline:
     def _save_mosaic(self, prompt: Prompt) -> None:
         import cv2
 
-        ok, buf = cv2.imencode(".jpg", prompt.mosaic())
-        if ok:
-            self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+        if self._mosaic_bytes >= MOSAIC_BUDGET_BYTES:
+            return
+        ok, buf = cv2.imencode(".jpg", prompt.mosaic(), [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if not ok:
+            return
+        self.out.write(self.out.result_file(prompt.timestamp, prompt.person_id, "jpg"), buf.tobytes())
+        self._mosaic_bytes += len(buf)
+        if self._mosaic_bytes >= MOSAIC_BUDGET_BYTES:
+            logger.warning(
+                "%s: prompt images reached %d MiB; later prompts are not saved as images (the run goes on)",
+                self.out.path / "prompts",
+                MOSAIC_BUDGET_BYTES >> 20,
+            )
 
     def _write_run_file(self, result: RunResult, started: float) -> None:
         data = {
