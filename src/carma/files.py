@@ -8,9 +8,12 @@ shared machine, another user must not read who was filmed doing what.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import IO
+
+from carma.errors import ConfigError
 
 #: The mode of every file carma creates that holds person images or run records.
 PRIVATE_MODE = 0o600
@@ -31,8 +34,17 @@ def write_private(path: Path, data: str | bytes) -> None:
 
 
 def open_private_append(path: Path) -> IO[str]:
-    """``path`` opened for appending text, created 0600 (an existing file is made 0600)."""
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, PRIVATE_MODE)
+    """``path`` opened for appending text, created 0600 (an existing file is made 0600).
+
+    Never through a symlink (``O_NOFOLLOW``) and never a FIFO or device: a link planted in a
+    folder someone sent you must not make carma append to, or chmod, the file it points to."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, PRIVATE_MODE)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot open for writing ({e.strerror or e}; a symlink is never followed)") from e
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise ConfigError(f"{path}: not a regular file")
     os.fchmod(fd, PRIVATE_MODE)
     return os.fdopen(fd, "a", encoding="utf-8")
 

@@ -32,6 +32,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--video", type=Path, metavar="FILE", help="also an annotated video (.mp4, .avi)")
     p.add_argument("--rerun", type=Path, metavar="FILE", help="also a rerun recording (.rrd; extra carma-hri[rerun])")
     p.add_argument("--png", type=Path, metavar="FILE", help="also the timeline against ground truth as a PNG")
+    p.add_argument(
+        "--memory",
+        metavar="URL",
+        help="the run's Memory (default: OUT/memory.db; the URL run.json names is never opened)",
+    )
     p.set_defaults(func=cmd_view)
 
 
@@ -40,7 +45,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     out = console()
     started = time.perf_counter()
-    view = load_run(args.out, args.scene, args.data)
+    view = load_run(args.out, args.scene, args.data, memory=args.memory)
     for problem in view.problems:
         out.print(f"note: {problem}")
     report = write_report(view, args.html or args.out / "report.html")

@@ -14,7 +14,6 @@ Example::
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
@@ -30,9 +29,10 @@ import numpy as np
 
 from carma.config import Configuration
 from carma.datasets.paths import GROUND_TRUTH, GROUND_TRUTH_FILE, OBJECT_IMAGES, PERSON_ACTIONS, RUNS
-from carma.datasets.safe_pickle import MAX_DEPTH, load_pickle, read_regular_file
+from carma.datasets.safe_pickle import load_pickle, read_regular_file
 from carma.errors import DatasetError
 from carma.types import ROBOT_HAND, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
+from carma.untrusted import load_json_file
 
 logger = logging.getLogger(__name__)
 
@@ -114,40 +114,8 @@ def parse_result_name(name: str) -> tuple[float, str]:
 
 
 def read_json(path: Path) -> Any:
-    """Read a JSON file; a missing or malformed file is a one-line :class:`DatasetError`."""
-    try:
-        text = read_regular_file(Path(path)).decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise DatasetError(f"{path}: not UTF-8 text (byte {e.start})") from e
-    return loads_json(text, path)
-
-
-_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
-_JSON_BRACKET = re.compile(r"[\[\]{}]")
-
-
-def json_depth(text: str) -> int:
-    """The deepest nesting of arrays and objects in JSON ``text``; a linear scan, no recursion."""
-    depth = deepest = 0
-    for match in _JSON_BRACKET.finditer(_JSON_STRING.sub("", text)):
-        if match.group() in "[{":
-            depth += 1
-            deepest = max(deepest, depth)
-        else:
-            depth -= 1
-    return deepest
-
-
-def loads_json(text: str, source: object, max_depth: int = MAX_DEPTH) -> Any:
-    """``json.loads`` with its nesting bounded first; every failure a one-line :class:`DatasetError`."""
-    if json_depth(text) > max_depth:
-        raise DatasetError(f"{source}: JSON nested deeper than {max_depth} levels")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{source}: malformed JSON (line {e.lineno}, column {e.colno}: {e.msg})") from e
-    except (RecursionError, ValueError) as e:  # ValueError: an integer of more than 4300 digits
-        raise DatasetError(f"{source}: malformed JSON ({type(e).__name__}: {str(e)[:80]})") from e
+    """Read a JSON file; a missing, oversized or malformed file is a one-line :class:`DatasetError`."""
+    return load_json_file(Path(path))
 
 
 #: Spellings of ``robot_interaction`` as a string that the real annotations use (``"True"``).

@@ -19,10 +19,8 @@ from __future__ import annotations
 
 import io
 import operator
-import os
 import pickle
 import pickletools
-import stat
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -400,21 +398,12 @@ def loads_restricted(data: bytes, source: str = "<bytes>") -> Any:
 
 
 def read_regular_file(path: Path) -> bytes:
-    """The bytes of ``path``; anything but a regular file (a FIFO, a device) is a
-    :class:`DatasetError`, found without blocking on it."""
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except OSError as e:
-        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise DatasetError(f"{path}: not a regular file")
-        with os.fdopen(fd, "rb", closefd=False) as f:
-            return f.read()
-    except OSError as e:
-        raise DatasetError(f"{path}: cannot read ({e.strerror or e})") from e
-    finally:
-        os.close(fd)
+    """The bytes of ``path``; anything but a regular file (a FIFO, a device) or a file over
+    :data:`~carma.untrusted.MAX_FILE_BYTES` is a :class:`DatasetError`, found without
+    blocking on it or reading it."""
+    from carma.untrusted import read_untrusted
+
+    return read_untrusted(Path(path))
 
 
 def load_pickle(path: Path) -> Any:

@@ -32,7 +32,7 @@ from carma.types import TimedTriplet, Triplet
 def stored_json(text: str, what: str) -> dict[str, Any]:
     """A JSON object stored in Memory (meta, evidence, counts); a corrupt or hostile value
     (malformed, nested too deep, not an object) is a one-line :class:`MemoryStoreError`."""
-    from carma.datasets.carma import loads_json
+    from carma.untrusted import loads_json
 
     try:
         value = loads_json(text, f"stored {what}")

@@ -46,7 +46,6 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import ConfigError
-from carma.files import write_private
 from carma.memory.worldstate import ROBOT_HAND, WorldState, _action
 from carma.types import Action, TimedTriplet, Triplet
 
@@ -249,9 +248,10 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
     ``processing_time.json`` is copied along, so the grounded run reports the same time.
     """
     import json
-    import shutil
 
     from carma.datasets.carma import _RESULT_NAME, read_result_folder, result_name
+    from carma.pipeline.outdir import MANIFEST, OutputFolder
+    from carma.untrusted import read_untrusted
 
     run_dir, out = Path(run_dir), Path(out)
     answers = read_result_folder(run_dir)
@@ -259,24 +259,31 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
         raise ConfigError(f"{out}: --out must not be the run folder itself")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: --out exists and is not a folder")
-    if out.is_dir() and any(_RESULT_NAME.match(p.name) for p in out.iterdir()):
-        if not overwrite:
-            raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
-        for p in out.iterdir():
-            if _RESULT_NAME.match(p.name) or p.name == "grounding.jsonl":
-                p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    held = out.is_dir() and ((out / MANIFEST).exists() or any(_RESULT_NAME.match(p.name) for p in out.iterdir()))
+    if held and not overwrite:
+        raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
     result = ground_answers(answers, objects=scene.object_ids())
     files: dict[tuple[float, str], list[dict[str, Any]]] = {}
     for decision in result.decisions:
         if decision.events:
             files.setdefault((decision.t, decision.actor), []).extend(e.to_dict() for e in decision.events)
-    for (t, actor), entries in files.items():
-        write_private(out / result_name(t, actor), json.dumps(entries, indent=4))
-    lines = [json.dumps(d.to_json()) for d in result.changed]
-    write_private(out / "grounding.jsonl", "".join(line + "\n" for line in lines))
-    if (run_dir / "processing_time.json").exists():
-        shutil.copy(run_dir / "processing_time.json", out / "processing_time.json")
+    # The output folder's manifest: --overwrite removes the files an earlier `carma ground`
+    # wrote, and a triplet file it never wrote makes it stop rather than delete or mix with it.
+    with OutputFolder(out, overwrite=overwrite, journal=False) as folder:
+        folder.open("ground")
+        foreign = sorted(p.name for p in out.iterdir() if _RESULT_NAME.match(p.name) and not folder.listed(p.name))
+        if foreign:
+            raise ConfigError(
+                f"{out}: holds {len(foreign)} triplet files carma did not write (first: {foreign[0]}); "
+                "move them away or choose another --out"
+            )
+        for (t, actor), entries in files.items():
+            folder.write(result_name(t, actor), json.dumps(entries, indent=4))
+        lines = [json.dumps(d.to_json()) for d in result.changed]
+        folder.write("grounding.jsonl", "".join(line + "\n" for line in lines))
+        timing = run_dir / "processing_time.json"
+        if timing.exists():
+            folder.write(timing.name, read_untrusted(timing))
     return result
 
 

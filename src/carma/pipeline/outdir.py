@@ -15,6 +15,11 @@ Layout of ``OUT/``::
 
 The lock is an advisory ``flock`` on ``.carma/lock``: the kernel drops it when the holder
 dies (SIGKILL, power cut), so ``--resume`` after a crash never finds a stale lock.
+
+A folder may come from anyone (``--resume`` of a folder you were sent): carma opens nothing
+in it through a symlink (``O_NOFOLLOW``; a planted ``.carma/lock -> ~/.bashrc`` is refused,
+never truncated), reads its journal, manifest and ``run.json`` with the discipline of
+:mod:`carma.untrusted`, and ``--overwrite`` empties ``cache/`` of cache entries only.
 """
 
 from __future__ import annotations
@@ -24,16 +29,18 @@ import fcntl
 import json
 import logging
 import os
-import shutil
+import re
 import socket
+import stat
 import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
-from carma.datasets.carma import result_name
-from carma.errors import ConfigError
+from carma.datasets.carma import check_person_id, check_timestamp, result_name
+from carma.errors import ConfigError, DatasetError
 from carma.files import open_private_append, write_private
+from carma.untrusted import check_record, json_lines, load_json_file, read_text
 
 logger = logging.getLogger(__name__)
 
@@ -49,6 +56,31 @@ MANIFEST = f"{STATE_DIR}/files"
 #: Files with fixed names that only carma writes into an output folder.
 _OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE)
 
+#: Everything carma opens by a fixed name inside ``OUT``: none of them may be a symlink.
+_FIXED_NAMES = (*_OWN_NAMES, "memory.db", CACHE_DIR, PROMPTS_DIR, STATE_DIR, LOCK_FILE, MANIFEST)
+
+#: A response cache entry (``cache/<key[:2]>/<key>.json``): all ``--overwrite`` removes there.
+_CACHE_ENTRY = re.compile(r"[0-9a-f]{64}\.json")
+
+#: The fields of a journal line (the others pass unchanged): types, ``float`` finite.
+_JOURNAL_FIELDS: dict[str, tuple[type | None, ...]] = {
+    "t": (float,),
+    "person": (str,),
+    "frame": (int,),
+    "outcome": (str,),
+    "latency_s": (float,),
+    "tokens_in": (int,),
+    "tokens_out": (int,),
+    "images": (int,),
+    "attempts": (int,),
+    "cached": (bool,),
+    "answer": (dict, None),
+    "error": (str, None),
+    "key": (str,),
+    "evidence": (dict, None),
+    "captions": (list, None),
+}
+
 
 class OutputFolder:
     """``--out`` for one run: :meth:`open` locks it and prepares it (new, resumed or
@@ -60,13 +92,23 @@ class OutputFolder:
         resume: continue the run the folder holds.
         overwrite: remove what carma wrote there before (nothing else) and start afresh.
         keep_cache: with ``overwrite``, keep the VLM response cache.
+        journal: keep a journal (``carma ground`` writes none, only files).
     """
 
-    def __init__(self, path: Path, *, resume: bool = False, overwrite: bool = False, keep_cache: bool = False) -> None:
+    def __init__(
+        self,
+        path: Path,
+        *,
+        resume: bool = False,
+        overwrite: bool = False,
+        keep_cache: bool = False,
+        journal: bool = True,
+    ) -> None:
         self.path = Path(path)
         self.resume = resume
         self.overwrite = overwrite
         self.keep_cache = keep_cache
+        self.keeps_journal = journal
         self._lock: IO[str] | None = None
         self._manifest: IO[str] | None = None
         self._journal: IO[str] | None = None
@@ -79,6 +121,7 @@ class OutputFolder:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"{out}: --out exists and is not a folder")
         out.mkdir(parents=True, exist_ok=True)
+        self._refuse_links()
         self._acquire()
         try:
             existing = any((out / name).exists() for name in (JOURNAL, RUN_FILE)) or bool(self._read_manifest())
@@ -94,8 +137,9 @@ class OutputFolder:
                 self._check_configuration(configuration)
             self._listed = set(self._read_manifest())
             self._manifest = open_private_append(out / MANIFEST)
-            self._journal = open_private_append(out / JOURNAL)
-            self._list(JOURNAL)
+            if self.keeps_journal:
+                self._journal = open_private_append(out / JOURNAL)
+                self._list(JOURNAL)
             return journal
         except BaseException:
             self.close()
@@ -133,6 +177,10 @@ class OutputFolder:
         self._journal.write(json.dumps(entry) + "\n")
         self._journal.flush()
 
+    def listed(self, name: str) -> bool:
+        """Whether ``OUT/name`` is one of the files carma wrote here."""
+        return name in self._listed
+
     def result_file(self, t: float, person: str, suffix: str = "json") -> str:
         name = result_name(t, person, suffix)
         return f"{PROMPTS_DIR}/{name}" if suffix == "jpg" else name
@@ -146,10 +194,35 @@ class OutputFolder:
         self._listed.add(name)
 
     # -- internals ------------------------------------------------------------------------
+    def _refuse_links(self) -> None:
+        """A planted symlink among carma's fixed names would have it write where the link
+        points (outside ``OUT``): refused, as a ``.carma`` or ``cache`` that is not a folder."""
+        for name in _FIXED_NAMES:
+            path = self.path / name
+            try:
+                mode = path.lstat().st_mode
+            except FileNotFoundError:
+                continue
+            except OSError as e:
+                raise ConfigError(f"{path}: cannot inspect ({e.strerror or e})") from e
+            if stat.S_ISLNK(mode):
+                raise ConfigError(f"{path}: a symlink; carma writes only real files and folders inside --out")
+            folder = name in (CACHE_DIR, PROMPTS_DIR, STATE_DIR)
+            if folder != stat.S_ISDIR(mode) or (not folder and not stat.S_ISREG(mode)):
+                kind = "a folder" if folder else "a regular file"
+                raise ConfigError(f"{path}: not {kind}; move it away or choose another --out")
+
     def _acquire(self) -> None:
         (self.path / STATE_DIR).mkdir(exist_ok=True)
         lock_path = self.path / LOCK_FILE
-        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            # O_NOFOLLOW: a link planted after _refuse_links() is still never followed.
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o600)
+        except OSError as e:
+            raise ConfigError(f"{lock_path}: cannot open the lock ({e.strerror or e})") from e
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise ConfigError(f"{lock_path}: not a regular file")
         handle = os.fdopen(fd, "r+", encoding="utf-8")
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -168,28 +241,30 @@ class OutputFolder:
 
     def _read_manifest(self) -> list[str]:
         path = self.path / MANIFEST
-        if not path.is_file():
+        if not path.exists():
             return []
-        return [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line]
+        text = read_text(path, follow=False)
+        return [line for line in text.splitlines() if line]
 
     def _read_journal(self) -> list[dict[str, Any]]:
         path = self.path / JOURNAL
-        if not path.is_file():
+        if not path.exists():
             return []
         entries: list[dict[str, Any]] = []
         torn = False
-        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                entry = json.loads(line)
-            except json.JSONDecodeError:
+        for n, entry in json_lines(path, follow=False):
+            if entry is None:
                 # A run killed mid-write leaves at most one torn last line: redo that prompt.
                 logger.warning("%s line %d: torn journal entry dropped (the prompt is asked again)", path, n)
                 torn = True
                 continue
-            if not isinstance(entry, dict) or not {"t", "person"} <= entry.keys():
-                raise ConfigError(f"{path} line {n}: not a journal entry")
+            where = f"{path} line {n}"
+            try:
+                check_record(entry, _JOURNAL_FIELDS, {"t", "person"}, where)
+                check_timestamp(entry["t"], where)
+                check_person_id(entry["person"], where)
+            except DatasetError as e:
+                raise ConfigError(f"{e} (not a journal entry)") from e
             entries.append(entry)
         if torn:
             write_private(path, "".join(json.dumps(e) + "\n" for e in entries))
@@ -197,13 +272,13 @@ class OutputFolder:
 
     def _check_configuration(self, configuration: str) -> None:
         run_file = self.path / RUN_FILE
-        if not run_file.is_file():
+        if not run_file.exists():
             return
-        try:
-            previous = json.loads(run_file.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            return
-        old = previous.get("config", {}).get("configuration") if isinstance(previous, dict) else None
+        previous = load_json_file(run_file, follow=False)
+        config = previous.get("config") if isinstance(previous, dict) else None
+        if not isinstance(config, dict):
+            raise ConfigError(f"{run_file}: not a carma run record (no 'config' object)")
+        old = config.get("configuration")
         if old and old != configuration:
             raise ConfigError(f"{self.path}: holds a run of configuration {old}, not {configuration}")
 
@@ -230,11 +305,30 @@ class OutputFolder:
             removed += 1
         with contextlib.suppress(OSError):
             (self.path / PROMPTS_DIR).rmdir()  # only when nothing else is in it
-        cache = self.path / CACHE_DIR
-        if cache.is_dir() and not self.keep_cache:
-            shutil.rmtree(cache)
+        if not self.keep_cache:
+            removed += self._empty_cache()
         (self.path / MANIFEST).unlink(missing_ok=True)
         logger.info("%s: --overwrite removed %d files of earlier runs", self.path, removed)
+
+    def _empty_cache(self) -> int:
+        """Remove the response cache's entries (``cache/ab/ab….json``) and nothing else:
+        a file of yours in ``cache/`` stays, and no link is followed."""
+        cache = self.path / CACHE_DIR
+        removed = 0
+        if not cache.is_dir() or cache.is_symlink():
+            return 0
+        for shard in cache.iterdir():
+            if shard.is_symlink() or not shard.is_dir() or not re.fullmatch(r"[0-9a-f]{2}", shard.name):
+                continue
+            for entry in shard.iterdir():
+                if _CACHE_ENTRY.fullmatch(entry.name) and entry.name.startswith(shard.name) and not entry.is_dir():
+                    entry.unlink(missing_ok=True)
+                    removed += 1
+            with contextlib.suppress(OSError):
+                shard.rmdir()  # only when nothing else is in it
+        with contextlib.suppress(OSError):
+            cache.rmdir()
+        return removed
 
 
 __all__ = ["GROUNDING_FILE", "JOURNAL", "RUN_FILE", "OutputFolder"]

@@ -211,9 +211,8 @@ class OpenAIBackend(TextReasoner):
     def _make_client(self, key: str) -> Any:
         import openai
 
-        http = bounded_http_client(
-            self.timeout_s, self.max_response_bytes, timeout=self.timeout_s, follow_redirects=True
-        )
+        # Redirects: followed within the server's origin only (bounded_http_client).
+        http = bounded_http_client(self.timeout_s, self.max_response_bytes, timeout=self.timeout_s)
         client = openai.OpenAI(
             api_key=key, base_url=self.base_url, timeout=self.timeout_s, max_retries=0, http_client=http
         )

@@ -31,6 +31,7 @@ import random
 import re
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -116,7 +117,8 @@ class CircuitBreaker:
 
 
 class ResponseTooLarge(Exception):
-    """A response body over the backend's size limit (read no further, not retried)."""
+    """A response body over the backend's size limit, decompressed or not, or in an encoding
+    carma does not decode (read no further, not retried)."""
 
 
 class BadResponse(Exception):
@@ -358,19 +360,71 @@ def _deadline_backend(inner: Any) -> Any:
     return Backend()
 
 
+#: Content encodings carma decodes itself (bounded); zlib's ``wbits`` for each.
+_ENCODINGS = {"gzip": 16 + zlib.MAX_WBITS, "x-gzip": 16 + zlib.MAX_WBITS, "deflate": zlib.MAX_WBITS}
+
+#: Redirects followed within one origin (scheme, host, port) before giving up.
+MAX_REDIRECTS = 5
+
+
+def _inflate(chunks: Iterable[bytes], encoding: str, max_bytes: int) -> Iterable[bytes]:
+    """``chunks`` decoded from ``encoding``, refused as soon as the output passes
+    ``max_bytes``: a few KB of nested gzip never become gigabytes in memory."""
+    inflater = zlib.decompressobj(_ENCODINGS[encoding])
+    size = 0
+    for chunk in chunks:
+        data = chunk
+        while data:
+            try:
+                out = inflater.decompress(data, max_bytes - size + 1)
+            except zlib.error as e:
+                raise ResponseTooLarge(f"response body not valid {encoding} ({e})") from e
+            size += len(out)
+            if size > max_bytes:
+                raise ResponseTooLarge(f"decompressed response body over the limit of {max_bytes} bytes")
+            if out:
+                yield out
+            data = inflater.unconsumed_tail
+    out = inflater.flush(max_bytes - size + 1)
+    if size + len(out) > max_bytes:
+        raise ResponseTooLarge(f"decompressed response body over the limit of {max_bytes} bytes")
+    if out:
+        yield out
+
+
+def _origin(url: Any) -> tuple[str, str, int | None]:
+    return (url.scheme, url.host, url.port)
+
+
 def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
-    """An ``httpx.Client`` whose every request has a total deadline of ``total_s`` (connect,
-    status line, headers and the whole body: a server that drips its answer byte by byte
-    times out like one that stalls) and whose response bodies over ``max_bytes`` are refused
-    (:class:`ResponseTooLarge`) without reading further."""
+    """An ``httpx.Client`` whose every request has one total deadline of ``total_s`` (connect,
+    status line, headers, redirects and the whole body: a server that drips its answer byte
+    by byte, or redirects to itself, times out like one that stalls) and whose response
+    bodies over ``max_bytes``, compressed or decompressed, are refused
+    (:class:`ResponseTooLarge`) without reading further.
+
+    Redirects are followed only within the request's origin (at most :data:`MAX_REDIRECTS`):
+    a 307 to another host or port would carry the prompt's person crops there, so it is
+    returned as it is (a failed request) with one log line."""
     import httpx
 
+    kwargs["follow_redirects"] = False  # our own loop below, same origin only
+
     class _Body(httpx.SyncByteStream):
-        def __init__(self, inner: Any, deadline: float) -> None:
-            self._inner, self._deadline = inner, deadline
+        def __init__(self, inner: Any, deadline: float, encodings: list[str]) -> None:
+            self._inner, self._deadline, self._encodings = inner, deadline, encodings
 
         def __iter__(self) -> Any:
             _request_deadline.at = self._deadline  # the body may be read after handle_request returned
+            chunks: Iterable[bytes] = self._raw()
+            for encoding in reversed(self._encodings):  # the last applied is undone first
+                chunks = _inflate(chunks, encoding, max_bytes)
+            for chunk in chunks:
+                if time.monotonic() > self._deadline:
+                    raise httpx.ReadTimeout(f"response not complete within the {total_s:g} s deadline")
+                yield chunk
+
+        def _raw(self) -> Any:
             size = 0
             for chunk in self._inner:
                 size += len(chunk)
@@ -390,21 +444,56 @@ def bounded_http_client(total_s: float, max_bytes: int, **kwargs: Any) -> Any:
             self._pool._network_backend = _deadline_backend(self._pool._network_backend)
 
         def handle_request(self, request: httpx.Request) -> httpx.Response:
-            deadline = time.monotonic() + total_s
+            # One deadline for the whole request, set by _Client.send before the first hop.
+            deadline = getattr(_request_deadline, "request", None) or time.monotonic() + total_s
             _request_deadline.at = deadline
+            request.headers["Accept-Encoding"] = ", ".join(_ENCODINGS)
             response = super().handle_request(request)
             length = response.headers.get("content-length", "")
             if length.isdigit() and int(length) > max_bytes:
                 response.close()
                 raise ResponseTooLarge(f"response body of {length} bytes is over the limit of {max_bytes}")
+            headers = response.headers.copy()
+            encodings = [e.strip().lower() for e in headers.get("content-encoding", "").split(",") if e.strip()]
+            encodings = [e for e in encodings if e != "identity"]
+            unknown = [e for e in encodings if e not in _ENCODINGS]
+            if unknown:
+                response.close()
+                raise ResponseTooLarge(f"response Content-Encoding {unknown[0][:40]!r} is not one carma decodes")
+            if encodings:  # decoded by _Body, bounded; httpx must not decode again
+                del headers["content-encoding"]
+                headers.pop("content-length", None)
             return httpx.Response(
                 status_code=response.status_code,
-                headers=response.headers,
-                stream=_Body(response.stream, deadline),
+                headers=headers,
+                stream=_Body(response.stream, deadline, encodings),
                 extensions=response.extensions,
             )
 
     class _Client(httpx.Client):
+        def send(self, request: httpx.Request, **options: Any) -> httpx.Response:
+            options["follow_redirects"] = False
+            _request_deadline.request = time.monotonic() + total_s
+            try:
+                response = super().send(request, **options)
+                for _ in range(MAX_REDIRECTS):
+                    target = response.next_request
+                    if target is None:
+                        break
+                    if _origin(target.url) != _origin(request.url):
+                        logger.warning(
+                            "%s: not following the redirect (HTTP %d) to another origin %s://%s:%s",
+                            redact(str(request.url.copy_with(query=None, userinfo=b""))),
+                            response.status_code,
+                            *(str(part) for part in _origin(target.url)),
+                        )
+                        break
+                    response.close()
+                    response = super().send(target, **options)
+                return response
+            finally:
+                _request_deadline.request = None
+
         # Like the SDK's own default client: a backend never closed still frees its sockets.
         def __del__(self) -> None:
             with contextlib.suppress(Exception):  # interpreter shutdown

@@ -143,9 +143,13 @@ def section(info: Mapping[str, Any], key: str) -> Mapping[str, Any]:
     return value if isinstance(value, Mapping) else {}
 
 
-def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path | None = None) -> RunView:
+def load_run(
+    out: str | Path, scene: str | Path | None = None, data: str | Path | None = None, memory: str | None = None
+) -> RunView:
     """Read a run folder; ``scene`` overrides the scene ``run.json`` names (for ground truth
-    and frames). Raises :class:`DatasetError` when ``out`` is not a carma run folder."""
+    and frames). Memory is the folder's own ``memory.db`` or the URL ``memory`` the caller
+    gives, never the one ``run.json`` names: reading a folder someone sent you must not
+    connect anywhere. Raises :class:`DatasetError` when ``out`` is not a carma run folder."""
     out = Path(out)
     if not out.exists():
         raise DatasetError(f"{out}: no such run folder")
@@ -173,7 +177,7 @@ def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path 
         written = []
     scene_obj = _open_scene(out, info, scene, data, problems)
     marked, gt, events, seq = _match(written, prompts, scene_obj, problems)
-    memory = _memory_end(out, info, problems)
+    memory_end = _memory_end(out, info, problems, memory)
     return RunView(
         out=out,
         info=info,
@@ -183,7 +187,7 @@ def load_run(out: str | Path, scene: str | Path | None = None, data: str | Path 
         ground_truth=gt,
         events=events,
         sequence_accuracy=seq,
-        memory=memory,
+        memory=memory_end,
         scene=scene_obj,
         problems=tuple(problems),
     )
@@ -389,19 +393,26 @@ def _match(
     return marked, tuple(sorted(gt_marked, key=lambda m: (m.event.t, m.event.actor))), result, seq
 
 
-def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str]) -> MemoryEnd | None:
+def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str], given: str | None) -> MemoryEnd | None:
+    from carma.config import redact_url
     from carma.memory import open_memory
 
     config = section(info, "config")
-    url = str(config.get("memory") or "")
+    named = str(config.get("memory") or "")
     local = out / "memory.db"
-    if config.get("out") and url == f"sqlite:///{Path(str(config['out'])) / 'memory.db'}":
+    own = config.get("out") and named == f"sqlite:///{Path(str(config['out'])) / 'memory.db'}"
+    if given:
+        url = given
+    elif own or local.exists():
         url = f"sqlite:///{local}"  # the run's own default Memory, wherever the folder is now
-    if not url:
-        if not local.exists():
-            problems.append("no Memory: run.json names none and there is no memory.db")
-            return None
-        url = f"sqlite:///{local}"
+        if named and not own:
+            problems.append(
+                f"run.json names Memory {redact_url(named)}; shown: {local} (pass --memory to read another)"
+            )
+    else:
+        where = f"run.json names {redact_url(named)} (not opened)" if named else "run.json names none"
+        problems.append(f"no Memory: {where} and there is no memory.db; pass --memory URL to read one")
+        return None
     run_id = str(info.get("run_id") or "")
     try:
         with open_memory(url, create=False) as store:
