@@ -80,6 +80,9 @@ class Raw:
     body: str
     status: int = 200
     content_type: str = "application/json"
+    #: Sent instead of ``body`` when given (a compressed body), with ``headers``.
+    data: bytes | None = None
+    headers: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -415,7 +418,8 @@ class FakeOpenAIServer:
                 handler.connection.shutdown(2)
             return
         if isinstance(scripted, Raw):
-            self._send_bytes(handler, scripted.status, scripted.body.encode(), scripted.content_type, {})
+            data = scripted.data if scripted.data is not None else scripted.body.encode()
+            self._send_bytes(handler, scripted.status, data, scripted.content_type, scripted.headers)
             return
         if isinstance(scripted, Drip):
             reply = scripted.then or Reply(valid_answer(record))

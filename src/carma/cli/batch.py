@@ -18,6 +18,7 @@ from typing import Any
 from carma.cli.common import add_run_settings, progress
 from carma.config import Configuration
 from carma.registry import parse_option_pairs
+from carma.untrusted import printable
 
 
 def add_parser(sub: Any) -> None:
@@ -104,6 +105,8 @@ def build_config(args: argparse.Namespace) -> Any:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
+    from rich.text import Text
+
     from carma.batch import FAILED, grid_refs, grid_report, report_scenes, run_batch
 
     config = build_config(args)
@@ -117,7 +120,10 @@ def cmd_batch(args: argparse.Namespace) -> int:
         def on_result(result: Any) -> None:
             tally[result.status] += 1
             if result.status == FAILED:
-                bar.console.print(f"[red]failed[/red] {result.cell.name}: {result.error}", markup=True)
+                # The cell's error may quote a server: text, not markup or control.
+                bar.console.print(
+                    Text.assemble(("failed", "red"), " ", printable(f"{result.cell.name}: {result.error}"))
+                )
             bar.update(task, advance=1, status="  ".join(f"{k} {v}" for k, v in tally.items()))
 
         result = run_batch(config, on_result=on_result, on_plan=on_plan)
@@ -164,6 +170,6 @@ def _print_cells(result: Any, markdown: bool) -> None:
         f"results in {result.config.out}"
     )
     if markdown:
-        sys.stdout.write(table.markdown() + "\n\n")
+        sys.stdout.write(printable(table.markdown()) + "\n\n")
     else:
         print_tables([table])

@@ -8,9 +8,18 @@ from typing import Any
 
 
 def console() -> Any:
+    """stdout for people. Ids, labels and answers come from files and servers anyone may
+    write: markup is off (``[bold]`` in an id is text) and every string is passed through
+    :func:`carma.untrusted.printable` (escape sequences shown, not sent to the terminal)."""
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=True)
+    from carma.untrusted import printable
+
+    class _Console(Console):
+        def render_str(self, text: str, **kwargs: Any) -> Any:
+            return super().render_str(printable(text), **kwargs)
+
+    return _Console(highlight=False, soft_wrap=True, markup=False)
 
 
 def progress(transient: bool = False) -> Any:

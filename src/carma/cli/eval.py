@@ -12,6 +12,7 @@ from carma.cli.common import console
 from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_scene
 from carma.datasets.paths import data_root
 from carma.errors import DatasetError
+from carma.untrusted import printable
 
 
 def add_parser(sub: Any) -> None:
@@ -212,7 +213,7 @@ def print_tables(tables: list[Any]) -> None:
             for note in t.notes:
                 out.print(note)
         return
-    sys.stdout.write("\n\n".join(t.text() for t in tables) + "\n")
+    sys.stdout.write(printable("\n\n".join(t.text() for t in tables)) + "\n")
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -258,8 +259,8 @@ def print_report(
     for report in reports:
         tables += [report.f1_table(), report.counts_table()]
     if fmt == "latex":
-        sys.stdout.write("\n\n".join(t.latex() for t in tables) + "\n")
+        sys.stdout.write(printable("\n\n".join(t.latex() for t in tables)) + "\n")
     elif fmt == "markdown":
-        sys.stdout.write("\n\n".join(t.markdown() for t in tables) + "\n")
+        sys.stdout.write(printable("\n\n".join(t.markdown() for t in tables)) + "\n")
     else:
         print_tables(tables)

@@ -40,8 +40,24 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _fail(message: str) -> int:
-    sys.stderr.write(f"carma: error: {message}\n")
+    from carma.untrusted import printable
+
+    sys.stderr.write(f"carma: error: {printable(message)}\n")
     return 2
+
+
+class _SafeRecords(logging.Filter):
+    """Every log line as text, not control (escape sequences shown), and with anything
+    shaped like a credential redacted: httpx's INFO lines print the request URL, which may
+    hold ``user:password@`` or ``?api_key=``."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        from carma.reasoner.transport import redact
+        from carma.untrusted import printable
+
+        record.msg = printable(redact(record.getMessage()))
+        record.args = None
+        return True
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,6 +87,7 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     handler = RichHandler(
         console=Console(stderr=True), show_path=False, show_time=False, markup=False, rich_tracebacks=False
     )
+    handler.addFilter(_SafeRecords())
     logging.basicConfig(level=level, format="%(message)s", handlers=[handler], force=True)
     if not verbose:
         # Progress bars show the work; the per-step INFO lines only with -v.

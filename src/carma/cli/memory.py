@@ -138,7 +138,7 @@ def cmd_state(args: argparse.Namespace) -> int:
         _print_json(state.to_json())
         return 0
     out = console()
-    out.print(f"[bold]{state.object_id}[/bold]")
+    out.print(state.object_id, style="bold")
     out.print(f"  held by   {state.holder or '-'}")
     out.print(f"  on/in     {state.support or '-'}")
     out.print(f"  last seen {_when(state.last_seen)}")

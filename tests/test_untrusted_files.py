@@ -1,0 +1,310 @@
+"""Every file carma reads is untrusted (issue 26): an output folder someone sent you, its
+journal and ``run.json``, a planted symlink, a FIFO. Each case is a clean one-line
+:class:`CarmaError` or a bounded success, within 30 s, and nothing outside ``OUT`` changes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from carma.errors import CarmaError, DatasetError
+from carma.pipeline import OutputFolder
+from carma.untrusted import (
+    MAX_JSON_BYTES,
+    check_record,
+    json_lines,
+    load_json_file,
+    loads_json,
+    printable,
+    read_untrusted,
+)
+
+T = 1742756710.0
+GOOD_LINE = json.dumps({"t": T, "person": "p1", "frame": 3, "outcome": "idle", "key": "k"})
+
+
+@pytest.fixture(autouse=True)
+def no_hang() -> Iterator[None]:
+    """A case that blocks (a FIFO opened without O_NONBLOCK) fails after 30 s, not never."""
+
+    def expire(*_: object) -> None:
+        raise TimeoutError("hung for 30 s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(30)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.fixture
+def outside(tmp_path: Path) -> Path:
+    """A file outside ``OUT`` that a planted link points to: it must never change."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    victim.chmod(0o644)
+    return victim
+
+
+def _run_folder(out: Path, journal: str = GOOD_LINE + "\n", run: str | None = None) -> None:
+    """A folder as an earlier (interrupted) run left it."""
+    (out / ".carma").mkdir(parents=True)
+    (out / ".carma" / "files").write_text("prompts.jsonl\n")
+    (out / "prompts.jsonl").write_text(journal)
+    if run is not None:
+        (out / "run.json").write_text(run)
+
+
+def _link(name: str) -> Callable[[Path, Path], None]:
+    def plant(out: Path, victim: Path) -> None:
+        _run_folder(out)
+        (out / name).unlink(missing_ok=True)
+        (out / name).symlink_to(victim)
+
+    return plant
+
+
+def _link_state_dir(out: Path, victim: Path) -> None:
+    out.mkdir()
+    (out / ".carma").symlink_to(victim.parent)
+
+
+def _state_dir_a_file(out: Path, victim: Path) -> None:
+    out.mkdir()
+    (out / ".carma").write_text("x")
+
+
+def _link_cache(out: Path, victim: Path) -> None:
+    _run_folder(out)
+    (out / "cache").symlink_to(victim.parent)
+
+
+def _fifo(name: str) -> Callable[[Path, Path], None]:
+    def plant(out: Path, victim: Path) -> None:
+        _run_folder(out)
+        (out / name).unlink(missing_ok=True)
+        os.mkfifo(out / name)
+
+    return plant
+
+
+def _journal(text: bytes) -> Callable[[Path, Path], None]:
+    def plant(out: Path, victim: Path) -> None:
+        _run_folder(out)
+        (out / "prompts.jsonl").write_bytes(text + b"\n" + GOOD_LINE.encode() + b"\n")
+
+    return plant
+
+
+def _run_json(text: str) -> Callable[[Path, Path], None]:
+    def plant(out: Path, victim: Path) -> None:
+        _run_folder(out, run=text)
+
+    return plant
+
+
+def _huge_journal(out: Path, victim: Path) -> None:
+    _run_folder(out)
+    os.truncate(out / "prompts.jsonl", MAX_JSON_BYTES + 1)  # sparse: no disk, no time
+
+
+def _line(**fields: object) -> bytes:
+    return json.dumps({"t": T, "person": "p1", "frame": 1, **fields}).encode()
+
+
+# (what is planted, what the one-line error says)
+RESUME_CASES: dict[str, tuple[Callable[[Path, Path], None], str]] = {
+    ".carma/lock a symlink out of OUT": (_link(".carma/lock"), "symlink"),
+    ".carma/files a symlink out of OUT": (_link(".carma/files"), "symlink"),
+    "prompts.jsonl a symlink out of OUT": (_link("prompts.jsonl"), "symlink"),
+    "memory.db a symlink out of OUT": (_link("memory.db"), "symlink"),
+    ".carma a symlink to another folder": (_link_state_dir, "symlink"),
+    ".carma a file": (_state_dir_a_file, "not a folder"),
+    "cache a symlink": (_link_cache, "symlink"),
+    "prompts.jsonl a FIFO": (_fifo("prompts.jsonl"), "not a regular file"),
+    ".carma/files a FIFO": (_fifo(".carma/files"), "not a regular file"),
+    "journal line of invalid UTF-8": (_journal(b'{"t": "\xff\xfe"}'), "not UTF-8"),
+    "journal line nested 5000 deep": (_journal(b"[" * 5000 + b"]" * 5000), "nested deeper than 100"),
+    "journal t a string": (_journal(_line(t="soon")), "t must be a number"),
+    "journal person a list": (_journal(_line(person=["a"])), "person must be a string"),
+    "journal frame of 5000 digits": (_journal(b'{"t": 1, "person": "p", "frame": ' + b"9" * 5000 + b"}"), "digits"),
+    "journal t 1e400": (_journal(b'{"t": 1e400, "person": "p1"}'), "not a finite number"),
+    "journal t NaN": (_journal(b'{"t": NaN, "person": "p1"}'), "not a finite number"),
+    "journal a list": (_journal(b"[1, 2]"), "expected a JSON object"),
+    "journal person ../x": (_journal(_line(person="../../etc")), "person"),
+    "journal over 64 MiB": (_huge_journal, "over the limit"),
+    "run.json nested 5000 deep": (_run_json("[" * 5000 + "]" * 5000), "nested deeper than 100"),
+    "run.json config a string": (_run_json('{"config": "x"}'), "no 'config' object"),
+    "run.json Infinity": (_run_json('{"config": {"configuration": "trigger"}, "x": Infinity}'), "finite"),
+}
+
+
+@pytest.mark.parametrize(("plant", "says"), RESUME_CASES.values(), ids=RESUME_CASES.keys())
+def test_resume_of_a_hostile_folder_is_one_line(
+    tmp_path: Path, outside: Path, plant: Callable[[Path, Path], None], says: str
+) -> None:
+    out = tmp_path / "out"
+    plant(out, outside)
+    before = sorted((p.name, p.stat().st_mode) for p in tmp_path.iterdir() if p.name != "out")
+    with pytest.raises(CarmaError, match=says) as err, OutputFolder(out, resume=True) as folder:
+        folder.open("trigger")
+    assert "\n" not in str(err.value)
+    assert outside.read_text() == "precious\n" and (outside.stat().st_mode & 0o777) == 0o644
+    assert sorted((p.name, p.stat().st_mode) for p in tmp_path.iterdir() if p.name != "out") == before
+
+
+def test_a_torn_last_journal_line_is_still_dropped(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _run_folder(out, journal=GOOD_LINE + '\n{"t": 17427')  # a write cut short: no newline
+    with OutputFolder(out, resume=True) as folder:
+        assert [e["person"] for e in folder.open("trigger")] == ["p1"]
+
+
+def test_a_malformed_middle_line_is_not_taken_for_a_torn_one(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _run_folder(out, journal='{"t": 17427\n' + GOOD_LINE + "\n")
+    with pytest.raises(CarmaError, match="line 1: malformed JSON"), OutputFolder(out, resume=True) as folder:
+        folder.open("trigger")
+
+
+def test_overwrite_empties_the_cache_of_its_entries_only(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _run_folder(out)
+    key = "ab" + "0" * 62
+    (out / "cache" / "ab").mkdir(parents=True)
+    (out / "cache" / "ab" / f"{key}.json").write_text("{}")
+    (out / "cache" / "notes.txt").write_text("mine")
+    (out / "cache" / "ab" / "mine.json").write_text("mine too")
+    (out / "cache" / "zz").mkdir()
+    (out / "cache" / "zz" / ("zz" + "0" * 62 + ".json")).write_text("not a shard carma writes")
+    with OutputFolder(out, overwrite=True) as folder:
+        folder.open("trigger")
+    left = sorted(str(p.relative_to(out / "cache")) for p in (out / "cache").rglob("*") if p.is_file())
+    assert left == ["ab/mine.json", "notes.txt", f"zz/zz{'0' * 62}.json"]
+
+
+def test_overwrite_never_follows_a_cache_link(tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere" / "ab"
+    elsewhere.mkdir(parents=True)
+    entry = elsewhere / ("ab" + "1" * 62 + ".json")
+    entry.write_text("{}")
+    out = tmp_path / "out"
+    _run_folder(out)
+    (out / "cache").symlink_to(elsewhere.parent)
+    with pytest.raises(CarmaError, match="symlink"), OutputFolder(out, overwrite=True) as folder:
+        folder.open("trigger")
+    assert entry.exists()
+
+
+# -- the discipline itself, on files the issue did not name -----------------------------
+def _fifo_file(path: Path) -> None:
+    os.mkfifo(path)
+
+
+READ_CASES: dict[str, tuple[Callable[[Path], None], str]] = {
+    "a FIFO": (_fifo_file, "not a regular file"),
+    "a folder": (lambda p: p.mkdir(), "not a regular file"),
+    "over the size cap": (lambda p: (p.touch(), os.truncate(p, MAX_JSON_BYTES + 1)), "over the limit"),
+    "invalid UTF-8": (lambda p: p.write_bytes(b'{"a": "\xc3"}'), "not UTF-8"),
+    "nested 100000 deep": (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), "nested deeper than 100"),
+    "1e400": (lambda p: p.write_text('{"x": 1e400}'), "not a finite number"),
+    "-Infinity": (lambda p: p.write_text("[-Infinity]"), "not a finite number"),
+    "a 5000-digit integer": (lambda p: p.write_text("9" * 5000), "digits"),
+    "not JSON": (lambda p: p.write_text("{'a': 1}"), "malformed JSON"),
+}
+
+
+@pytest.mark.parametrize(("make", "says"), READ_CASES.values(), ids=READ_CASES.keys())
+def test_load_json_file_refuses_in_one_line(tmp_path: Path, make: Callable[[Path], None], says: str) -> None:
+    path = tmp_path / "intrinsics.json"
+    make(path)
+    with pytest.raises(DatasetError, match=says) as err:
+        load_json_file(path)
+    assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
+
+
+def test_read_untrusted_refuses_a_link_when_asked(tmp_path: Path, outside: Path) -> None:
+    link = tmp_path / "link.json"
+    link.symlink_to(outside)
+    assert read_untrusted(link) == b"precious\n"  # followed by default (a dataset may link files)
+    with pytest.raises(DatasetError, match="symlink"):
+        read_untrusted(link, follow=False)
+
+
+def test_json_lines_name_the_line(tmp_path: Path) -> None:
+    path = tmp_path / "grounding.jsonl"
+    path.write_text('{"a": 1}\n\n{"a": 2}\n[[[' + "]" * 3 + "\n")
+    assert list(json_lines(path)) == [(1, {"a": 1}), (3, {"a": 2}), (4, [[[]]])]
+    path.write_text('{"a": 1}\n{"a": NaN}\n')
+    with pytest.raises(DatasetError, match=r"grounding.jsonl line 2: malformed JSON \(NaN"):
+        list(json_lines(path))
+
+
+@pytest.mark.parametrize(
+    ("value", "says"),
+    [
+        ({"t": True, "person": "p"}, "t must be a number, got True"),  # a bool is not a number
+        ({"t": 1.5}, "missing person"),
+        ({"t": 1, "person": None}, "person must be a string"),
+        ({"t": 1, "person": "p", "answer": None}, None),  # null where allowed
+        ({"t": 1, "person": "p", "extra": object()}, None),  # fields not listed pass
+        ("x", "expected a JSON object, got str"),
+    ],
+)
+def test_check_record(value: object, says: str | None) -> None:
+    fields: dict[str, tuple[type | None, ...]] = {"t": (float,), "person": (str,), "answer": (dict, None)}
+    if says is None:
+        assert check_record(value, fields, {"t", "person"}, "f line 1") is value
+    else:
+        with pytest.raises(DatasetError, match=f"^f line 1: {says}"):
+            check_record(value, fields, {"t", "person"}, "f line 1")
+
+
+def test_loads_json_keeps_what_is_fine() -> None:
+    assert loads_json('{"t": 1742756710.25, "n": -3, "s": "\\u001b"}', "x") == {
+        "t": 1742756710.25,
+        "n": -3,
+        "s": "\x1b",
+    }
+
+
+# -- what carma prints -------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("text", "shown"),
+    [
+        ("object_1", "object_1"),
+        ("\x1b]0;pwned\x07obj", "\\x1b]0;pwned\\x07obj"),  # retitles the terminal
+        ("\x1b[2J\x1b[Hclean", "\\x1b[2J\\x1b[Hclean"),  # clears the screen
+        ("a\rb", "a\\rb"),  # overwrites the line
+        ("evil\u202etxt.exe", "evil\\u202etxt.exe"),  # reverses what follows
+        ("\x9b31m", "\\x9b31m"),  # an 8-bit CSI
+        ("two\nlines\tand a tab", "two\nlines\tand a tab"),  # layout kept
+        ("[bold]x[/bold]", "[bold]x[/bold]"),  # markup is text for printable (the console has markup off)
+    ],
+)
+def test_printable(text: str, shown: str) -> None:
+    assert printable(text) == shown
+
+
+@pytest.mark.parametrize("hostile", ["\x1b]0;pwned\x07", "[/bold]", "[link=file:///etc/passwd]x[/link]", "\x1b[31m"])
+def test_the_console_prints_ids_as_text(hostile: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from rich.table import Table
+
+    from carma.cli.common import console
+
+    table = Table(title=f"of {hostile}")
+    table.add_column("id")
+    table.add_row(f"obj{hostile}")
+    out = console()
+    out.print(table)
+    out.print(f"held by {hostile}")
+    printed = capsys.readouterr().out
+    assert "\x1b" not in printed and "\x07" not in printed
+    assert printed.count(printable(hostile)) == 3  # shown, not interpreted, not dropped
