@@ -3,15 +3,17 @@ the API key in every field it controls, and URLs carrying credentials."""
 
 from __future__ import annotations
 
+import base64
 import json
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from carma.config import Configuration, ReasonerConfig, RunConfig, redact_url, url_secrets
 from fakes.hostile import make_scene, run_cli
-from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Reply
+from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Raw, Reply
 
 
 def _files_holding(root: Path, secret: str) -> list[str]:
@@ -97,3 +99,57 @@ def test_url_credentials_are_redacted_from_answers(monkeypatch: pytest.MonkeyPat
     assert "hunter2pw" in backend.secrets
     assert backend.redact('{"object": "hunter2pw"}') == '{"object": "***"}'
     assert "hunter2pw" not in repr(backend)
+
+
+def _spellings(secret: str) -> list[str]:
+    """The ways a server can echo a secret: as is, JSON-escaped, URL-encoded, base64."""
+    import base64
+    from urllib.parse import quote
+
+    return [
+        secret,
+        "".join(f"\\u{ord(c):04x}" for c in secret),
+        quote(secret, safe=""),
+        "".join(f"%{ord(c):02X}" for c in secret),
+        base64.b64encode(f"user:{secret}".encode()).decode(),
+    ]
+
+
+@pytest.mark.parametrize(
+    "echo",
+    [
+        lambda key: Raw(json.dumps({"error": {"message": "bad key " + "".join(f"\\u{ord(c):04x}" for c in key)}})),
+        lambda key: Raw('{"error": {"message": "bad key ' + "".join(f"\\u{ord(c):04x}" for c in key) + '"}}', 500),
+        lambda key: Raw("<html>bad key " + "".join(f"%{ord(c):02x}" for c in key) + "</html>", 502, "text/html"),
+        lambda key: Fail(500, message="Authorization: Basic " + base64.b64encode(f"u:{key}".encode()).decode()),
+    ],
+    ids=["json-escaped-in-200", "json-escaped-in-500", "url-encoded", "basic-auth"],
+)
+def test_a_key_echoed_in_any_spelling_is_never_shown(tmp_path: Path, echo: Any) -> None:
+    scene = make_scene(tmp_path)
+    out = tmp_path / "out"
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: echo(FAKE_KEY)
+        proc = _run_openai(scene, out, server, "--timeout", "5", "--reasoner-option", "max_retries=1")
+    assert proc.returncode in (0, 2) and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    for spelling in _spellings(FAKE_KEY):
+        assert spelling not in proc.stdout + proc.stderr, spelling
+        assert _files_holding(out, spelling) == [], spelling
+
+
+def test_httpx_request_lines_print_no_url_credentials(tmp_path: Path) -> None:
+    scene = make_scene(tmp_path)
+    out = tmp_path / "out"
+    with FakeOpenAIServer(expected_model=MODEL) as server:
+        base = server.base_url.replace("http://", "http://carma:hunter2pw@") + "?api_key=s3cr3tval"
+        proc = run_cli(
+            scene,
+            out,
+            *("--reasoner", f"openai:{MODEL}", "--base-url", base, "--no-eval"),
+            env={"OPENAI_API_KEY": FAKE_KEY},
+            verbose=True,
+        )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "HTTP Request: POST" in proc.stderr  # httpx's INFO lines are there, redacted
+    assert "hunter2pw" not in proc.stderr and "s3cr3tval" not in proc.stderr
+    assert _files_holding(out, "hunter2pw") == [] and _files_holding(out, "s3cr3tval") == []

@@ -3,9 +3,11 @@ deadline, a size limit on answers, linear answer parsing, and a cache keyed by e
 
 from __future__ import annotations
 
+import gzip
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -14,7 +16,7 @@ from carma.reasoner import get_reasoner
 from carma.reasoner.parse import MAX_ANSWER_CHARS, parse_answer
 from carma.reasoner.transport import TransportError
 from fakes.clock import Sleeps
-from fakes.openai_server import FAKE_KEY, MODEL, Drip, FakeOpenAIServer, Reply
+from fakes.openai_server import FAKE_KEY, MODEL, Drip, Fail, FakeOpenAIServer, Raw, Reply, Stall, valid_answer
 from fakes.prompts import make_prompt
 
 SPEC = f"openai:{MODEL}"
@@ -138,3 +140,96 @@ def test_replay_skips_malformed_cache_entries(tmp_path: Path) -> None:
     reasoner = get_reasoner(f"replay:{tmp_path}")
     answer = reasoner.answer(prompt)
     assert answer.triplet is not None and answer.triplet.object == "object_1"
+
+
+# -- redirects, compression and logs (issue 26) ------------------------------------------
+def _redirect(to: str) -> Fail:
+    return Fail(307, message="moved", headers={"Location": to})
+
+
+def test_a_redirect_to_another_origin_carries_no_person_image(
+    openai_key: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    with (
+        FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server,
+        FakeOpenAIServer(expected_model=MODEL) as elsewhere,
+    ):
+        other = elsewhere.base_url.removeprefix("http://").removesuffix("/v1")
+        server.script(_redirect(f"{elsewhere.base_url}/chat/completions"))
+        with (
+            get_reasoner(SPEC, base_url=server.base_url, timeout_s=5.0, sleep=Sleeps()) as reasoner,
+            pytest.raises(TransportError, match="HTTP 307") as err,
+        ):
+            reasoner.answer(make_prompt())
+        assert elsewhere.requests == []  # the crops never left for the other port
+        assert len(server.requests) == 1 and err.value.attempts == 1  # final, not retried
+    said = [r.getMessage() for r in caplog.records if "redirect" in r.getMessage()]
+    assert len(said) == 1 and "another origin" in said[0] and other in said[0]
+
+
+def test_a_redirect_within_the_origin_is_followed(openai_key: str) -> None:
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.script(_redirect(f"{server.base_url}/chat/completions"))
+        with get_reasoner(SPEC, base_url=server.base_url, timeout_s=5.0) as reasoner:
+            assert reasoner.answer(make_prompt()).triplet.object == "object_1"
+        assert len(server.requests) == 2 and not server.problems
+
+
+def test_redirects_share_the_request_deadline(openai_key: str) -> None:
+    # each hop answers in 0.4 s and redirects to itself: every hop used to restart the deadline
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Stall(0.4, then=_redirect(f"{server.base_url}/chat/completions"))
+        reasoner = get_reasoner(SPEC, base_url=server.base_url, timeout_s=1.0, max_retries=1, sleep=Sleeps())
+        start = time.monotonic()
+        with pytest.raises(TransportError):
+            reasoner.answer(make_prompt())
+        elapsed = time.monotonic() - start
+        reasoner.close()
+    assert elapsed < 2 * (1.0 + 0.5) + 1.0  # two attempts, each within its one deadline
+
+
+def _gzip_bomb(layers: int, size: int) -> bytes:
+    data = b" " * size
+    for _ in range(layers):
+        data = gzip.compress(data, compresslevel=9)
+    return data
+
+
+@pytest.mark.parametrize(
+    ("encoding", "data", "says"),
+    [
+        ("gzip", _gzip_bomb(1, 50_000_000), "decompressed response body over the limit"),  # 50 MB in ~50 KB
+        ("gzip, gzip", _gzip_bomb(2, 200_000_000), "decompressed response body over the limit"),  # 200 MB in ~1 KB
+        ("br", b"\x00" * 20, "Content-Encoding 'br' is not one carma decodes"),
+        ("gzip", b"not gzip at all", "not valid gzip"),
+    ],
+    ids=["gzip-50MB", "double-gzip-200MB", "brotli", "broken-gzip"],
+)
+def test_compressed_bodies_are_bounded_after_decompression(
+    openai_key: str, encoding: str, data: bytes, says: str
+) -> None:
+    import resource
+
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+        server.default = lambda req: Raw("", data=data, headers={"Content-Encoding": encoding})
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        with (
+            get_reasoner(SPEC, base_url=server.base_url, max_response_bytes=1_000_000, sleep=Sleeps()) as reasoner,
+            pytest.raises(TransportError, match=says) as err,
+        ):
+            reasoner.answer(make_prompt())
+        assert len(server.requests) == 1 and err.value.attempts == 1
+    grown_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grown_kib < 100_000  # nothing near the decompressed size was held
+
+
+def test_a_gzip_answer_within_the_limit_is_read(openai_key: str) -> None:
+    with FakeOpenAIServer(expected_key=FAKE_KEY, expected_model=MODEL) as server:
+
+        def compressed(req: Any) -> Raw:
+            body = json.dumps(server.completion(MODEL, Reply(valid_answer(req)))).encode()
+            return Raw("", data=gzip.compress(body), headers={"Content-Encoding": "gzip"})
+
+        server.default = compressed
+        with get_reasoner(SPEC, base_url=server.base_url) as reasoner:
+            assert reasoner.answer(make_prompt()).triplet.object == "object_1"
