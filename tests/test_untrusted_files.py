@@ -308,3 +308,85 @@ def test_the_console_prints_ids_as_text(hostile: str, capsys: pytest.CaptureFixt
     printed = capsys.readouterr().out
     assert "\x1b" not in printed and "\x07" not in printed
     assert printed.count(printable(hostile)) == 3  # shown, not interpreted, not dropped
+
+
+# -- reading a folder is never connecting ------------------------------------------------
+@pytest.fixture
+def tiny_run(tmp_path: Path) -> Path:
+    from carma.config import Configuration, RunConfig
+    from carma.pipeline import run_pipeline
+    from fakes.hostile import make_scene
+
+    out = tmp_path / "run"
+    run_pipeline(RunConfig(scene=make_scene(tmp_path), configuration=Configuration.TRIGGER, reasoner="test", out=out))
+    return out
+
+
+@pytest.mark.parametrize("keep_db", [True, False], ids=["with-memory.db", "without-memory.db"])
+def test_view_never_connects_to_the_memory_run_json_names(
+    tiny_run: Path, keep_db: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    from carma.cli.main import cli
+
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        listener.setblocking(False)
+        port = listener.getsockname()[1]
+        run = json.loads((tiny_run / "run.json").read_text())
+        run["config"]["memory"] = f"postgresql://carma:hunter2pw@127.0.0.1:{port}/carma"
+        (tiny_run / "run.json").write_text(json.dumps(run))
+        if not keep_db:
+            for path in tiny_run.glob("memory.db*"):
+                path.unlink()
+        assert cli(["view", str(tiny_run)]) == 0
+        with pytest.raises(BlockingIOError):
+            listener.accept()  # nobody knocked: not even an SSLRequest was sent
+    printed = capsys.readouterr().out
+    assert f"127.0.0.1:{port}" in printed and "hunter2pw" not in printed
+    assert ("shown: " in printed) == keep_db and ("not opened" in printed) != keep_db
+    assert (tiny_run / "report.html").is_file()
+
+
+def test_view_reads_the_memory_the_user_gives(tiny_run: Path, tmp_path: Path) -> None:
+    from carma.view import load_run
+
+    moved = tmp_path / "elsewhere.db"
+    (tiny_run / "memory.db").rename(moved)
+    view = load_run(tiny_run, memory=f"sqlite:///{moved}")
+    assert view.memory is not None and view.memory.url == f"sqlite:///{moved}"
+
+
+# -- carma ground --overwrite deletes only what it wrote ---------------------------------
+@pytest.mark.dataset
+def test_ground_overwrite_keeps_triplet_files_it_never_wrote(
+    scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from carma.cli.main import cli
+
+    run = scene_dir / "runs" / "trigger-label-gpt-4o-0"
+    out = tmp_path / "g"
+    ground = ["ground", str(run), "--scene", str(scene_dir), "--out", str(out)]
+    assert cli(ground) == 0
+    first = sorted(p.name for p in out.glob("*_id_*.json"))
+    assert first and cli([*ground, "--overwrite"]) == 0  # its own files: replaced
+    assert sorted(p.name for p in out.glob("*_id_*.json")) == first
+    theirs = out / "1742756709.61_id_someone.json"
+    theirs.write_text("[]")
+    capsys.readouterr()
+    assert cli([*ground, "--overwrite"]) == 2
+    assert "1 triplet files carma did not write (first: 1742756709.61_id_someone.json)" in capsys.readouterr().err
+    assert theirs.read_text() == "[]"
+    assert sorted(p.name for p in out.glob("*_id_*.json")) == sorted([*first, theirs.name])  # nothing lost
+
+
+@pytest.mark.dataset
+def test_ground_overwrite_of_a_folder_it_never_wrote(scene_dir: Path, tmp_path: Path) -> None:
+    from carma.cli.main import cli
+
+    out = tmp_path / "g"
+    out.mkdir()
+    (out / "1742756709.61_id_someone.json").write_text("[]")
+    ground = ["ground", str(scene_dir / "runs" / "trigger-label-gpt-4o-0"), "--scene", str(scene_dir)]
+    assert cli([*ground, "--out", str(out), "--overwrite"]) == 2
+    assert [p.name for p in out.iterdir() if p.name != ".carma"] == ["1742756709.61_id_someone.json"]

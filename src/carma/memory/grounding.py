@@ -270,13 +270,15 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
     # The output folder's manifest: --overwrite removes the files an earlier `carma ground`
     # wrote, and a triplet file it never wrote makes it stop rather than delete or mix with it.
     with OutputFolder(out, overwrite=overwrite, journal=False) as folder:
+        if held:
+            ours = folder.written()
+            foreign = sorted(p.name for p in out.iterdir() if _RESULT_NAME.match(p.name) and p.name not in ours)
+            if foreign:  # checked before anything is removed: nothing is lost
+                raise ConfigError(
+                    f"{out}: holds {len(foreign)} triplet files carma did not write (first: {foreign[0]}); "
+                    "move them away or choose another --out"
+                )
         folder.open("ground")
-        foreign = sorted(p.name for p in out.iterdir() if _RESULT_NAME.match(p.name) and not folder.listed(p.name))
-        if foreign:
-            raise ConfigError(
-                f"{out}: holds {len(foreign)} triplet files carma did not write (first: {foreign[0]}); "
-                "move them away or choose another --out"
-            )
         for (t, actor), entries in files.items():
             folder.write(result_name(t, actor), json.dumps(entries, indent=4))
         lines = [json.dumps(d.to_json()) for d in result.changed]

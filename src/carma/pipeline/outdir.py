@@ -177,9 +177,9 @@ class OutputFolder:
         self._journal.write(json.dumps(entry) + "\n")
         self._journal.flush()
 
-    def listed(self, name: str) -> bool:
-        """Whether ``OUT/name`` is one of the files carma wrote here."""
-        return name in self._listed
+    def written(self) -> set[str]:
+        """The files runs of this folder wrote (its manifest; readable before :meth:`open`)."""
+        return set(self._read_manifest())
 
     def result_file(self, t: float, person: str, suffix: str = "json") -> str:
         name = result_name(t, person, suffix)
