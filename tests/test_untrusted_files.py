@@ -390,3 +390,102 @@ def test_ground_overwrite_of_a_folder_it_never_wrote(scene_dir: Path, tmp_path: 
     ground = ["ground", str(scene_dir / "runs" / "trigger-label-gpt-4o-0"), "--scene", str(scene_dir)]
     assert cli([*ground, "--out", str(out), "--overwrite"]) == 2
     assert [p.name for p in out.iterdir() if p.name != ".carma"] == ["1742756709.61_id_someone.json"]
+
+
+# -- pixel budgets before decoding -------------------------------------------------------
+def _webp_vp8x(width: int, height: int) -> bytes:
+    body = b"VP8X" + (10).to_bytes(4, "little") + b"\0" * 4
+    body += (width - 1).to_bytes(3, "little") + (height - 1).to_bytes(3, "little")
+    return b"RIFF" + (4 + len(body)).to_bytes(4, "little") + b"WEBP" + body + b"\0" * 64
+
+
+def _tiff(width: int, height: int, order: str = "<") -> bytes:
+    import struct
+
+    magic = b"II*\x00" if order == "<" else b"MM\x00*"
+    entries = struct.pack(order + "HHII", 256, 4, 1, width) + struct.pack(order + "HHII", 257, 4, 1, height)
+    return magic + struct.pack(order + "I", 8) + struct.pack(order + "H", 2) + entries + b"\0" * 4 + b"\0" * 64
+
+
+def _bmp(width: int, height: int) -> bytes:
+    import struct
+
+    return b"BM" + b"\0" * 16 + struct.pack("<ii", width, -height) + b"\0" * 64
+
+
+BOMBS: dict[str, bytes] = {
+    "WebP 16383² (VP8X)": _webp_vp8x(16383, 16383),
+    "TIFF 27000² (little-endian)": _tiff(27000, 27000),
+    "TIFF 30000x20000 (big-endian)": _tiff(30000, 20000, ">"),
+    "BMP 20000² (top-down)": _bmp(20000, 20000),
+}
+
+
+@pytest.mark.parametrize("data", BOMBS.values(), ids=BOMBS.keys())
+def test_image_bombs_are_refused_from_their_header(data: bytes) -> None:
+    from carma.untrusted import decode_image
+
+    with pytest.raises(DatasetError, match=r"pixels is over the cap of 25000000 \(set CARMA_MAX_PIXELS"):
+        decode_image(data, "frame.img")
+
+
+@pytest.mark.parametrize("ext", [".png", ".jpg", ".webp", ".tiff", ".bmp"])
+def test_real_images_have_their_size_read_and_decode(ext: str) -> None:
+    import cv2
+    import numpy as np
+
+    from carma.untrusted import decode_image, image_size
+
+    image = np.random.default_rng(0).integers(0, 255, (30, 50, 3), dtype=np.uint8)
+    ok, buf = cv2.imencode(ext, image)
+    assert ok and image_size(buf.tobytes()) == (50, 30)
+    decoded = decode_image(buf.tobytes(), f"x{ext}")
+    assert decoded is not None and decoded.shape == (30, 50, 3)
+
+
+def test_an_image_without_a_header_carma_reads_is_never_decoded() -> None:
+    from carma.untrusted import decode_image
+
+    assert decode_image(b"P6\n30000 30000\n255\n" + b"\0" * 64, "x.ppm") is None  # PPM: no decoder sees it
+
+
+def test_a_bag_compressed_image_bomb_is_one_line() -> None:
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from carma.errors import PerceptionError
+    from carma.perception.rosbag import COMPRESSED, decode_image
+    from fakes.hostile import png_header
+
+    msg = SimpleNamespace(format="png", data=np.frombuffer(png_header(30000, 30000), np.uint8))
+    with pytest.raises(PerceptionError, match="30000x30000 pixels is over the cap"):
+        decode_image(msg, COMPRESSED, "bag /camera message 3")
+
+
+BRIDGE: dict[str, tuple[dict[str, object], str]] = {
+    "height a string": ({"height": "x", "width": 2, "step": 6, "encoding": "bgr8"}, "positive integers"),
+    "width negative": ({"height": 2, "width": -2, "step": 6, "encoding": "bgr8"}, "positive integers"),
+    "a 30000² raw image": ({"height": 30000, "width": 30000, "step": 90000, "encoding": "bgr8"}, "over the cap"),
+    "encoding unknown": ({"height": 2, "width": 2, "step": 6, "encoding": "\x1b[2J"}, "not supported"),
+    "stamp a string": (
+        {"height": 1, "width": 1, "step": 3, "encoding": "bgr8", "header": {"stamp": {"sec": "x"}}},
+        "stamp is not a number",
+    ),
+    "compressed bomb": ({"format": "png", "png": True}, "over the cap"),
+}
+
+
+@pytest.mark.parametrize(("fields", "says"), BRIDGE.values(), ids=BRIDGE.keys())
+def test_a_hostile_rosbridge_message_is_one_line(fields: dict[str, object], says: str) -> None:
+    import base64
+
+    from carma.errors import PerceptionError
+    from carma.perception.rosbridge_source import message_image
+    from fakes.hostile import png_header
+
+    data = png_header(30000, 30000) if fields.pop("png", False) else b"\0" * 12
+    msg = {**fields, "is_bigendian": 0, "data": base64.b64encode(data).decode()}
+    with pytest.raises(PerceptionError, match=says) as err:
+        message_image(msg, "rosbridge message 0")
+    assert "\n" not in str(err.value)

@@ -22,6 +22,7 @@ import math
 import os
 import re
 import stat
+import struct
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -202,6 +203,140 @@ def _short(item: Any) -> str:
     return printable(text if len(text) <= 40 else text[:39] + "…")
 
 
+#: Default cap on one image's pixels, read from its header before it is decoded (a crop in
+#: a pickle, a reference crop, a frame of a folder, bag or bridge, a depth image, a prompt
+#: mosaic); the environment variable ``CARMA_MAX_PIXELS`` sets another.
+MAX_PIXELS = 25_000_000
+PIXELS_ENV_VAR = "CARMA_MAX_PIXELS"
+#: The formats whose header :func:`image_size` reads: nothing else is handed to a decoder.
+IMAGE_FORMATS = ("PNG", "JPEG", "WebP", "TIFF", "BMP")
+
+
+def max_pixels() -> int:
+    """The pixel cap of one image: ``$CARMA_MAX_PIXELS`` or :data:`MAX_PIXELS`."""
+    value = os.environ.get(PIXELS_ENV_VAR)
+    if not value:
+        return MAX_PIXELS
+    try:
+        cap = int(value)
+    except ValueError:
+        cap = 0
+    if cap < 1:
+        from carma.errors import ConfigError
+
+        raise ConfigError(f"{PIXELS_ENV_VAR}={value!r}: expected a positive number of pixels")
+    return cap
+
+
+def check_pixels(width: int, height: int, where: object) -> None:
+    """Refuse a ``width`` x ``height`` image over :func:`max_pixels`, naming ``where``."""
+    cap = max_pixels()
+    if width * height > cap:
+        raise DatasetError(
+            f"{where}: image of {width}x{height} pixels is over the cap of {cap} (set {PIXELS_ENV_VAR} to allow more)"
+        )
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` from the header of a PNG, JPEG, WebP, TIFF or BMP, without
+    decoding; ``None`` for anything else (or a header that does not say)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if data[12:16] == b"IHDR" and len(data) >= 24:
+            width, height = struct.unpack(">II", data[16:24])
+            return width, height
+        return None
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_size(data)
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return _webp_size(data)
+    if data[:4] in (b"II*\x00", b"MM\x00*"):
+        return _tiff_size(data)
+    if data[:2] == b"BM" and len(data) >= 26:
+        width, height = struct.unpack("<ii", data[18:26])
+        return abs(width), abs(height)
+    return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+            return width, height
+        if marker == 0xDA or length < 2:  # image data before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def _webp_size(data: bytes) -> tuple[int, int] | None:
+    kind = data[12:16]
+    if kind == b"VP8 " and len(data) >= 30:
+        width, height = struct.unpack("<HH", data[26:30])
+        return width & 0x3FFF, height & 0x3FFF
+    if kind == b"VP8L" and len(data) >= 25:
+        (bits,) = struct.unpack("<I", data[21:25])
+        return 1 + (bits & 0x3FFF), 1 + ((bits >> 14) & 0x3FFF)
+    if kind == b"VP8X" and len(data) >= 30:
+        return 1 + int.from_bytes(data[24:27], "little"), 1 + int.from_bytes(data[27:30], "little")
+    return None
+
+
+def _tiff_size(data: bytes) -> tuple[int, int] | None:
+    """The largest width and height any of the first 64 directories (pages) claims."""
+    order = "<" if data[:2] == b"II" else ">"
+    (offset,) = struct.unpack(order + "I", data[4:8])
+    width = height = 0
+    for _ in range(64):
+        if not offset or offset + 2 > len(data):
+            break
+        (count,) = struct.unpack(order + "H", data[offset : offset + 2])
+        for k in range(count):
+            entry = data[offset + 2 + 12 * k : offset + 14 + 12 * k]
+            if len(entry) < 12:
+                return None
+            tag, kind = struct.unpack(order + "HH", entry[:4])
+            if tag in (256, 257):
+                value = struct.unpack(order + ("H" if kind == 3 else "I"), entry[8:10] if kind == 3 else entry[8:12])[0]
+                width, height = (max(width, value), height) if tag == 256 else (width, max(height, value))
+        end = offset + 2 + 12 * count
+        if end + 4 > len(data):
+            break
+        (offset,) = struct.unpack(order + "I", data[end : end + 4])
+    return (width, height) if width and height else None
+
+
+def decode_image(data: bytes | Any, where: object, flags: int | None = None) -> Any:
+    """Decode an encoded image (``cv2.imdecode``; BGR by default) only after its header was
+    read and its pixels checked against :func:`max_pixels`: a 10 KB WebP, a 2 MB TIFF or a
+    PNG of 30000² never reaches a decoder. ``None`` for data that is not one of
+    :data:`IMAGE_FORMATS` with a readable header (never decoded), or that the decoder gives up on."""
+    import cv2
+    import numpy as np
+
+    raw = bytes(data) if not isinstance(data, bytes) else data
+    size = image_size(raw)
+    if size is None:
+        return None
+    check_pixels(*size, where)
+    return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR if flags is None else flags)
+
+
 # C0 controls but newline and tab, DEL, C1 controls, and the bidirectional overrides that
 # reorder what a terminal shows.
 _CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
@@ -215,15 +350,21 @@ def printable(text: str) -> str:
 
 
 __all__ = [
+    "IMAGE_FORMATS",
     "MAX_FILE_BYTES",
     "MAX_INT_DIGITS",
     "MAX_JSON_BYTES",
     "MAX_JSON_DEPTH",
+    "MAX_PIXELS",
+    "check_pixels",
     "check_record",
+    "decode_image",
+    "image_size",
     "json_depth",
     "json_lines",
     "load_json_file",
     "loads_json",
+    "max_pixels",
     "printable",
     "read_text",
     "read_untrusted",

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from carma.datasets import load_pickle, loads_restricted, parse_result_name, read_image, read_json
-from carma.datasets.carma import FrameRef, image_size, json_depth
+from carma.datasets.carma import FrameRef, image_size
 from carma.errors import DatasetError, UnsafePickleError
+from carma.untrusted import json_depth
 from fakes.hostile import Reduce, _reconstruct, png_header
 
 

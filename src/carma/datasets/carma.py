@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import re
-import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -32,7 +30,7 @@ from carma.datasets.paths import GROUND_TRUTH, GROUND_TRUTH_FILE, OBJECT_IMAGES,
 from carma.datasets.safe_pickle import load_pickle, read_regular_file
 from carma.errors import DatasetError
 from carma.types import ROBOT_HAND, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
-from carma.untrusted import load_json_file
+from carma.untrusted import PIXELS_ENV_VAR, check_pixels, decode_image, image_size, load_json_file, max_pixels
 
 logger = logging.getLogger(__name__)
 
@@ -44,27 +42,6 @@ MAX_TIMESTAMP = 1e11
 
 #: Longest person id (it becomes part of file names).
 MAX_ID_LENGTH = 128
-
-#: Default cap on one image's pixels (a crop in a pickle, a reference crop); the environment
-#: variable ``CARMA_MAX_PIXELS`` sets another.
-MAX_PIXELS = 25_000_000
-PIXELS_ENV_VAR = "CARMA_MAX_PIXELS"
-
-
-def max_pixels() -> int:
-    """The pixel cap of one image: ``$CARMA_MAX_PIXELS`` or :data:`MAX_PIXELS`."""
-    value = os.environ.get(PIXELS_ENV_VAR)
-    if not value:
-        return MAX_PIXELS
-    try:
-        cap = int(value)
-    except ValueError:
-        cap = 0
-    if cap < 1:
-        from carma.errors import ConfigError
-
-        raise ConfigError(f"{PIXELS_ENV_VAR}={value!r}: expected a positive number of pixels")
-    return cap
 
 
 def check_timestamp(t: float, where: object) -> float:
@@ -339,63 +316,21 @@ class ObjectInstance:
 
 
 def read_image(path: Path) -> np.ndarray:
-    """Decode an image file to BGR uint8; an unreadable file is a :class:`DatasetError`."""
-    import cv2
-
-    data = read_regular_file(Path(path))
-    if check_image_pixels(data, path) is None:
-        raise DatasetError(f"{path}: not a readable image (only PNG and JPEG are read)")
-    buf = np.frombuffer(data, dtype=np.uint8)
-    image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    """Decode an image file to BGR uint8 (its pixels checked first, :func:`decode_image`); an
+    unreadable file is a :class:`DatasetError`."""
+    image = decode_image(read_regular_file(Path(path)), path)
     if image is None:
-        raise DatasetError(f"{path}: not a readable image")
+        raise DatasetError(f"{path}: not a readable image (PNG, JPEG, WebP, TIFF or BMP)")
     return image
 
 
 def check_image_pixels(data: bytes, path: object) -> tuple[int, int] | None:
-    """The ``(width, height)`` of PNG or JPEG ``data`` (``None`` for other formats); over the
-    pixel cap (:func:`max_pixels`) a :class:`DatasetError` naming ``path``, before decoding."""
+    """The ``(width, height)`` of image ``data`` (``None`` for a format without a header carma
+    reads); over the pixel cap (:func:`max_pixels`) a :class:`DatasetError` naming ``path``."""
     size = image_size(data)
-    cap = max_pixels()
-    if size is not None and size[0] * size[1] > cap:
-        raise DatasetError(
-            f"{path}: image of {size[0]}x{size[1]} pixels is over the cap of {cap} (set {PIXELS_ENV_VAR} to allow more)"
-        )
+    if size is not None:
+        check_pixels(*size, path)
     return size
-
-
-_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-
-
-def image_size(data: bytes) -> tuple[int, int] | None:
-    """``(width, height)`` from a PNG's or JPEG's header, without decoding; ``None`` for
-    anything else (or a header that does not say)."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
-        width, height = struct.unpack(">II", data[16:24])
-        return width, height
-    if data[:2] != b"\xff\xd8":
-        return None
-    i = 2
-    while i + 4 <= len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
-            i += 2
-            continue
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
-        if marker in _JPEG_SOF:
-            if i + 9 > len(data):
-                return None
-            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
-            return width, height
-        if marker == 0xDA or length < 2:  # image data before any frame header
-            return None
-        i += 2 + length
-    return None
 
 
 @dataclass(frozen=True)

@@ -55,20 +55,36 @@ def decode_image(msg: Any, msgtype: str, where: str) -> np.ndarray:
     """A BGR (colour) or single-channel (depth) numpy image of one Image/CompressedImage."""
     import cv2
 
-    data = np.asarray(msg.data, dtype=np.uint8)
+    from carma.errors import DatasetError
+    from carma.untrusted import check_pixels, decode_image
+
+    try:
+        data = np.asarray(msg.data, dtype=np.uint8)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise PerceptionError(f"{where}: image data is not bytes ({type(e).__name__})") from e
     if msgtype == COMPRESSED:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        try:
+            image = decode_image(data.tobytes(), where, cv2.IMREAD_UNCHANGED)  # pixels checked before decoding
+        except DatasetError as e:
+            raise PerceptionError(str(e)) from e
         if image is None:
-            raise PerceptionError(f"{where}: CompressedImage ({msg.format!r}) does not decode")
+            raise PerceptionError(f"{where}: CompressedImage ({str(msg.format)[:40]!r}) does not decode")
         if image.ndim == 3 and image.shape[2] == 4:
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
         return image
     encoding = str(msg.encoding)
     if encoding not in ENCODINGS:
-        raise PerceptionError(f"{where}: image encoding {encoding!r} not supported ({', '.join(ENCODINGS)})")
+        raise PerceptionError(f"{where}: image encoding {encoding[:40]!r} not supported ({', '.join(ENCODINGS)})")
     channels, kind = ENCODINGS[encoding]
     dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    sizes = (msg.height, msg.width, msg.step)
+    if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 2**31 for v in sizes):
+        raise PerceptionError(f"{where}: height, width and step must be positive integers, got {sizes!r:.80}")
+    h, w, step = sizes
+    try:
+        check_pixels(w, h, where)
+    except DatasetError as e:
+        raise PerceptionError(str(e)) from e
     row = w * channels * dtype.itemsize
     if step < row or data.size < h * step:
         raise PerceptionError(f"{where}: {data.size} bytes for a {w}x{h} {encoding} image (step {step})")

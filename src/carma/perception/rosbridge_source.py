@@ -15,6 +15,7 @@ import base64
 import binascii
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Iterator
@@ -23,11 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from carma.errors import ConfigError, PerceptionError
+from carma.errors import CarmaError, ConfigError, PerceptionError
 from carma.perception.rosbag import COMPRESSED, IMAGE, decode_image
 from carma.perception.sources import SOURCES, FrameSource, TopicOptions
 from carma.registry import as_kwargs
 from carma.types import Frame
+from carma.untrusted import loads_json
 
 logger = logging.getLogger(__name__)
 
@@ -46,9 +48,15 @@ def message_image(msg: dict[str, Any], where: str) -> tuple[np.ndarray, float | 
     fields = {k: v for k, v in msg.items() if k != "data"}
     kind = COMPRESSED if "format" in msg else IMAGE
     image = decode_image(SimpleNamespace(**fields, data=data), kind, where)
-    stamp = (msg.get("header") or {}).get("stamp") or {}
+    header = msg.get("header")
+    stamp: dict[str, Any] = {}
+    if isinstance(header, dict) and isinstance(header.get("stamp"), dict):
+        stamp = header["stamp"]
     sec, nsec = stamp.get("sec", 0), stamp.get("nanosec", stamp.get("nsec", 0))
-    return image, (float(sec) + float(nsec) * 1e-9) if (sec or nsec) else None
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in (sec, nsec)):
+        raise PerceptionError(f"{where}: header stamp is not a number ({sec!r:.40}, {nsec!r:.40})")
+    t = float(sec) + float(nsec) * 1e-9
+    return image, t if t else None
 
 
 class RosbridgeSource(FrameSource):
@@ -104,10 +112,17 @@ class RosbridgeSource(FrameSource):
                             raw = ws.recv(timeout=0.5)
                         except TimeoutError:
                             continue
-                        op = json.loads(raw)
+                        try:  # depth and numbers bounded, like every file carma reads
+                            op = loads_json(raw, f"{self.url} message")
+                        except CarmaError as e:
+                            logger.warning("%s; skipped", e)
+                            continue
+                        if not isinstance(op, dict):
+                            continue
                         if op.get("op") == "publish" and op.get("topic") == self.topic:
+                            msg = op.get("msg")
                             with self._cond:
-                                self._latest = op.get("msg") or {}
+                                self._latest = msg if isinstance(msg, dict) else {}
                                 self._received += 1
                                 self._cond.notify_all()
             except Exception as e:  # the bridge went away or refused: retry, like a camera driver

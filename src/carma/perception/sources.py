@@ -206,20 +206,13 @@ class FrameSource:
 
 
 def _imread(path: Path, flags: int | None = None) -> np.ndarray | None:
-    import cv2
-
-    from carma.datasets.carma import check_image_pixels
-    from carma.datasets.safe_pickle import read_regular_file
+    from carma.untrusted import decode_image, read_untrusted
 
     try:
-        data = read_regular_file(path)  # a FIFO named frame.png is refused, not waited on
+        data = read_untrusted(path)  # a FIFO named frame.png is refused, not waited on
     except DatasetError:
         return None
-    check_image_pixels(data, path)  # a 2 MB PNG must not decode to 15 GB
-    buf = np.frombuffer(data, np.uint8)
-    if not buf.size:
-        return None
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR if flags is None else flags)
+    return decode_image(data, path, flags)  # pixels checked first: a 10 KB WebP must not decode to 2.6 GB
 
 
 class VideoSource(FrameSource):

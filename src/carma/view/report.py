@@ -25,6 +25,7 @@ import numpy as np
 
 from carma.errors import CarmaError
 from carma.files import write_private
+from carma.untrusted import decode_image, read_untrusted
 from carma.view.run import MarkedEvent, PromptEntry, RunView, load_run, section
 
 logger = logging.getLogger(__name__)
@@ -350,11 +351,11 @@ class _MosaicCutter:
 
         if p.mosaic is None:
             return _Images()
-        try:
-            raw = p.mosaic.read_bytes()
-        except OSError as e:
-            return _Images(problem=f"prompt image unreadable: {p.mosaic} ({e.strerror or e})")
-        image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+        try:  # a mosaic of 30000² must not decode to 2.7 GB: pixels checked from its header first
+            raw = read_untrusted(p.mosaic)
+            image = decode_image(raw, p.mosaic)
+        except CarmaError as e:
+            return _Images(problem=f"prompt image unreadable: {e}")
         if image is None:
             return _Images(problem=f"prompt image does not decode: {p.mosaic}")
         h, w = image.shape[:2]

@@ -10,10 +10,10 @@ views can say so instead of failing; only a folder that is not a run at all is a
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -22,6 +22,7 @@ from carma.errors import CarmaError, DatasetError
 from carma.evaluation.events import EventResult, events_only, flatten_timeline, score_events
 from carma.evaluation.sequence import sequence_accuracy
 from carma.types import TimedTriplet, Triplet
+from carma.untrusted import check_record, json_lines
 
 logger = logging.getLogger(__name__)
 
@@ -116,13 +117,14 @@ class RunView:
     scene: CarmaScene | None
     problems: tuple[str, ...]
 
-    @property
+    # Cached: the report asks for both once per prompt (was quadratic in the prompts).
+    @cached_property
     def persons(self) -> list[str]:
         names = {p.person for p in self.prompts} | {t.event.actor for t in self.triplets}
         names |= {g.event.actor for g in self.ground_truth}
         return sorted(names)
 
-    @property
+    @cached_property
     def time_range(self) -> tuple[float, float]:
         times = [p.t for p in self.prompts] + [m.event.t for m in (*self.triplets, *self.ground_truth)]
         if self.scene is not None and self.scene.frames:
@@ -210,16 +212,14 @@ def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[
     # An interrupted run has its journal but no run.json yet: show what it did so far.
     problems.append(f"{run_file} missing: the run did not finish; prompts are read from its journal {JOURNAL}")
     rows = []
-    for n, line in enumerate(journal.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            problems.append(f"{journal}: line {n} is not JSON (a write cut short?); skipped")
-            continue
-        if isinstance(row, Mapping):
-            rows.append(row)
+    try:
+        for n, row in json_lines(journal):
+            if row is None:
+                problems.append(f"{journal}: line {n} is not JSON (a write cut short?); skipped")
+            elif isinstance(row, Mapping):
+                rows.append(row)
+    except DatasetError as e:  # a hostile line: what came before it is shown
+        problems.append(f"{e}; the journal is read up to there")
     return _info_from_memory(out, problems), rows, JOURNAL
 
 
@@ -270,13 +270,26 @@ def _grounding(path: Path, problems: list[str]) -> dict[tuple[float, str], str]:
     if not path.exists():
         return {}
     reasons: dict[tuple[float, str], str] = {}
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
-        try:
-            row = json.loads(line)
+    try:
+        for n, row in json_lines(path):
+            try:
+                check_record(row, _GROUNDING_FIELDS, set(_GROUNDING_FIELDS), f"{path} line {n}")
+            except DatasetError:
+                problems.append(f"{path}: line {n} is not a grounding decision; skipped")
+                continue
             reasons[(round(float(row["t"]), 6), str(row["actor"]))] = f"{row['decision']}: {row['reason']}"
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            problems.append(f"{path}: a line is not a grounding decision; skipped")
+    except DatasetError as e:
+        problems.append(f"{e}; grounding reasons are read up to there")
     return reasons
+
+
+#: The fields of a ``grounding.jsonl`` line the report shows.
+_GROUNDING_FIELDS: dict[str, tuple[type | None, ...]] = {
+    "t": (float,),
+    "actor": (str,),
+    "decision": (str,),
+    "reason": (str,),
+}
 
 
 def _prompt(index: int, row: Mapping[str, Any], out: Path, reasons: Mapping[tuple[float, str], str]) -> PromptEntry:
