@@ -489,3 +489,61 @@ def test_a_hostile_rosbridge_message_is_one_line(fields: dict[str, object], says
     with pytest.raises(PerceptionError, match=says) as err:
         message_image(msg, "rosbridge message 0")
     assert "\n" not in str(err.value)
+
+
+# -- the discipline on raw-input side files: intrinsics.json and timestamps.txt ----------
+INTRINSICS = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+SIDE_FILES: dict[str, tuple[str, Callable[[Path], None], str]] = {
+    "intrinsics a FIFO": ("intrinsics.json", _fifo_file, "not a regular file"),
+    "intrinsics nested 5000 deep": (
+        "intrinsics.json",
+        lambda p: p.write_text('{"fx": ' + "[" * 5000 + "]" * 5000 + "}"),
+        "nested deeper",
+    ),
+    "intrinsics invalid UTF-8": ("intrinsics.json", lambda p: p.write_bytes(b'{"fx": "\xff"}'), "not UTF-8"),
+    "intrinsics a 5000-digit width": (
+        "intrinsics.json",
+        lambda p: p.write_text(json.dumps(INTRINSICS)[:-1] + ', "width": ' + "9" * 5000 + "}"),
+        "digits",
+    ),
+    "intrinsics fx 1e400": ("intrinsics.json", lambda p: p.write_text('{"fx": 1e400}'), "not a finite number"),
+    "intrinsics fx a string": (
+        "intrinsics.json",
+        lambda p: p.write_text(json.dumps({**INTRINSICS, "fx": "600"})),
+        "fx must be a number",
+    ),
+    "intrinsics width 640.5": (
+        "intrinsics.json",
+        lambda p: p.write_text(json.dumps({**INTRINSICS, "width": 640.5})),
+        "width must be an integer",
+    ),
+    "intrinsics over 1 MiB": ("intrinsics.json", lambda p: p.write_text(" " * (2**20 + 1)), "over the limit"),
+    "timestamps a FIFO": ("timestamps.txt", _fifo_file, "not a regular file"),
+    "timestamps invalid UTF-8": ("timestamps.txt", lambda p: p.write_bytes(b"1.0\n\xff\n"), "not UTF-8"),
+    "timestamps over 64 MiB": ("timestamps.txt", lambda p: (p.touch(), os.truncate(p, MAX_JSON_BYTES + 1)), "limit"),
+    "timestamps 1e400": ("timestamps.txt", lambda p: p.write_text("1.0\n1e400\n"), "finite"),
+}
+
+
+@pytest.mark.parametrize(("name", "make", "says"), SIDE_FILES.values(), ids=SIDE_FILES.keys())
+def test_raw_input_side_files_are_read_with_the_discipline(
+    tmp_path: Path, name: str, make: Callable[[Path], None], says: str
+) -> None:
+    from carma.errors import PerceptionError
+    from carma.perception.sources import Intrinsics, folder_clock
+
+    path = tmp_path / name
+    make(path)
+    with pytest.raises(PerceptionError, match=says) as err:
+        if name == "intrinsics.json":
+            Intrinsics.load(path)
+        else:
+            folder_clock([tmp_path / "a.png", tmp_path / "b.png"], path, None, None)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_good_intrinsics_still_load(tmp_path: Path) -> None:
+    from carma.perception.sources import Intrinsics
+
+    (tmp_path / "intrinsics.json").write_text(json.dumps({**INTRINSICS, "depth_scale": 0.001}))
+    assert Intrinsics.load(tmp_path / "intrinsics.json").width == 640

@@ -65,6 +65,7 @@ from carma.datasets.paths import is_dataset_scene
 from carma.errors import ConfigError, DatasetError, PerceptionError
 from carma.registry import Registry, as_kwargs
 from carma.types import Frame
+from carma.untrusted import check_record, load_json_file, read_text
 
 logger = logging.getLogger(__name__)
 
@@ -148,11 +149,11 @@ def folder_clock(files: list[Path], timestamps_file: Path, fps: float | None, st
     n = len(files)
     values: list[float] | None = None
     if timestamps_file.exists():
-        try:
-            text = timestamps_file.read_text(encoding="utf-8")
+        try:  # a FIFO or a 10 GB file named timestamps.txt is refused, not waited on
+            text = read_text(timestamps_file)
             values = [float(line) for line in text.split() if line.strip()]
-        except (OSError, UnicodeDecodeError) as e:
-            raise PerceptionError(f"{timestamps_file}: cannot read ({e})") from e
+        except DatasetError as e:
+            raise PerceptionError(str(e)) from e
         except ValueError as e:
             raise PerceptionError(f"{timestamps_file}: timestamps must be numbers, one a line ({e})") from e
         if len(values) != n:
@@ -337,6 +338,13 @@ class ImageFolderSource(FrameSource):
             yield Frame(timestamp=t, persons=(), index=index, image=image, source=str(path))
 
 
+#: The fields of ``intrinsics.json``: finite numbers, the image size in whole pixels.
+_INTRINSICS_FIELDS: dict[str, tuple[type | None, ...]] = {
+    **dict.fromkeys(("fx", "fy", "cx", "cy", "depth_scale"), (float,)),
+    **dict.fromkeys(("width", "height"), (int,)),
+}
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics of the colour camera (depth registered to it), ``depth_scale`` m/unit."""
@@ -352,17 +360,16 @@ class Intrinsics:
     @classmethod
     def load(cls, path: str | Path) -> Intrinsics:
         path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as e:
-            raise PerceptionError(f"{path}: cannot read intrinsics ({e.strerror or e})") from e
-        except json.JSONDecodeError as e:
-            raise PerceptionError(f"{path}: malformed JSON ({e.msg}, line {e.lineno})") from e
-        if not isinstance(data, dict):
-            raise PerceptionError(f"{path}: intrinsics must be a JSON object")
-        missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
-        if missing:
-            raise PerceptionError(f"{path}: intrinsics lack {', '.join(missing)}")
+        try:  # regular file, size, depth, finite numbers, then the fields' types
+            data = load_json_file(path, max_bytes=2**20)
+            if not isinstance(data, dict):
+                raise DatasetError(f"{path}: intrinsics must be a JSON object")
+            missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
+            if missing:
+                raise DatasetError(f"{path}: intrinsics lack {', '.join(missing)}")
+            check_record(data, _INTRINSICS_FIELDS, set(), str(path))
+        except DatasetError as e:
+            raise PerceptionError(str(e)) from e
         try:
             return cls(
                 fx=float(data["fx"]),
