@@ -547,3 +547,79 @@ def test_good_intrinsics_still_load(tmp_path: Path) -> None:
 
     (tmp_path / "intrinsics.json").write_text(json.dumps({**INTRINSICS, "depth_scale": 0.001}))
     assert Intrinsics.load(tmp_path / "intrinsics.json").width == 640
+
+
+# -- pickles: what memo references would build is counted --------------------------------
+_LOAD_IN_CHILD = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))  # a failing guard must not take the machine
+from carma.datasets.safe_pickle import loads_restricted
+from carma.errors import CarmaError
+try:
+    loads_restricted(sys.stdin.buffer.read(), "frame.pkl")
+    print("built")
+except CarmaError as e:
+    print(str(e))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def _memo_bombs() -> dict[str, bytes]:
+    import collections
+    import pickle
+
+    import numpy as np
+
+    from fakes.hostile import Reduce, _reconstruct
+
+    big = b"x" * 1_000_000
+    items = list(range(100_000))
+    pairs = [(i, i) for i in items]
+    swapped = (1, (250_000,), np.dtype(">u4"), False, big)  # byte-swapped: numpy must copy the buffer
+    return {
+        "bytearray(<memoised 1 MB>) x2500": pickle.dumps([Reduce(bytearray, (big,)) for _ in range(2500)], 4),
+        "byte-swapped arrays on one buffer x2500": pickle.dumps(
+            [Reduce(_reconstruct, (np.ndarray, (0,), b"b"), swapped) for _ in range(2500)], 4
+        ),
+        "set(<memoised list of 100000>) x1000": pickle.dumps([Reduce(set, (items,)) for _ in range(1000)], 4),
+        "OrderedDict(<memoised pairs>) x300": pickle.dumps(
+            [Reduce(collections.OrderedDict, (pairs,)) for _ in range(300)], 4
+        ),
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(_memo_bombs()))
+def test_memo_references_cannot_build_gigabytes(name: str) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from fakes.hostile import SRC
+
+    data = _memo_bombs()[name]
+    assert len(data) < 3_000_000  # a small file
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", _LOAD_IN_CHILD],
+        input=data,
+        capture_output=True,
+        timeout=30,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+    )
+    elapsed = time.monotonic() - start
+    message, rss_kib = proc.stdout.decode().strip().splitlines()
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    assert "frame.pkl: pickle too large for its size" in message and "memo references copied" in message
+    assert int(rss_kib) < 1_000_000 and elapsed < 30
+
+
+def test_an_ordinary_frame_is_within_the_copy_budget() -> None:
+    import numpy as np
+
+    from carma.datasets.safe_pickle import loads_restricted
+    from fakes.hostile import T0, frame_pickle
+
+    image = np.random.default_rng(1).integers(0, 255, (480, 360, 3), dtype=np.uint8)
+    value = loads_restricted(frame_pickle(T0, image=image), "frame.pkl")
+    assert np.array_equal(value["id_p1"][0]["image"], image)

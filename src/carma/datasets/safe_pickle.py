@@ -10,6 +10,10 @@ A tiny hostile file must not be able to take the machine's memory or stack eithe
   can fill it: allocations not backed by data in the file (``_reconstruct`` with a shape,
   ``bytearray(n)``) draw on a budget of the file's size, and an array's state must carry
   exactly its bytes; object-dtype arrays are refused (their elements are not bounded);
+- copies: what memo references make the unpickler copy (a memoised 1 MB ``bytes`` turned
+  into a ``bytearray`` 2500 times, one shared buffer as the data of 2500 byte-swapped arrays,
+  a ``set`` of one memoised list built 1000 times) counts against :data:`MAX_BUILT_BYTES` in
+  total, and building stops after :data:`MAX_SECONDS`;
 - stack: the nesting depth of the objects is bounded (:data:`MAX_DEPTH`) by a linear scan of
   the opcodes before anything is built, and checked again on the result, iteratively;
 - a path that is not a regular file (a FIFO named ``*.pkl``) is refused without blocking.
@@ -21,6 +25,7 @@ import io
 import operator
 import pickle
 import pickletools
+import time
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -28,6 +33,13 @@ from carma.errors import DatasetError, UnsafePickleError
 
 #: Deepest nesting of containers a pickle may build (the dataset's messages nest about 5 deep).
 MAX_DEPTH = 100
+#: Most bytes one pickle may have copied into arrays, ``bytearray``s and sets, memo
+#: references included (a dataset frame builds about its own size, well under 1 MB).
+MAX_BUILT_BYTES = 256 * 2**20
+#: Longest one pickle may take to build (a dataset frame takes milliseconds).
+MAX_SECONDS = 10.0
+#: What one element of a set, frozenset or OrderedDict costs at least (hash slot, entry).
+_ITEM_BYTES = 64
 
 # numpy 2 pickles name ``numpy._core``; numpy 1.x has ``numpy.core``. Both resolve to the
 # same few constructors of the installed numpy.
@@ -88,12 +100,24 @@ class RestrictedUnpickler(_PyUnpickler):
             except AttributeError:
                 budget = 0
         self.budget = budget
+        self.built = 0
+        self._deadline = time.monotonic() + MAX_SECONDS
 
     # -- allocation accounting ------------------------------------------------------
     def _spend(self, nbytes: int, what: str) -> None:
         if nbytes > self.budget:
             raise _TooLarge(f"refusing to allocate {what} of {nbytes} bytes (the pickle's data cannot fill it)")
         self.budget -= nbytes
+
+    def _copy(self, nbytes: int, what: str) -> None:
+        """Count a copy (of data the stream may spell once and reference many times)."""
+        self.built += nbytes
+        if self.built > MAX_BUILT_BYTES:
+            raise _TooLarge(
+                f"refusing to build {what}: over {MAX_BUILT_BYTES} bytes built in all (memo references copied)"
+            )
+        if time.monotonic() > self._deadline:
+            raise _TooLarge(f"refusing to build on: over {MAX_SECONDS:g} s")
 
     def find_class(self, module: str, name: str) -> Any:
         import numpy as np
@@ -114,7 +138,8 @@ class RestrictedUnpickler(_PyUnpickler):
 
             if (module, name) == ("builtins", "bytearray"):
                 return self._bytearray
-            return getattr(builtins if module == "builtins" else collections, name)
+            found = getattr(builtins if module == "builtins" else collections, name)
+            return found if found is complex else self._collection(found)
         raise UnsafePickleError(f"refusing to build {module}.{name}")
 
     def _reconstruct(self, subtype: Any, shape: Any, dtype: Any) -> Any:
@@ -150,10 +175,20 @@ class RestrictedUnpickler(_PyUnpickler):
             try:
                 n = operator.index(args[0])
             except TypeError:
-                pass
+                self._copy(_size_of(args[0]), "a bytearray")
             else:
                 self._spend(max(n, 0), "a bytearray")
         return bytearray(*args)
+
+    def _collection(self, kind: type) -> Any:
+        """``set``/``frozenset``/``OrderedDict`` whose items are counted before they are copied."""
+
+        def build(*args: Any) -> Any:
+            if args:
+                self._copy(_size_of(args[0], _ITEM_BYTES), f"a {kind.__name__}")
+            return kind(*args)
+
+        return build
 
     # -- opcodes that would build an array without the checks above ----------------
     def load_reduce(self) -> None:
@@ -180,11 +215,28 @@ class RestrictedUnpickler(_PyUnpickler):
         state, inst = self.stack[-1], self.stack[-2]
         if isinstance(inst, np.ndarray):
             _check_array_state(state)
+            self._copy(len(state[-1]), "array data")
+        else:
+            self._copy(0, "an object")  # the deadline
         super().load_build()
         if isinstance(inst, np.dtype) and inst.hasobject:
             raise UnsafePickleError("refusing an object dtype (only arrays of plain numbers)")
 
     dispatch[pickle.BUILD[0]] = load_build
+
+    def load_additems(self) -> None:
+        self._copy(0, "a set")  # items are references; the deadline still holds
+        super().load_additems()
+
+    dispatch[pickle.ADDITEMS[0]] = load_additems
+
+
+def _size_of(value: Any, per_item: int = 1) -> int:
+    """What copying ``value`` costs: its bytes, or ``per_item`` per element."""
+    try:
+        return len(value) * per_item
+    except TypeError:
+        return 0
 
 
 def _refuse_array_type(func: Any) -> None:
