@@ -12,6 +12,9 @@ from typing import Any
 
 from carma.errors import ConfigError
 
+#: Longest ``--timeout`` (one request's deadline): an hour; ``inf`` or ``nan`` is refused.
+MAX_TIMEOUT_S = 3600.0
+
 
 class Configuration(str, Enum):
     """When the reasoner is asked and what its prompt gets (paper, end of section III)."""
@@ -196,8 +199,8 @@ class RunConfig:
             raise ConfigError(f"image_width must be in 32..4096, got {self.image_width}")
         if self.concurrency < 1:
             raise ConfigError(f"concurrency must be >= 1, got {self.concurrency}")
-        if self.reasoner.timeout_s <= 0:
-            raise ConfigError(f"timeout must be > 0 s, got {self.reasoner.timeout_s}")
+        if not 0 < self.reasoner.timeout_s <= MAX_TIMEOUT_S:
+            raise ConfigError(f"timeout must be > 0 and at most {MAX_TIMEOUT_S:g} s, got {self.reasoner.timeout_s}")
         if self.resume and self.overwrite:
             raise ConfigError("resume and overwrite exclude each other")
         from carma.memory.grounding import parse_write_rule  # not at import time: memory imports config

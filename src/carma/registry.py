@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -138,6 +139,11 @@ def build_options(cls: type, given: Mapping[str, Any], context: Mapping[str, Any
         hints = {}
     values: dict[str, Any] = {k: v for k, v in context.items() if k in fields and v is not None}
     for key, value in given.items():
+        if fields[key].metadata.get("internal") and isinstance(value, str):
+            # Internal fields (a clock, a shared budget, a retry policy) are objects from code:
+            # text is what a command line gives, and the command line does not reach them.
+            names = ", ".join(n for n, f in fields.items() if not f.metadata.get("internal")) or "none"
+            raise ConfigError(f"{where}: unknown option {key!r}; its options: {names}")
         if value is not None:
             values[key] = convert(value, hints.get(key, Any), f"{where}: option {key}")
     return cls(**values)
@@ -167,7 +173,10 @@ def convert(value: Any, hint: Any, where: str) -> Any:
         if hint is float:
             if isinstance(value, bool):
                 raise ValueError(value)
-            return float(value)
+            number = float(value)
+            if not math.isfinite(number):  # nan, inf, 1e400: no option means them
+                raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+            return number
         if hint is str:
             if not isinstance(value, (str, Path)):
                 raise ValueError(value)

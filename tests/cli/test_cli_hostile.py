@@ -114,3 +114,52 @@ def test_pixel_cap_is_configurable(tmp_path: Path) -> None:
     proc = run_cli(scene, tmp_path / "out", "--no-eval", env={"CARMA_MAX_PIXELS": "1000"})
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "over the cap of 1000 (set CARMA_MAX_PIXELS to allow more)" in proc.stderr
+
+
+# -- options are checked as values (issue 26) ----------------------------------------------
+_OPENAI = ("--reasoner", "openai:gpt-4o", "--base-url", "http://127.0.0.1:9/v1", "--no-eval")
+OPTION_CASES: dict[str, tuple[tuple[str, ...], str]] = {
+    "temperature=nan": ((*_OPENAI, "--reasoner-option", "temperature=nan"), "expected a finite number, got 'nan'"),
+    "temperature=inf": ((*_OPENAI, "--reasoner-option", "temperature=inf"), "expected a finite number, got 'inf'"),
+    "temperature=1e400": ((*_OPENAI, "--reasoner-option", "temperature=1e400"), "expected a finite number"),
+    "--timeout inf": ((*_OPENAI, "--timeout", "inf"), "timeout must be > 0 and at most 3600 s, got inf"),
+    "--timeout nan": ((*_OPENAI, "--timeout", "nan"), "timeout must be > 0 and at most 3600 s, got nan"),
+    "budget=x (internal)": ((*_OPENAI, "--reasoner-option", "budget=x"), "unknown option 'budget'"),
+    "retry_policy=x (internal)": ((*_OPENAI, "--reasoner-option", "retry_policy=x"), "unknown option 'retry_policy'"),
+    "invalid_retries=1000000": (
+        (*_OPENAI, "--reasoner-option", "invalid_retries=1000000"),
+        "invalid_retries must be in 0..10, got 1000000",
+    ),
+    "max_retries=1000": ((*_OPENAI, "--reasoner-option", "max_retries=1000"), "max_retries must be in 0..20"),
+}
+
+
+@pytest.mark.parametrize(("extra", "says"), OPTION_CASES.values(), ids=OPTION_CASES.keys())
+def test_options_are_checked_as_values(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    extra: tuple[str, ...],
+    says: str,
+) -> None:
+    from carma.cli.main import cli
+
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-carma-FAKE-options")
+    scene = make_scene(tmp_path)
+    assert cli(["run", str(scene), "--out", str(tmp_path / "out"), *extra]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("carma: error:")]
+    assert len(errors) == 1 and says in errors[0], errors
+
+
+@pytest.mark.parametrize(
+    ("repeat", "says"),
+    [("100000", "--repeat must be in 1..1000, got 100000"), ("1e12", "invalid int value: '1e12'"), ("0", "1..1000")],
+)
+def test_batch_repeat_has_bounds(tmp_path: Path, capsys: pytest.CaptureFixture[str], repeat: str, says: str) -> None:
+    from carma.cli.main import cli
+
+    scene = make_scene(tmp_path)
+    args = ["batch", str(scene), "--config", "trigger", "--reasoner", "test", "--out", str(tmp_path / "b")]
+    assert cli([*args, "--repeat", repeat]) == 2
+    assert says in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()

@@ -35,6 +35,9 @@ REMOTE_BACKENDS = ("openai", "gemini")
 REASONER_SETTINGS = ("base_url", "timeout_s", "max_retries", "options")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
+#: Most repeats of one cell (``--repeat``): the grid is planned up front, cell by cell.
+MAX_REPEAT = 1000
+
 
 def reasoner_slug(spec: str) -> str:
     """A folder name for a backend spec: ``openai:gpt-4o`` → ``openai-gpt-4o``."""
@@ -104,8 +107,8 @@ class BatchConfig:
             raise ConfigError("batch: no configuration given")
         if not self.reasoners:
             raise ConfigError("batch: no reasoner given")
-        if self.repeat < 1:
-            raise ConfigError(f"--repeat must be >= 1, got {self.repeat}")
+        if not 1 <= self.repeat <= MAX_REPEAT:
+            raise ConfigError(f"--repeat must be in 1..{MAX_REPEAT}, got {self.repeat}")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.engine not in ENGINES:

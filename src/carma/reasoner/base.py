@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
-from carma.errors import VLMResponseError
+from carma.errors import ConfigError, VLMResponseError
 from carma.reasoner.parse import parse_answer
 from carma.reasoner.prompt import Prompt
 from carma.registry import NoOptions, Registry
@@ -110,6 +110,10 @@ class Reasoner(ABC):
         self.close()
 
 
+#: Most re-asks of one prompt whose answers do not validate (``invalid_retries``).
+MAX_INVALID_RETRIES = 10
+
+
 class TextReasoner(Reasoner):
     """A reasoner backed by a model that answers in text: parsing, grounding, retries.
 
@@ -122,6 +126,8 @@ class TextReasoner(Reasoner):
     order_independent = True
 
     def __init__(self, invalid_retries: int = 2) -> None:
+        if not 0 <= invalid_retries <= MAX_INVALID_RETRIES:
+            raise ConfigError(f"invalid_retries must be in 0..{MAX_INVALID_RETRIES}, got {invalid_retries}")
         self.invalid_retries = invalid_retries
 
     @abstractmethod

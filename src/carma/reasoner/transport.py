@@ -45,6 +45,9 @@ logger = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
+#: Most retries of one request (``max_retries``): a server that never answers costs a bounded time.
+MAX_RETRIES = 20
+
 #: Statuses worth another try: request timeout, conflict (OpenAI's lock timeouts), rate limit.
 RETRY_STATUSES = frozenset({408, 409, 429})
 
@@ -157,10 +160,11 @@ class RetryPolicy:
     seed: int | None = None
 
     def __post_init__(self) -> None:
-        if self.max_retries < 0:
-            raise ConfigError(f"max_retries must be >= 0, got {self.max_retries}")
-        if self.base_delay_s < 0 or self.max_delay_s < 0 or self.max_total_wait_s < 0:
-            raise ConfigError("retry delays must be >= 0")
+        if not 0 <= self.max_retries <= MAX_RETRIES:
+            raise ConfigError(f"max_retries must be in 0..{MAX_RETRIES}, got {self.max_retries}")
+        delays = (self.base_delay_s, self.max_delay_s, self.max_total_wait_s)
+        if not all(math.isfinite(d) and d >= 0 for d in delays):
+            raise ConfigError("retry delays must be finite and >= 0")
         if not 0 <= self.jitter <= 1:
             raise ConfigError(f"jitter must be in 0..1, got {self.jitter}")
 
