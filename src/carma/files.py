@@ -49,6 +49,14 @@ def open_private_append(path: Path) -> IO[str]:
     return os.fdopen(fd, "a", encoding="utf-8")
 
 
+def open_private(path: Path) -> IO[bytes]:
+    """``path`` opened for writing bytes (truncated), 0600 whatever the umask, also when it
+    existed with another mode: for files written as they come (an MCAP of person crops)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, PRIVATE_MODE)
+    os.fchmod(fd, PRIVATE_MODE)
+    return os.fdopen(fd, "wb")
+
+
 def create_private(path: Path) -> None:
     """Create ``path`` empty with mode 0600 if it does not exist (before a library such as
     SQLite creates it with the umask's mode; SQLite's ``-wal``/``-shm`` files copy the mode)."""

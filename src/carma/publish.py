@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from carma.errors import ConfigError
+from carma.files import open_private
 from carma.types import TimedTriplet
 
 logger = logging.getLogger(__name__)
@@ -235,7 +236,7 @@ class McapPublisher(Publisher):
         if self.path.is_dir():
             raise ConfigError(f"--publish {self.spec}: is a folder, not a file")
         try:
-            self._file: Any = open(self.path, "wb")  # noqa: SIM115 - held until close()
+            self._file: Any = open_private(self.path)  # person crops: 0600, held until close()
         except OSError as e:
             raise ConfigError(f"--publish {self.spec}: cannot write ({e.strerror or e})") from e
         self._writer: Any = Writer(self._file)

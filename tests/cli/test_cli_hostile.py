@@ -153,7 +153,7 @@ def test_options_are_checked_as_values(
 
 @pytest.mark.parametrize(
     ("repeat", "says"),
-    [("100000", "--repeat must be in 1..1000, got 100000"), ("1e12", "invalid int value: '1e12'"), ("0", "1..1000")],
+    [("100000", "--repeat must be at most 1000, got 100000"), ("1e12", "invalid int value: '1e12'"), ("0", ">= 1")],
 )
 def test_batch_repeat_has_bounds(tmp_path: Path, capsys: pytest.CaptureFixture[str], repeat: str, says: str) -> None:
     from carma.cli.main import cli

@@ -107,8 +107,10 @@ class BatchConfig:
             raise ConfigError("batch: no configuration given")
         if not self.reasoners:
             raise ConfigError("batch: no reasoner given")
-        if not 1 <= self.repeat <= MAX_REPEAT:
-            raise ConfigError(f"--repeat must be in 1..{MAX_REPEAT}, got {self.repeat}")
+        if self.repeat < 1:
+            raise ConfigError(f"--repeat must be >= 1, got {self.repeat}")
+        if self.repeat > MAX_REPEAT:
+            raise ConfigError(f"--repeat must be at most {MAX_REPEAT}, got {self.repeat}")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.engine not in ENGINES:

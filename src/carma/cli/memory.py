@@ -21,6 +21,7 @@ from typing import Any
 
 from carma.cli.common import console
 from carma.errors import CarmaError
+from carma.files import write_private
 from carma.memory import open_memory, triplet_to_json
 from carma.types import TimedTriplet
 
@@ -205,7 +206,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         return 0
     try:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(text, encoding="utf-8")
+        write_private(args.output, text)  # a run's triplets and who did what: 0600
     except OSError as e:
         raise CarmaError(f"{args.output}: cannot write ({e.strerror or e})") from e
     console().print(f"run {args.run_id}: {len(data['triplets'])} triplets written to {args.output}")

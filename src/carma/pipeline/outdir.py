@@ -120,7 +120,7 @@ class OutputFolder:
         out = self.path
         if out.exists() and not out.is_dir():
             raise ConfigError(f"{out}: --out exists and is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
+        out.mkdir(mode=0o700, parents=True, exist_ok=True)  # person images: a new OUT is private
         self._refuse_links()
         self._acquire()
         try:
@@ -167,7 +167,7 @@ class OutputFolder:
         """Write ``OUT/name`` atomically (0600), listing it first as carma's own."""
         path = self.path / name
         self._list(name)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         write_private(path, data)
         return path
 
@@ -213,7 +213,7 @@ class OutputFolder:
                 raise ConfigError(f"{path}: not {kind}; move it away or choose another --out")
 
     def _acquire(self) -> None:
-        (self.path / STATE_DIR).mkdir(exist_ok=True)
+        (self.path / STATE_DIR).mkdir(mode=0o700, exist_ok=True)
         lock_path = self.path / LOCK_FILE
         try:
             # O_NOFOLLOW: a link planted after _refuse_links() is still never followed.

@@ -7,9 +7,11 @@ written triplets and the ground-truth events, coloured as ``carma eval events`` 
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 from carma.errors import CarmaError
+from carma.files import write_private
 from carma.view.run import RunView
 
 OUTCOME_COLOURS = {"written": "#1b7f3b", "rejected": "#9aa0a6", "failed": "#d93025"}
@@ -101,7 +103,9 @@ def timeline_png(view: RunView, path: str | Path, width_in: float = 12.0, dpi: i
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi)
+        png = io.BytesIO()
+        fig.savefig(png, dpi=dpi, format="png")
+        write_private(path, png.getvalue())  # who did what when: 0600 like the run's other files
     except OSError as e:
         raise CarmaError(f"{path}: cannot write ({e.strerror or e})") from e
     finally:
