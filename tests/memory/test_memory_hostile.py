@@ -4,6 +4,7 @@ answer one line and exit code 2 (or show what can be shown), never a traceback."
 from __future__ import annotations
 
 import os
+import re
 import sqlite3
 import subprocess
 import sys
@@ -74,3 +75,65 @@ def test_an_implausible_time_is_shown_not_a_traceback(tmp_path: Path) -> None:
         proc = _carma("memory", argv[0], f"sqlite:///{path}", *argv[1:])
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "Traceback" not in proc.stderr
+
+
+# -- issue 26: what SQLite lets a file hold that carma never writes ------------------------
+_ENDLESS = "WITH RECURSIVE c(n) AS (SELECT 1 UNION ALL SELECT n + 1 FROM c)"
+
+
+@pytest.mark.parametrize(
+    ("sql", "message"),
+    [
+        (  # `memory show` used to run for ever
+            "ALTER TABLE instances RENAME TO inst_real; CREATE VIEW instances AS "
+            f"{_ENDLESS} SELECT * FROM inst_real WHERE (SELECT count(*) FROM c) > 0",
+            "holds a view 'instances', which carma never creates",
+        ),
+        (  # every write of a run used to run for ever
+            "CREATE TRIGGER t_endless AFTER INSERT ON triplets BEGIN "
+            f"SELECT count(*) FROM ({_ENDLESS} SELECT n FROM c); END",
+            "holds a trigger 't_endless'",
+        ),
+        (  # 900 MB from a 150 KB file
+            "ALTER TABLE blobs RENAME TO blobs_real; CREATE VIEW blobs AS SELECT sha256, zeroblob(900000000) AS data "
+            "FROM blobs_real",
+            "holds a view 'blobs'",
+        ),
+        ("UPDATE triplets SET t = 'x'", r"stored triplet(s row: t| time) must be a (finite )?number, got 'x'"),
+        ("UPDATE triplets SET actor = x'1b5b324a'", r"actor must be a string, got b'\\x1b\[2J'"),  # shown, not sent
+        ("UPDATE instances SET first_seen = 'x'", "first_seen must be a number/null, got 'x'"),
+        ("UPDATE runs SET started = 'soon'", "started must be a number, got 'soon'"),
+    ],
+    ids=["endless-view", "endless-trigger", "zeroblob-view", "t-text", "actor-blob", "first-seen-text", "started"],
+)
+def test_foreign_schema_and_mistyped_rows_are_one_line(tmp_path: Path, sql: str, message: str) -> None:
+    path = _memory(tmp_path)
+    with sqlite3.connect(path) as conn:
+        conn.executescript(sql)
+    failed = 0
+    for argv in (["show"], ["history", "object_1"], ["runs"], ["state", "object_1"]):
+        proc = _carma("memory", argv[0], f"sqlite:///{path}", *argv[1:])
+        assert "Traceback" not in proc.stderr and proc.returncode in (0, 2), proc.stderr[-2000:]
+        if proc.returncode == 2:
+            failed += 1
+            errors = proc.stderr.strip().splitlines()
+            assert len(errors) == 1 and re.search(message, errors[0]), errors
+            assert "\x1b" not in proc.stderr
+    assert failed  # at least the commands that read the planted part refuse it
+
+
+def test_a_statement_has_a_deadline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    from carma.errors import MemoryStoreError
+    from carma.memory import sqlite as sqlite_store
+
+    monkeypatch.setattr(sqlite_store, "MAX_STATEMENT_S", 0.5)
+    store = open_memory(f"sqlite:///{_memory(tmp_path)}")
+    start = time.monotonic()
+    try:
+        with pytest.raises(MemoryStoreError, match="interrupted"):
+            store._read(f"{_ENDLESS} SELECT count(*) FROM c")
+    finally:
+        store.close()
+    assert time.monotonic() - start < 5

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from abc import abstractmethod
@@ -150,7 +151,56 @@ _TRIPLET_ORDER_DESC = "t DESC, run_id DESC, actor DESC, idx DESC"
 _OBS_COLS = "o.obs_key, o.instance_id, o.t, o.source, o.x0, o.y0, o.x1, o.y1, o.px, o.py, o.pz, o.emb, o.crop_sha256"
 
 
+_TEXT, _TEXT_OR_NULL, _NUMBER_OR_NULL = (str,), (str, None), (float, None)
+#: The scalar columns of each table as rows must hold them (SQLite stores any type in any
+#: column: a Memory file someone sent you may hold ``t = 'x'`` or a blob as an actor).
+_ROW_TYPES: dict[str, dict[str, tuple[type | None, ...]]] = {
+    "triplets": {
+        "t": (float,),
+        "actor": _TEXT,
+        "action": _TEXT,
+        **dict.fromkeys(("object_id", "on_id", "relation", "receiver"), _TEXT_OR_NULL),
+        "robot_interaction": (bool, int, None),  # in the order of _TRIPLET_COLS
+        **dict.fromkeys(("run_id", "configuration", "reasoner", "prompt"), _TEXT_OR_NULL),
+    },
+    "instances": {
+        "id": _TEXT,
+        "kind": _TEXT,
+        "label": _TEXT_OR_NULL,
+        "first_seen": _NUMBER_OR_NULL,
+        "last_seen": _NUMBER_OR_NULL,
+    },
+    "runs": {
+        "id": _TEXT,
+        "configuration": _TEXT_OR_NULL,
+        "backend": _TEXT_OR_NULL,
+        "started": (float,),
+        "finished": _NUMBER_OR_NULL,
+    },
+}
+
+
+def _typed(row: Sequence[Any], table: str) -> None:
+    """Refuse a stored row whose scalar columns are not of their type (one line, the row's key)."""
+    from carma.errors import DatasetError
+    from carma.untrusted import check_record
+
+    fields = _ROW_TYPES[table]
+    try:
+        check_record(dict(zip(fields, row, strict=False)), fields, set(), f"stored {table} row")
+    except DatasetError as e:
+        raise MemoryStoreError(f"memory: {e}") from e
+
+
+def _stored_number(value: Any, what: str) -> float:
+    """A number read back from a store (finite); anything else is a one-line :class:`MemoryStoreError`."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise MemoryStoreError(f"memory: stored {what} must be a finite number, got {str(value)[:40]!r}")
+    return float(value)
+
+
 def _row_triplet(row: Sequence[Any]) -> TimedTriplet:
+    _typed(row, "triplets")
     (t, actor, action, obj, on, relation, receiver, robot, run_id, configuration, reasoner, prompt, evidence, meta) = (
         row
     )
@@ -173,6 +223,7 @@ def _row_triplet(row: Sequence[Any]) -> TimedTriplet:
 
 
 def _row_instance(row: Sequence[Any]) -> Instance:
+    _typed(row, "instances")
     id_, kind, label, first_seen, last_seen, meta = row
     return Instance(
         id=id_,
@@ -185,6 +236,7 @@ def _row_instance(row: Sequence[Any]) -> Instance:
 
 
 def _row_run(row: Sequence[Any]) -> RunRecord:
+    _typed(row, "runs")
     id_, configuration, backend, started, finished, counts, timings, meta = row
     return RunRecord(
         id=id_,
@@ -481,7 +533,7 @@ class SqlStore(MemoryStore):
             out.append(
                 Observation(
                     instance_id=inst,
-                    t=float(t),
+                    t=_stored_number(t, "observation time"),
                     source=source or "",
                     box=None if x0 is None else (x0, y0, x1, y1),
                     position=None if px is None else (px, py, pz),
@@ -667,7 +719,7 @@ class SqlStore(MemoryStore):
             f"SELECT t FROM triplets WHERE object_id = ?{run_cond} AND state_change = 1 ORDER BY t DESC LIMIT 1",
             (object_id, *run_param),
         )
-        since = float(last[0][0]) if last else None
+        since = _stored_number(last[0][0], "triplet time") if last else None
         sql = f"SELECT {_TRIPLET_COLS} FROM triplets WHERE object_id = ?{run_cond}"
         params: list[Any] = [object_id, *run_param]
         if since is not None:
@@ -683,7 +735,9 @@ class SqlStore(MemoryStore):
         last_seen, x, y, z = rows[0]
         if last_seen is None:
             return None
-        return float(last_seen), (None if x is None else (float(x), float(y), float(z)))
+        where = "instance position"
+        position = None if x is None else (_stored_number(x, where), _stored_number(y, where), _stored_number(z, where))
+        return _stored_number(last_seen, "instance last_seen"), position
 
     def object_state(self, object_id: str, run_id: str | None = None) -> ObjectState:
         state = super().object_state(object_id, run_id)

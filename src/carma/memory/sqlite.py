@@ -25,6 +25,37 @@ SQLITE = Dialect(name="sqlite", float="REAL", blob="BLOB", serial="INTEGER PRIMA
 
 #: how long a writer waits for another process's write transaction before giving up
 BUSY_TIMEOUT_S = 60.0
+#: Longest one statement may run (its rows fetched included): a Memory file someone sent you
+#: may hold an endless recursive view or trigger. Waiting for a lock is not counted.
+MAX_STATEMENT_S = 10.0
+#: Largest string or blob one value may be (SQLite's ``SQLITE_LIMIT_LENGTH``): a view of
+#: ``zeroblob(900000000)`` is an error, not 1.7 GB of memory. Crops are tens of KB.
+MAX_VALUE_BYTES = 64 * 2**20
+
+
+class _BoundedCursor(sqlite3.Cursor):
+    """Starts its connection's statement clock at every execute (see :class:`_BoundedConnection`)."""
+
+    def execute(self, *args: Any, **kwargs: Any) -> Any:
+        self.connection.deadline = time.monotonic() + MAX_STATEMENT_S  # type: ignore[attr-defined]
+        return super().execute(*args, **kwargs)
+
+    def executemany(self, *args: Any, **kwargs: Any) -> Any:
+        self.connection.deadline = time.monotonic() + MAX_STATEMENT_S  # type: ignore[attr-defined]
+        return super().executemany(*args, **kwargs)
+
+
+class _BoundedConnection(sqlite3.Connection):
+    """A connection whose statements are interrupted after :data:`MAX_STATEMENT_S`."""
+
+    deadline = float("inf")
+
+    def cursor(self, factory: Any = _BoundedCursor) -> Any:  # also what ``execute`` uses
+        return super().cursor(factory)
+
+
+def _over_time(conn: _BoundedConnection) -> int:
+    return 1 if time.monotonic() > conn.deadline else 0  # non-zero: SQLite interrupts the statement
 
 
 def sqlite_path(url: str) -> str:
@@ -58,10 +89,19 @@ class SqliteStore(SqlStore):
                 raise MemoryStoreError(f"{self.path}: is a folder, not a memory file")
         try:
             self._conn = sqlite3.connect(
-                self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None, check_same_thread=False
+                self.path,
+                timeout=BUSY_TIMEOUT_S,
+                isolation_level=None,
+                check_same_thread=False,
+                factory=_BoundedConnection,
             )
         except sqlite3.Error as e:
             raise MemoryStoreError(f"{self.path}: cannot open memory file ({_one_line(e)})") from e
+        conn = self._conn
+        conn.set_progress_handler(lambda: _over_time(conn), 10_000)
+        limit = getattr(sqlite3, "SQLITE_LIMIT_LENGTH", None)  # Python 3.11+
+        if limit is not None:
+            conn.setlimit(limit, MAX_VALUE_BYTES)  # type: ignore[attr-defined,unused-ignore]
         try:
             self._conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
             if self.path != ":memory:":
@@ -70,6 +110,7 @@ class SqliteStore(SqlStore):
                     logger.warning("%s: could not switch to WAL journal (got %s)", self.path, mode)
             self._conn.execute("PRAGMA synchronous = NORMAL")
             self._conn.execute("PRAGMA foreign_keys = ON")
+            self._refuse_foreign_schema()
             self._migrate()
         except sqlite3.Error as e:
             self._conn.close()
@@ -77,6 +118,17 @@ class SqliteStore(SqlStore):
         except BaseException:
             self._conn.close()
             raise
+
+    def _refuse_foreign_schema(self) -> None:
+        """carma creates tables and indexes only: a view or trigger in the file (an endless
+        recursive view, an ``AFTER INSERT`` trigger that never ends) was put there by someone
+        else, and is refused before any of it runs."""
+        row = self._conn.execute(
+            "SELECT type, name FROM sqlite_master WHERE type IN ('view', 'trigger') ORDER BY type, name LIMIT 1"
+        ).fetchone()
+        if row is not None:
+            name = str(row[1])[:60]
+            raise MemoryStoreError(f"{self.path}: holds a {row[0]} {name!r}, which carma never creates; not carma's")
 
     def _switch_to_wal(self) -> Any:
         """``PRAGMA journal_mode = WAL``, retried while another process holds the file.
