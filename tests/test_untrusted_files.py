@@ -623,3 +623,35 @@ def test_an_ordinary_frame_is_within_the_copy_budget() -> None:
     image = np.random.default_rng(1).integers(0, 255, (480, 360, 3), dtype=np.uint8)
     value = loads_restricted(frame_pickle(T0, image=image), "frame.pkl")
     assert np.array_equal(value["id_p1"][0]["image"], image)
+
+
+# -- replay:DIR and the response cache holding FIFOs -------------------------------------
+def test_replay_of_a_folder_holding_fifos(tmp_path: Path) -> None:
+    from carma.reasoner import get_reasoner
+
+    cache = tmp_path / "cache"
+    (cache / "ab").mkdir(parents=True)
+    entry = {"spec": "openai:gpt-4o", "model": "gpt-4o", "person": "p1", "t": T, "text": '{"action": "idle"}'}
+    (cache / "ab" / ("ab" + "2" * 62 + ".json")).write_text(json.dumps(entry))
+    os.mkfifo(cache / "ab" / ("ab" + "3" * 62 + ".json"))
+    (cache / "ab" / ("ab" + "4" * 62 + ".json")).write_text('{"t": 1e400, "person": "p1", "text": "x"}')
+    replay = get_reasoner(f"replay:{cache}")
+    assert replay.lookup("p1", T) == '{"action": "idle"}'  # the good entry; the FIFO and 1e400 skipped
+
+    results = tmp_path / "results"
+    results.mkdir()
+    os.mkfifo(results / f"{T!r}_id_p1.json")
+    with pytest.raises(CarmaError, match="not a regular file"):
+        get_reasoner(f"replay:{results}")
+
+
+def test_a_fifo_in_the_response_cache_is_a_miss(tmp_path: Path) -> None:
+    from carma.reasoner.cache import ResponseCache, cache_key
+    from fakes.prompts import make_prompt
+
+    cache = ResponseCache(tmp_path / "cache")
+    prompt = make_prompt()
+    path = cache.path(cache_key("openai:gpt-4o", "gpt-4o", prompt))
+    path.parent.mkdir(parents=True)
+    os.mkfifo(path)
+    assert cache.get("openai:gpt-4o", "gpt-4o", prompt) is None

@@ -31,8 +31,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from carma.errors import ConfigError
+from carma.errors import CarmaError, ConfigError
 from carma.reasoner.prompt import Prompt
+from carma.untrusted import load_json_file
 
 logger = logging.getLogger(__name__)
 
@@ -111,17 +112,12 @@ class ResponseCache:
     def get(self, spec: str, model: str, prompt: Prompt, endpoint: str = "") -> CacheEntry | None:
         """The stored answer for this prompt, or ``None`` (missing or unreadable: a miss)."""
         path = self.path(cache_key(spec, model, prompt, endpoint))
-        try:
-            raw = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
+        if not path.exists():
             return None
-        except OSError as e:
-            logger.warning("cache: cannot read %s (%s); asking the model", path, e.strerror or e)
-            return None
-        try:
-            return CacheEntry.from_json(json.loads(raw))
-        except (ValueError, TypeError, RecursionError) as e:  # JSONDecodeError is a ValueError
-            logger.warning("cache: ignoring corrupt entry %s (%s)", path, e)
+        try:  # OUT/cache may come from anyone: a FIFO, a huge or deep file is a miss, not a hang
+            return CacheEntry.from_json(load_json_file(path, follow=False))
+        except (CarmaError, ValueError, TypeError) as e:
+            logger.warning("cache: ignoring unreadable entry %s (%s); asking the model", path, e)
             return None
 
     def put(

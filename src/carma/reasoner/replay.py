@@ -20,7 +20,7 @@ from pathlib import Path
 
 from carma.datasets.carma import read_result_folder
 from carma.datasets.paths import data_root
-from carma.errors import ConfigError, DatasetError, VLMResponseError
+from carma.errors import CarmaError, ConfigError, DatasetError, VLMResponseError
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.cache import CacheEntry
 from carma.reasoner.parse import parse_answer
@@ -69,10 +69,12 @@ class ReplayReasoner(Reasoner):
 
     @staticmethod
     def _cache_entry(path: Path) -> tuple[str, float, str] | None:
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError, RecursionError):  # JSONDecodeError, UnicodeDecodeError are ValueErrors
-            logger.warning("replay: skipping unreadable cache file %s", path)
+        from carma.untrusted import load_json_file
+
+        try:  # a FIFO, a huge, deep or non-finite file is skipped, not waited on or parsed
+            data = load_json_file(path)
+        except CarmaError as e:
+            logger.warning("replay: skipping unreadable cache file %s (%s)", path, e)
             return None
         if not isinstance(data, dict) or not {"person", "t", "text"} <= set(data):
             return None
