@@ -655,3 +655,18 @@ def test_a_fifo_in_the_response_cache_is_a_miss(tmp_path: Path) -> None:
     path.parent.mkdir(parents=True)
     os.mkfifo(path)
     assert cache.get("openai:gpt-4o", "gpt-4o", prompt) is None
+
+
+def test_a_20000x1_crop_makes_a_bounded_mosaic() -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from carma.reasoner.prompt import MAX_TILE_ASPECT, encode_image
+    from fakes.prompts import make_prompt
+
+    prompt = make_prompt()
+    thin = encode_image(np.zeros((20000, 1, 3), np.uint8), 512, "image_0")
+    prompt = dataclasses.replace(prompt, person_images=(*prompt.person_images[:-1], thin))
+    mosaic = prompt.mosaic()
+    assert mosaic.shape[0] <= MAX_TILE_ASPECT * 128 + 72  # was 2.56 million rows (5.66 GiB)

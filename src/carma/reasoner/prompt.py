@@ -89,6 +89,10 @@ class PromptImage:
         return self.source if self.source is not None else self.decode()
 
 
+#: Tallest a mosaic tile may be, in tile widths (person crops are about 3).
+MAX_TILE_ASPECT = 8
+
+
 def encode_image(image: np.ndarray, width: int, caption: str, quality: int = 90) -> PromptImage:
     """Downscale ``image`` (BGR) to ``width`` pixels wide (never up) and JPEG-encode it."""
     import cv2
@@ -205,7 +209,10 @@ class Prompt:
         import cv2
 
         tiles = (*self.objects, *self.person_images)
-        tile_h = max(1, *(round(img.height * tile_width / img.width) for img in tiles))
+        # Tiles are scaled to tile_width: a 20000x1 crop would make a 2.5-million-row canvas,
+        # so a tile is at most MAX_TILE_ASPECT times as tall as wide (squeezed beyond that).
+        tall = max(1, *(round(img.height * tile_width / max(img.width, 1)) for img in tiles))
+        tile_h = min(tall, MAX_TILE_ASPECT * tile_width)
         gap = 4
         canvas = np.full((tile_h + caption_height, len(tiles) * (tile_width + gap), 3), 255, np.uint8)
         for i, img in enumerate(tiles):
