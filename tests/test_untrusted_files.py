@@ -670,3 +670,30 @@ def test_a_20000x1_crop_makes_a_bounded_mosaic() -> None:
     prompt = dataclasses.replace(prompt, person_images=(*prompt.person_images[:-1], thin))
     mosaic = prompt.mosaic()
     assert mosaic.shape[0] <= MAX_TILE_ASPECT * 128 + 72  # was 2.56 million rows (5.66 GiB)
+
+
+# -- the same discipline on two files the issue did not name ------------------------------
+OTHER_FILES: dict[str, tuple[Callable[[Path], None], str]] = {
+    "a FIFO": (_fifo_file, "not a regular file"),
+    "1e400": (lambda p: p.write_text('{"processing_time": 1e400}'), "not a finite number"),
+    "nested 100000 deep": (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), "nested deeper than 100"),
+    "over 64 MiB": (lambda p: (p.touch(), os.truncate(p, MAX_JSON_BYTES + 1)), "over the limit"),
+}
+
+
+@pytest.mark.parametrize(("make", "says"), OTHER_FILES.values(), ids=OTHER_FILES.keys())
+def test_processing_time_json_of_a_run_folder(tmp_path: Path, make: Callable[[Path], None], says: str) -> None:
+    from carma.datasets.carma import RunFolder
+
+    make(tmp_path / "processing_time.json")
+    with pytest.raises(DatasetError, match=says):
+        _ = RunFolder("r", tmp_path).processing_time
+
+
+@pytest.mark.parametrize(("make", "says"), OTHER_FILES.values(), ids=OTHER_FILES.keys())
+def test_the_script_of_a_test_reasoner(tmp_path: Path, make: Callable[[Path], None], says: str) -> None:
+    from carma.reasoner import get_reasoner
+
+    make(tmp_path / "answers.json")
+    with pytest.raises(CarmaError, match=says):
+        get_reasoner(f"test:{tmp_path / 'answers.json'}")
