@@ -697,3 +697,68 @@ def test_the_script_of_a_test_reasoner(tmp_path: Path, make: Callable[[Path], No
     make(tmp_path / "answers.json")
     with pytest.raises(CarmaError, match=says):
         get_reasoner(f"test:{tmp_path / 'answers.json'}")
+
+
+# -- carma view of a folder someone sent you ---------------------------------------------
+def _view_run_json(text: str) -> Callable[[Path], None]:
+    return lambda run: (run / "run.json").write_text(text)
+
+
+def _view_journal_only(text: str) -> Callable[[Path], None]:
+    def make(run: Path) -> None:
+        (run / "run.json").unlink()
+        (run / "prompts.jsonl").write_text(text)
+
+    return make
+
+
+def _view_fifo(name: str) -> Callable[[Path], None]:
+    def make(run: Path) -> None:
+        (run / name).unlink(missing_ok=True)
+        os.mkfifo(run / name)
+
+    return make
+
+
+def _view_mosaic_bomb(run: Path) -> None:
+    from fakes.hostile import png_header
+
+    prompt = json.loads((run / "run.json").read_text())["prompts"][0]
+    (run / "prompts").mkdir(exist_ok=True)
+    (run / "prompts" / f"{prompt['t']!r}_id_{prompt['person']}.jpg").write_bytes(png_header(30000, 30000))
+
+
+# (what is planted, exit code, what the error or a note says)
+VIEW_CASES: dict[str, tuple[Callable[[Path], None], int, str]] = {
+    "run.json Infinity": (_view_run_json('{"prompts": [], "x": Infinity}'), 2, "not a finite number"),
+    "run.json 1e400": (_view_run_json('{"prompts": [{"t": 1e400}]}'), 2, "not a finite number"),
+    "run.json nested": (_view_run_json("[" * 5000 + "]" * 5000), 2, "nested deeper than 100"),
+    "run.json a FIFO": (_view_fifo("run.json"), 2, "not a regular file"),
+    "prompts.jsonl nested": (_view_journal_only(GOOD_LINE + "\n" + "[" * 5000 + "]" * 5000 + "\n"), 0, "nested"),
+    "grounding.jsonl nested": (
+        lambda run: (run / "grounding.jsonl").write_text("[" * 5000 + "]" * 5000 + "\n"),
+        0,
+        "grounding reasons are read up to there",
+    ),
+    "grounding.jsonl a FIFO": (_view_fifo("grounding.jsonl"), 0, "not a regular file"),
+    "a 30000² mosaic of 2.6 MB": (_view_mosaic_bomb, 0, "over the cap"),
+}
+
+
+@pytest.mark.parametrize(("plant", "code", "says"), VIEW_CASES.values(), ids=VIEW_CASES.keys())
+def test_view_of_a_hostile_folder(
+    tiny_run: Path, capsys: pytest.CaptureFixture[str], plant: Callable[[Path], None], code: int, says: str
+) -> None:
+    import resource
+
+    from carma.cli.main import cli
+
+    plant(tiny_run)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    assert cli(["view", str(tiny_run)]) == code
+    captured = capsys.readouterr()
+    shown = captured.err if code else captured.out + (tiny_run / "report.html").read_text()  # notes, or the page
+    assert says in shown, shown
+    if code:
+        assert len(captured.err.strip().splitlines()) == 1
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KiB
