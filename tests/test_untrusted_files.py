@@ -762,3 +762,14 @@ def test_view_of_a_hostile_folder(
     if code:
         assert len(captured.err.strip().splitlines()) == 1
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KiB
+
+
+def test_what_carma_writes_reads_back_under_the_discipline(tmp_path: Path) -> None:
+    # a NaN in an answer's evidence must not make the run's own journal unreadable on --resume
+    out = tmp_path / "out"
+    with OutputFolder(out) as folder:
+        folder.open("trigger")
+        folder.journal({"t": T, "person": "p1", "frame": 1, "evidence": {"share": float("nan"), "d": [float("inf")]}})
+    with OutputFolder(out, resume=True) as folder:
+        (entry,) = folder.open("trigger")
+    assert entry["evidence"] == {"share": None, "d": [None]}

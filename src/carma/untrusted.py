@@ -203,6 +203,18 @@ def _short(item: Any) -> str:
     return printable(text if len(text) <= 40 else text[:39] + "…")
 
 
+def finite(value: Any) -> Any:
+    """``value`` (JSON-like) with every non-finite float as ``None``: what carma writes, it
+    must read back under :func:`loads_json`, which refuses ``NaN`` and ``Infinity``."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    return value
+
+
 #: Default cap on one image's pixels, read from its header before it is decoded (a crop in
 #: a pickle, a reference crop, a frame of a folder, bag or bridge, a depth image, a prompt
 #: mosaic); the environment variable ``CARMA_MAX_PIXELS`` sets another.
@@ -359,6 +371,7 @@ __all__ = [
     "check_pixels",
     "check_record",
     "decode_image",
+    "finite",
     "image_size",
     "json_depth",
     "json_lines",

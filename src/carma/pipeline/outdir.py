@@ -40,7 +40,7 @@ from typing import IO, Any
 from carma.datasets.carma import check_person_id, check_timestamp, result_name
 from carma.errors import ConfigError, DatasetError
 from carma.files import open_private_append, write_private
-from carma.untrusted import check_record, json_lines, load_json_file, read_text
+from carma.untrusted import check_record, finite, json_lines, load_json_file, read_text
 
 logger = logging.getLogger(__name__)
 
@@ -174,7 +174,7 @@ class OutputFolder:
     def journal(self, entry: dict[str, Any]) -> None:
         """Append one answered prompt to the journal (flushed: a crash keeps it)."""
         assert self._journal is not None, "OutputFolder.open() first"
-        self._journal.write(json.dumps(entry) + "\n")
+        self._journal.write(json.dumps(finite(entry)) + "\n")  # read back strictly on --resume
         self._journal.flush()
 
     def written(self) -> set[str]:

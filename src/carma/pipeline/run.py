@@ -48,6 +48,7 @@ from carma.reasoner.base import Reasoner, ReasonerAnswer
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.reasoner.transport import EndpointUnavailable
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
+from carma.untrusted import finite
 
 logger = logging.getLogger(__name__)
 
@@ -575,7 +576,7 @@ class Pipeline:
             "timings": result.timings,
             "prompts": [p.to_json() for p in result.prompts],
         }
-        self.out.write(RUN_FILE, json.dumps(data, indent=2))
+        self.out.write(RUN_FILE, json.dumps(finite(data), indent=2))  # NaN would not read back
         if self.config.write_rule == GROUNDED:
             lines = (json.dumps(d.to_json()) + "\n" for d in self.decisions if d.decision != "accepted")
             self.out.write(GROUNDING_FILE, "".join(lines))
