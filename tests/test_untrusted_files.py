@@ -125,6 +125,7 @@ RESUME_CASES: dict[str, tuple[Callable[[Path, Path], None], str]] = {
     ".carma/files a symlink out of OUT": (_link(".carma/files"), "symlink"),
     "prompts.jsonl a symlink out of OUT": (_link("prompts.jsonl"), "symlink"),
     "memory.db a symlink out of OUT": (_link("memory.db"), "symlink"),
+    "memory.db-wal a symlink out of OUT": (_link("memory.db-wal"), "symlink"),
     ".carma a symlink to another folder": (_link_state_dir, "symlink"),
     ".carma a file": (_state_dir_a_file, "not a folder"),
     "cache a symlink": (_link_cache, "symlink"),

@@ -57,7 +57,15 @@ MANIFEST = f"{STATE_DIR}/files"
 _OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE)
 
 #: Everything carma opens by a fixed name inside ``OUT``: none of them may be a symlink.
-_FIXED_NAMES = (*_OWN_NAMES, "memory.db", CACHE_DIR, PROMPTS_DIR, STATE_DIR, LOCK_FILE, MANIFEST)
+_FIXED_NAMES = (
+    *_OWN_NAMES,
+    *(f"memory.db{suffix}" for suffix in ("", "-wal", "-shm", "-journal")),  # SQLite opens all four
+    CACHE_DIR,
+    PROMPTS_DIR,
+    STATE_DIR,
+    LOCK_FILE,
+    MANIFEST,
+)
 
 #: A response cache entry (``cache/<key[:2]>/<key>.json``): all ``--overwrite`` removes there.
 _CACHE_ENTRY = re.compile(r"[0-9a-f]{64}\.json")
