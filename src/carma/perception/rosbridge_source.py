@@ -120,9 +120,8 @@ class RosbridgeSource(FrameSource):
                         if not isinstance(op, dict):
                             continue
                         if op.get("op") == "publish" and op.get("topic") == self.topic:
-                            msg = op.get("msg")
                             with self._cond:
-                                self._latest = msg if isinstance(msg, dict) else {}
+                                self._latest = op.get("msg") or {}
                                 self._received += 1
                                 self._cond.notify_all()
             except Exception as e:  # the bridge went away or refused: retry, like a camera driver
