@@ -137,3 +137,22 @@ def test_a_statement_has_a_deadline(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     finally:
         store.close()
     assert time.monotonic() - start < 5
+
+
+@pytest.mark.parametrize(
+    "hostile", ["[/bold]", "[link=file:///etc/passwd]x[/link]", "\x1b]0;pwned\x07", "\x1b[2J\x1b[H"]
+)
+def test_ids_are_printed_as_text(tmp_path: Path, hostile: str) -> None:
+    # rich markup in an id was a traceback; escape sequences were written raw to the terminal
+    path = _memory(tmp_path)
+    store = open_memory(f"sqlite:///{path}")
+    try:
+        store.upsert_instance(Instance(f"obj{hostile}", "object", f"label{hostile}"))
+    finally:
+        store.close()
+    for argv in (["show"], ["state", f"obj{hostile}"], ["history", f"obj{hostile}"]):
+        proc = _carma("memory", argv[0], f"sqlite:///{path}", *argv[1:])
+        assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert "\x1b" not in proc.stdout and "\x07" not in proc.stdout
+        shown = hostile.encode("unicode_escape").decode() if "\x1b" in hostile else hostile
+        assert f"obj{shown}" in proc.stdout.replace("\n", "")
