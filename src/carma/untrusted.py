@@ -79,18 +79,20 @@ def read_text(path: Path, *, max_bytes: int = MAX_JSON_BYTES, follow: bool = Tru
         raise DatasetError(f"{path}: not UTF-8 text (byte {e.start})") from e
 
 
-_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
-_JSON_BRACKET = re.compile(r"[\[\]{}]")
+# A string (the unrolled-loop form: ~10x faster than an alternation on a 200 KB base64
+# image of a rosbridge message) or a bracket; brackets inside strings do not count.
+_JSON_TOKEN = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"|[\[\]{}]')
 
 
 def json_depth(text: str) -> int:
     """The deepest nesting of arrays and objects in JSON ``text``; a linear scan, no recursion."""
     depth = deepest = 0
-    for match in _JSON_BRACKET.finditer(_JSON_STRING.sub("", text)):
-        if match.group() in "[{":
+    for match in _JSON_TOKEN.finditer(text):
+        token = match.group()
+        if token in ("[", "{"):
             depth += 1
             deepest = max(deepest, depth)
-        else:
+        elif token in ("]", "}"):
             depth -= 1
     return deepest
 
