@@ -9,9 +9,18 @@ from typing import Any
 
 
 def console() -> Any:
+    """stdout for people. Ids, labels and answers come from files and servers anyone may
+    write: markup is off (``[bold]`` in an id is text) and every string is passed through
+    :func:`carma.untrusted.printable` (escape sequences shown, not sent to the terminal)."""
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=True)
+    from carma.untrusted import printable
+
+    class _Console(Console):
+        def render_str(self, text: str, **kwargs: Any) -> Any:
+            return super().render_str(printable(text), **kwargs)
+
+    return _Console(highlight=False, soft_wrap=True, markup=False)
 
 
 def print_tables(tables: list[Any]) -> None:
@@ -25,7 +34,9 @@ def print_tables(tables: list[Any]) -> None:
             for note in t.notes:
                 out.print(note)
         return
-    sys.stdout.write("\n\n".join(t.text() for t in tables) + "\n")
+    from carma.untrusted import printable
+
+    sys.stdout.write(printable("\n\n".join(t.text() for t in tables)) + "\n")
 
 
 def warn(line: str) -> None:

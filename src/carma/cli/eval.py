@@ -13,6 +13,7 @@ from carma.datasets import CarmaScene, find_scenes, read_result_folder, resolve_
 from carma.datasets.paths import data_root
 from carma.errors import DatasetError
 from carma.evaluation.events import flatten_timeline
+from carma.untrusted import printable
 
 
 def add_parser(sub: Any) -> None:
@@ -337,8 +338,8 @@ def print_report(
     for report in reports:
         tables += [report.f1_table(), report.counts_table()]
     if fmt == "latex":
-        sys.stdout.write("\n\n".join(t.latex() for t in tables) + "\n")
+        sys.stdout.write(printable("\n\n".join(t.latex() for t in tables)) + "\n")
     elif fmt == "markdown":
-        sys.stdout.write("\n\n".join(t.markdown() for t in tables) + "\n")
+        sys.stdout.write(printable("\n\n".join(t.markdown() for t in tables)) + "\n")
     else:
         print_tables(tables)

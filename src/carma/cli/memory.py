@@ -21,6 +21,7 @@ from typing import Any
 
 from carma.cli.common import console, print_tables
 from carma.errors import CarmaError, UnknownInstanceError
+from carma.files import write_private
 from carma.memory import open_memory, triplet_to_json
 from carma.types import TimedTriplet
 
@@ -157,7 +158,7 @@ def cmd_state(args: argparse.Namespace) -> int:
         _print_json(state.to_json())
         return 0
     out = console()
-    out.print(f"[bold]{state.object_id}[/bold]")
+    out.print(state.object_id, style="bold")
     out.print(f"  held by   {state.holder or '-'}")
     out.print(f"  on/in     {state.support or '-'}")
     out.print(f"  last seen {_when(state.last_seen)}")
@@ -221,7 +222,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         return 0
     try:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(text, encoding="utf-8")
+        write_private(args.output, text)  # a run's triplets and who did what: 0600
     except OSError as e:
         raise CarmaError(f"{args.output}: cannot write ({e.strerror or e})") from e
     console().print(f"run {run_id}: {len(data['triplets'])} triplets written to {args.output}")

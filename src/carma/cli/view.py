@@ -38,6 +38,11 @@ def add_parser(sub: Any) -> None:
         metavar="PATH",
         help="where the run's video, image folder or bag is now, if it moved (default: the one run.json names)",
     )
+    p.add_argument(
+        "--memory",
+        metavar="URL",
+        help="the run's Memory (default: OUT/memory.db; the URL run.json names is never opened)",
+    )
     p.set_defaults(func=cmd_view)
 
 
@@ -46,7 +51,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     out = console()
     started = time.perf_counter()
-    view = load_run(args.out, args.scene, args.data)
+    view = load_run(args.out, args.scene, args.data, memory=args.memory)
     for problem in view.problems:
         out.print(f"note: {problem}")
     report = write_report(view, args.html or args.out / "report.html")

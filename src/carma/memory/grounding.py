@@ -55,7 +55,6 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import ConfigError
-from carma.files import write_private
 from carma.memory.worldstate import ROBOT_HAND, WorldState, _action
 from carma.types import Action, TimedTriplet, Triplet
 
@@ -371,14 +370,13 @@ def answer_changes(answers: Iterable[TimedTriplet]) -> list[TimedTriplet]:
 
 def journal_answers(path: Path) -> list[TimedTriplet]:
     """Every answer a run's journal (``OUT/prompts.jsonl``) holds, with its prompt and confidence."""
-    import json
+    from carma.untrusted import json_lines
 
     out: list[TimedTriplet] = []
-    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
+    for n, entry in json_lines(Path(path)):  # a folder someone sent: bounded, typed, one line per problem
+        if entry is None:
+            continue  # a last line cut short by a crash: that prompt was never answered for good
         try:
-            entry = json.loads(line)
             if entry.get("error") or not entry.get("answer"):
                 continue  # a failed prompt, or one the reasoner left unanswered
             triplet = Triplet.from_dict(entry["answer"])
@@ -402,10 +400,10 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
     the grounded run reports the same time.
     """
     import json
-    import shutil
 
     from carma.datasets.carma import _RESULT_NAME, read_result_folder, result_name
-    from carma.pipeline.outdir import ANSWERS_DIR, GROUNDING_FILE, JOURNAL, triplet_tables
+    from carma.pipeline.outdir import ANSWERS_DIR, GROUNDING_FILE, JOURNAL, MANIFEST, OutputFolder, triplet_tables
+    from carma.untrusted import read_untrusted
 
     run_dir, out = Path(run_dir), Path(out)
     if out.resolve() == run_dir.resolve():
@@ -417,33 +415,46 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
         stream = answer_changes(answers)
     else:
         answers = stream = read_result_folder(run_dir)
-    tables = triplet_tables([])
-    own = {GROUNDING_FILE, *tables}
-    if out.is_dir() and any(_RESULT_NAME.match(p.name) for p in out.iterdir()):
-        if not overwrite:
-            raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
-        for folder in (out, out / ANSWERS_DIR):
-            for p in folder.iterdir() if folder.is_dir() else ():
-                if _RESULT_NAME.match(p.name) or (folder == out and p.name in own):
-                    p.unlink()
-    (out / ANSWERS_DIR).mkdir(parents=True, exist_ok=True)
+    held = out.is_dir() and ((out / MANIFEST).exists() or any(_RESULT_NAME.match(p.name) for p in out.iterdir()))
+    if held and not overwrite:
+        raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
     result = ground_answers(answers, objects=scene.object_ids())
 
-    def write_files(folder: Path, rows: Iterable[TimedTriplet]) -> None:
+    def files_of(rows: Iterable[TimedTriplet]) -> dict[str, str]:
         files: dict[tuple[float, str], list[dict[str, Any]]] = {}
         for row in rows:
             files.setdefault((row.t, row.actor), []).append(row.triplet.to_dict())
-        for (t, actor), entries in files.items():
-            write_private(folder / result_name(t, actor), json.dumps(entries, indent=4))
+        return {result_name(t, actor): json.dumps(entries, indent=4) for (t, actor), entries in files.items()}
 
-    write_files(out / ANSWERS_DIR, stream)
-    write_files(out, result.events)
-    for name, text in triplet_tables(result.events).items():
-        write_private(out / name, text)
-    lines = [json.dumps(d.to_json()) for d in result.changed]
-    write_private(out / GROUNDING_FILE, "".join(line + "\n" for line in lines))
-    if (run_dir / "processing_time.json").exists():
-        shutil.copy(run_dir / "processing_time.json", out / "processing_time.json")
+    # The output folder's manifest: --overwrite removes the files an earlier `carma ground`
+    # wrote, and a triplet file it never wrote makes it stop rather than delete or mix with it.
+    with OutputFolder(out, overwrite=overwrite, journal=False) as folder:
+        if held:
+            ours = folder.written()
+            foreign = sorted(
+                f"{sub}{p.name}"
+                for sub in ("", f"{ANSWERS_DIR}/")
+                if (out / sub).is_dir()
+                for p in (out / sub).iterdir()
+                if _RESULT_NAME.match(p.name) and f"{sub}{p.name}" not in ours
+            )
+            if foreign:  # checked before anything is removed: nothing is lost
+                raise ConfigError(
+                    f"{out}: holds {len(foreign)} triplet files carma did not write (first: {foreign[0]}); "
+                    "move them away or choose another --out"
+                )
+        folder.open("ground")
+        for name, text in files_of(stream).items():
+            folder.write(f"{ANSWERS_DIR}/{name}", text)
+        for name, text in files_of(result.events).items():
+            folder.write(name, text)
+        for name, text in triplet_tables(result.events).items():
+            folder.write(name, text)
+        lines = [json.dumps(d.to_json()) for d in result.changed]
+        folder.write(GROUNDING_FILE, "".join(line + "\n" for line in lines))
+        timing = run_dir / "processing_time.json"
+        if timing.exists():
+            folder.write(timing.name, read_untrusted(timing))
     return result
 
 

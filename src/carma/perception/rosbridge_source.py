@@ -18,6 +18,7 @@ import base64
 import binascii
 import json
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -27,11 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from carma.errors import ConfigError, PerceptionError
+from carma.errors import CarmaError, ConfigError, PerceptionError
 from carma.perception.rosbag import COMPRESSED, IMAGE, decode_image
 from carma.perception.sources import SOURCES, FrameSource, TopicOptions
 from carma.registry import as_kwargs
 from carma.types import Frame
+from carma.untrusted import loads_json
 
 logger = logging.getLogger(__name__)
 
@@ -53,9 +55,15 @@ def message_image(msg: dict[str, Any], where: str) -> tuple[np.ndarray, float | 
     fields = {k: v for k, v in msg.items() if k != "data"}
     kind = COMPRESSED if "format" in msg else IMAGE
     image = decode_image(SimpleNamespace(**fields, data=data), kind, where)
-    stamp = (msg.get("header") or {}).get("stamp") or {}
+    header = msg.get("header")
+    stamp: dict[str, Any] = {}
+    if isinstance(header, dict) and isinstance(header.get("stamp"), dict):
+        stamp = header["stamp"]
     sec, nsec = stamp.get("sec", 0), stamp.get("nanosec", stamp.get("nsec", 0))
-    return image, (float(sec) + float(nsec) * 1e-9) if (sec or nsec) else None
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in (sec, nsec)):
+        raise PerceptionError(f"{where}: header stamp is not a number ({sec!r:.40}, {nsec!r:.40})")
+    t = float(sec) + float(nsec) * 1e-9
+    return image, t if t else None
 
 
 #: Seconds :func:`check_bridge` waits for a rosbridge to answer before the run is refused.
@@ -158,7 +166,13 @@ class RosbridgeSource(FrameSource):
                             raw = ws.recv(timeout=0.5)
                         except TimeoutError:
                             continue
-                        op = json.loads(raw)
+                        try:  # depth and numbers bounded, like every file carma reads
+                            op = loads_json(raw, f"{self.url} message")
+                        except CarmaError as e:
+                            logger.warning("%s; skipped", e)
+                            continue
+                        if not isinstance(op, dict):
+                            continue
                         if op.get("op") == "publish" and op.get("topic") == self.topic:
                             with self._cond:
                                 self._queue.append(op.get("msg") or {})  # full: the oldest goes
