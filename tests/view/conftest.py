@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -26,3 +27,12 @@ def run_copy(demo_run: Path, tmp_path: Path) -> Callable[[], Path]:
         return target
 
     return make
+
+
+@pytest.fixture
+def chromium() -> Callable[..., Any]:
+    """Headless Chromium, network cut off (:func:`browser.offline_chromium`); using this
+    fixture marks a test ``browser``, so tests that drive the browser never overlap."""
+    from browser import offline_chromium
+
+    return offline_chromium

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from browser import offline_chromium, remote, requested_urls
+from browser import remote, requested_urls
 
 from carma.view import build_report, load_run
-
-pytestmark = [pytest.mark.dataset, pytest.mark.slow]
 
 
 def _not_blank(png: bytes) -> tuple[float, int]:
@@ -23,14 +22,15 @@ def _not_blank(png: bytes) -> tuple[float, int]:
     return float(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).std()), len(colours)
 
 
-def test_click_a_prompt_offline(demo_run: Path, tmp_path: Path) -> None:
+def test_click_a_prompt_offline(demo_run: Path, chromium: Any, tmp_path: Path) -> None:
+    """The default tier's browser test: the demo run's report, clicked through offline."""
     from selenium.webdriver.common.by import By
 
     report = build_report(demo_run)
     view = load_run(demo_run)
     written = next(p for p in view.prompts if p.outcome == "written")
     missed = next(i for i, m in enumerate(view.ground_truth) if m.status == "missed")
-    with offline_chromium(tmp_path / "profile") as driver:
+    with chromium(tmp_path / "profile") as driver:
         requested_urls(driver)  # the browser's own start page, before ours
         driver.get(report.as_uri())
         assert driver.title.startswith("carma run")
@@ -66,25 +66,26 @@ def test_click_a_prompt_offline(demo_run: Path, tmp_path: Path) -> None:
     assert errors == []
 
 
-def test_the_network_watch_can_fail(tmp_path: Path) -> None:
+def test_the_network_watch_can_fail(chromium: Any, tmp_path: Path) -> None:
     """A page that does fetch from the network is caught (so an empty list above means something)."""
     page = tmp_path / "leaky.html"
     page.write_text('<html><body><img src="http://example.invalid/pixel.png"><p>x</p></body></html>')
-    with offline_chromium(tmp_path / "profile") as driver:
+    with chromium(tmp_path / "profile") as driver:
         requested_urls(driver)
         driver.get(page.as_uri())
         urls = requested_urls(driver)
     assert remote(urls) == ["http://example.invalid/pixel.png"]
 
 
-def test_triplet_table_thumbnails_and_labelled_marks(demo_run: Path, tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_triplet_table_thumbnails_and_labelled_marks(demo_run: Path, chromium: Any, tmp_path: Path) -> None:
     """The run's triplets in one table, each object named with its picture beside it, and every
     timeline mark labelled with what it is."""
     from selenium.webdriver.common.by import By
 
     report = build_report(demo_run)
     view = load_run(demo_run)
-    with offline_chromium(tmp_path / "profile") as driver:
+    with chromium(tmp_path / "profile") as driver:
         requested_urls(driver)  # the browser's own start page, before ours
         driver.get(report.as_uri())
         rows = driver.find_elements(By.CSS_SELECTOR, "table.triplets tr[id^=row-t]")

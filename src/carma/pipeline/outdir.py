@@ -270,7 +270,7 @@ class OutputFolder:
                 raise ConfigError(f"{path}: cannot inspect ({e.strerror or e})") from e
             if stat.S_ISLNK(mode):
                 raise ConfigError(f"{path}: a symlink; carma writes only real files and folders inside --out")
-            folder = name in (CACHE_DIR, PROMPTS_DIR, STATE_DIR)
+            folder = name in (ANSWERS_DIR, CACHE_DIR, PROMPTS_DIR, STATE_DIR)
             if folder != stat.S_ISDIR(mode) or (not folder and not stat.S_ISREG(mode)):
                 kind = "a folder" if folder else "a regular file"
                 raise ConfigError(f"{path}: not {kind}; move it away or choose another --out")
