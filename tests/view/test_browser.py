@@ -111,3 +111,9 @@ def test_triplet_table_thumbnails_and_labelled_marks(demo_run: Path, chromium: A
         urls = requested_urls(driver)
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
     assert remote(urls) == [] and errors == []
+
+
+def test_the_chromium_fixture_marks_its_tests(chromium: Any, request: pytest.FixtureRequest) -> None:
+    """Using the fixture is what makes a test a browser test (tests/conftest.py): one worker runs them all."""
+    assert request.node.get_closest_marker("browser") is not None
+    assert request.node.get_closest_marker("xdist_group").args == ("browser",)
