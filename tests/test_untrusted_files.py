@@ -561,7 +561,8 @@ try:
     print("built")
 except CarmaError as e:
     print(str(e))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+# this process's own peak (VmHWM, KiB): ru_maxrss would carry the forking parent's peak across exec
+print(next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")))
 """
 
 

@@ -23,7 +23,8 @@ def run_copy(demo_run: Path, tmp_path: Path) -> Callable[[], Path]:
 
     def make() -> Path:
         target = tmp_path / "run"
-        shutil.copytree(demo_run, target)
+        # as `carma run` left it: other tests' `carma view` of the shared run write report.html there
+        shutil.copytree(demo_run, target, ignore=shutil.ignore_patterns("report.html"))
         return target
 
     return make
