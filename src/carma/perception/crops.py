@@ -52,10 +52,12 @@ from carma.perception.colour import balance, normalise_lighting
 from carma.perception.hands import (
     L_ELBOW,
     L_INDEX,
+    L_SHOULDER,
     L_WRIST,
     NOSE,
     R_ELBOW,
     R_INDEX,
+    R_SHOULDER,
     R_WRIST,
     Hand,
     HandDetector,
@@ -533,6 +535,8 @@ class CropMeasurer:
         obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
             return crop, obs, 1.0
+        crop, obs = _upright_view(crop, obs)
+        assert obs.keypoints is not None  # _upright_view keeps the pose
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
         if abs(np.log(f)) < np.log(1.2):
             return crop, obs, 1.0
@@ -758,6 +762,53 @@ class CropMeasurer:
         if not area:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
+
+
+#: Shoulders narrower than this share of the body scale (which the head's height also
+#: bounds, see :func:`~carma.perception.hands.observation_from_keypoints`) are a person
+#: seen from the side: the shoulder line's normal then says nothing about "down".
+FRONTAL_SHOULDERS = 0.6
+
+
+def _upright_view(crop: np.ndarray, obs: HandObservation) -> tuple[np.ndarray, HandObservation]:
+    """``crop`` turned by the multiple of 90 degrees that puts the person's body below the
+    shoulders, with its pose turned alike.
+
+    The camera's roll is learnt from the person, not assumed: "down" is the normal of the
+    shoulder line pointing away from the face (the torso's direction; a person at a table
+    has the table on that side). A camera turned on its side, or a crop in which the table
+    fills one side, is measured as if upright. Within 45 degrees of upright the crop is
+    left as it is (a person leaning or reaching tilts the shoulders, the table stays
+    below); without a visible nose, or seen from the side (:data:`FRONTAL_SHOULDERS`), the
+    direction is unknown and nothing is turned.
+    """
+    kp = obs.keypoints
+    assert kp is not None
+    ls, rs, nose = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2], kp[NOSE, :2]
+    if kp[NOSE, 2] < HAND_VISIBILITY or float(np.hypot(*(rs - ls))) < FRONTAL_SHOULDERS * obs.scale:
+        return crop, obs
+    mid = (ls + rs) / 2.0
+    normal = np.array([-(rs - ls)[1], (rs - ls)[0]])
+    if float(np.dot(normal, nose - mid)) > 0:
+        normal = -normal
+    # np.rot90 (counter-clockwise) maps a vector (dx, dy) to (dy, -dx): pick the number of
+    # quarter turns after which "down" points most nearly along +y.
+    best, vec = 0, normal.copy()
+    best_y = vec[1]
+    for k in (1, 2, 3):
+        vec = np.array([vec[1], -vec[0]])
+        if vec[1] > best_y + 1e-9:
+            best, best_y = k, vec[1]
+    if best == 0:
+        return crop, obs
+    pts = np.array(kp, dtype=np.float64, copy=True)
+    h, w = crop.shape[:2]
+    for _ in range(best):
+        # A pixel (x, y) of an image w wide goes to (y, w - 1 - x); width and height swap.
+        pts[:, 0], pts[:, 1] = pts[:, 1].copy(), (w - 1) - pts[:, 0]
+        h, w = w, h
+    turned = np.ascontiguousarray(np.rot90(crop, best))
+    return turned, observation_from_keypoints(pts, (turned.shape[1], turned.shape[0]))
 
 
 #: Consecutive rows (columns) differing by less than this (mean absolute, grey levels) are
