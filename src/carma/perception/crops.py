@@ -48,7 +48,8 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.colour import balance, normalise_lighting
+from carma.perception.colour import HIGHLIGHT_SHARE, balance, normalise_lighting
+from carma.perception.handmarks import HandLandmarker
 from carma.perception.hands import (
     L_ELBOW,
     L_INDEX,
@@ -66,6 +67,7 @@ from carma.perception.hands import (
 )
 from carma.perception.imagecache import ImageCache
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
+from carma.perception.segmentation import PersonSegmenter
 from carma.types import ROBOT_HAND
 
 logger = logging.getLogger(__name__)
@@ -232,8 +234,11 @@ def grasp_point(hand: Hand) -> tuple[float, float]:
 class CropMeasurer:
     """Measures person crops against one set of reference crops (see the module docstring)."""
 
-    def __init__(self, hands: HandDetector | None = None) -> None:
+    def __init__(self, hands: HandDetector | None = None, segmenter: PersonSegmenter | None = None) -> None:
         self.hands = hands or HandDetector()
+        self.segmenter = segmenter or PersonSegmenter()
+        self.landmarker = HandLandmarker()
+        self._bodies: ImageCache[np.ndarray] = ImageCache(16)
         self._localizer: ObjectLocalizer | None = None
         self._localizer_key = ""
         self._ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
@@ -253,6 +258,8 @@ class CropMeasurer:
 
     def close(self) -> None:
         self.hands.close()
+        self.segmenter.close()
+        self.landmarker.close()
 
     def set_references(self, references: Sequence[tuple[str, np.ndarray]]) -> ObjectLocalizer:
         """Use these reference crops (id, BGR image) from now on; a new set resets what was
@@ -503,6 +510,76 @@ class CropMeasurer:
             contents.append(HandContent(hand.side, g, shares, hand.visibility, centroids, matches, colour_shares))
         result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
         return result
+
+    def _disc(
+        self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float
+    ) -> tuple[slice, slice, np.ndarray] | None:
+        """Rows, columns and the disc mask (in that box) of a disc ``radius_sw`` shoulder
+        widths about ``point`` (shoulder widths from the shoulders); ``None`` off the crop."""
+        sx, sy = analysis.hands.shoulders or (analysis.hands.image_size[0] / 2.0, 0.0)
+        scale = analysis.hands.scale
+        x, y = sx + point[0] * scale, sy + point[1] * scale
+        r = max(1.0, radius_sw * scale)
+        h, w = analysis.hsv.shape[:2]
+        x0, x1, y0, y1 = max(0, int(x - r)), min(w, int(x + r) + 1), max(0, int(y - r)), min(h, int(y + r) + 1)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        return slice(y0, y1), slice(x0, x1), (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+
+    def colour_at(
+        self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
+    ) -> float | None:
+        """The share of a disc about ``point`` in ``obj``'s colour (``None`` for an object
+        without a hue to look for, or off the crop): an object that lies there still shows
+        its colour even when a neighbour's arm spoils its whole appearance."""
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        disc = self._disc(analysis, point, radius_sw)
+        if localizer is None or ref is None or not ref.chromatic or disc is None:
+            return None
+        rows, cols, inside = disc
+        colour = localizer.backproject(analysis.hsv[rows, cols], obj) > 0.5
+        return float(colour[inside].mean())
+
+    def covered(self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float) -> float:
+        """The share of a disc (``radius_sw`` shoulder widths) about ``point`` (shoulder
+        widths from the shoulders, as :meth:`CropMeasurement.rel` gives) that someone's
+        body covers: this person's or another's arm, hand or clothes. Measured only when
+        asked (two more models run on the crop), 0 without the crop's image."""
+        if analysis.image is None:
+            return 0.0
+        disc = self._disc(analysis, point, radius_sw)
+        if disc is None:
+            return 0.0
+        rows, cols, inside = disc
+        return float(self._bodies.get(analysis.image, self._body)[rows, cols][inside].mean())
+
+    def _body(self, crop: np.ndarray) -> np.ndarray:
+        """Someone's body in ``crop``: segmented person pixels darker than the table
+        (:data:`BODY_BELOW_WHITE`), and every hand the hand landmarker finds (its points'
+        hull, widened by :data:`HAND_MARGIN`, and its forearm), whoever it belongs to: the segmentation
+        misses an arm whose body is outside the crop, the hand model does not."""
+        import cv2
+
+        person = self.segmenter.mask(crop)
+        lum = crop.mean(axis=2)
+        white = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
+        body = (person & (lum < BODY_BELOW_WHITE * white)).astype(np.uint8)
+        for pts in self.landmarker.hands(crop):
+            hull = cv2.convexHull(pts.astype(np.int32))
+            cv2.fillConvexPoly(body, hull, (1,))
+            span = float(np.ptp(pts, axis=0).max())
+            cv2.polylines(body, [hull], True, (1,), max(1, int(HAND_MARGIN * span)))
+            # A hand hangs on a forearm: from the wrist (point 0) away from the middle
+            # finger's knuckle (point 9), as wide as the hand.
+            wrist, knuckle = pts[0], pts[9]
+            length = float(np.hypot(*(wrist - knuckle)))
+            if length > 1.0:
+                elbow = wrist + (wrist - knuckle) / length * FOREARM_HANDS * span
+                width = max(1, int(0.8 * span))
+                cv2.line(body, (int(wrist[0]), int(wrist[1])), (int(elbow[0]), int(elbow[1])), (1,), width)
+        return body.astype(bool)
 
     def _upright(self, window: np.ndarray, hsv: np.ndarray, obj: str) -> np.ndarray | None:
         """``window`` rotated about its centre so that the pixels of ``obj``'s colour line up
@@ -763,6 +840,17 @@ class CropMeasurer:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
 
+
+#: Segmented person pixels darker than this share of the white patch's level are a body
+#: (clothes, skin); brighter ones are the white table the segmentation spills onto next to
+#: a person (the lit table is the brightest surface; cloth or skin in the same light
+#: reflects at most ~0.7 of it).
+BODY_BELOW_WHITE = 0.75
+#: A hand's landmarks are its joints; the skin and the sleeve's cuff reach beyond them by
+#: about this share of the hand's span on every side.
+HAND_MARGIN = 0.15
+#: A forearm is about this many hand spans long (wrist to elbow ~1.4 hand lengths).
+FOREARM_HANDS = 1.4
 
 #: Shoulders narrower than this share of the body scale (which the head's height also
 #: bounds, see :func:`~carma.perception.hands.observation_from_keypoints`) are a person

@@ -156,6 +156,15 @@ POUR_OVER = 0.6
 #: far apart (seconds) is in both hands: being handed over.
 HANDOVER_SYNC = 0.5
 
+#: An object's resting place counts as hidden, not emptied, when someone's body covers at
+#: least this share of a disc of this radius (shoulder widths: a fruit's size) about it:
+#: an arm reaching over the table hides what lies under it.
+HIDDEN_RADIUS = 0.15
+HIDDEN_SHARE = 0.5
+#: ... and still occupied when this share of that disc shows the object's own colour (a
+#: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
+STILL_THERE_SHARE = 0.3
+
 #: How long (seconds of crop time) what a person's hands held is remembered for that.
 SIGHTINGS_S = 10.0
 
@@ -609,6 +618,13 @@ class LocalReasoner(Reasoner):
                 ):
                     lying = True  # seen lying elsewhere, away from the hands
             if lying:
+                continue
+            # Gone means the place is empty: not hidden under an arm (this person's or
+            # another's), and not still showing the object's colour (a neighbour's arm next
+            # to it spoils its appearance, not its colour).
+            if self.measurer.covered(analyses[-1], rest, HIDDEN_RADIUS) >= HIDDEN_SHARE:
+                continue
+            if (self.measurer.colour_at(analyses[-1], obj, rest, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
                 continue
             reach = [
                 (float(np.hypot(a.rel(c.grasp)[0] - rest[0], a.rel(c.grasp)[1] - rest[1])), c.side)
