@@ -3,6 +3,11 @@
 :class:`CropMeasurer` turns one person crop into a :class:`CropMeasurement`, with no
 decision in it:
 
+* **view**: the crop is turned upright by quarter turns when the person's shoulder line
+  says "down" is to a side (:func:`_upright_view`);
+* **bodies** (:meth:`CropMeasurer.covered`, on demand): someone's body (the person
+  segmentation, darker than the table, and every hand the hand landmarker finds, with its
+  forearm), and an object's colour at a place (:meth:`CropMeasurer.colour_at`);
 * **scale**: the person's pose (:class:`~carma.perception.hands.HandDetector`) gives the
   shoulder width; the crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so
   every size below means the same at any camera resolution or distance;
@@ -546,7 +551,9 @@ class CropMeasurer:
         """The share of a disc (``radius_sw`` shoulder widths) about ``point`` (shoulder
         widths from the shoulders, as :meth:`CropMeasurement.rel` gives) that someone's
         body covers: this person's or another's arm, hand or clothes. Measured only when
-        asked (two more models run on the crop), 0 without the crop's image."""
+        asked (two more models run on the crop), 0 without the crop's image. The
+        segmentation spills onto the table next to a person, so a dark object lying there
+        may count as covered too; the bright table itself never does."""
         if analysis.image is None:
             return 0.0
         disc = self._disc(analysis, point, radius_sw)

@@ -1,6 +1,7 @@
 """The offline ``local`` reasoner: the VLM's question answered from what carma measures.
 
-No network, no key, no learned weights beyond MediaPipe's bundled pose model. Per prompt it
+No network, no key, no learned weights beyond the models the MediaPipe wheel bundles (pose;
+person segmentation and hand landmarks, run only to tell an emptied place from a hidden one). Per prompt it
 measures the four person crops (oldest first) with
 :class:`~carma.perception.crops.CropMeasurer` (scale from the person's shoulders, colour
 constancy from the table, hand contents, object locations, supports) and decides with a few
@@ -10,7 +11,9 @@ physical rules, per person:
   shoulders; within the window, or from where the object was last seen lying, so a slow
   carry spread over more crops than one window counts) or lifts it off the table, and
   that is no longer seen lying where it lay; or an object seen lying at its resting place,
-  gone from there once a hand reached it and left again, and seen nowhere else;
+  gone from there once a hand reached it and left again, and seen nowhere else; gone means
+  emptied: no body (this person's or another's arm, found by the person segmentation and
+  the hand landmarker) covers the place, and it no longer shows the object's colour;
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
   held; the support is the larger object whose colour surrounds it, else the table;
@@ -33,6 +36,12 @@ What it assumes about a scene, and what happens when an assumption fails:
 
 * people seen from the front, upper body and hands in the crop: without a pose the crop
   gives no hands, and the person is idle for that crop;
+* "down" is learnt from the person, not from the image: a crop whose shoulder line is
+  turned by more than 45 degrees (a camera on its side, a table at one side of the crop)
+  is measured turned upright by quarter turns; a roll under 45 degrees is measured as it
+  is (positions then mix "down" and "sideways" by up to that angle);
+* another person's arm or hand in this person's crop is no hand of this person (the pose
+  model follows one body); it can hide an object lying still, which then is not taken;
 * a table whose top is the brightest surface in view (the white reference for colour):
   otherwise colours are corrected by whatever is brightest, within bounded gains;
 * reference crops of the objects from the same camera: their relative sizes tell which
@@ -63,7 +72,9 @@ What it assumes about a scene, and what happens when an assumption fails:
 
 The numbers below are physical (lengths in shoulder widths, times in seconds) and were
 checked on scene_009 under the changes of :data:`carma.testing.variants.VARIANTS` (other
-resolution, distance, white balance, lighting, compression, noise, blur, mirror).
+resolution, distance, white balance, lighting, compression, noise, blur, mirror; and
+content: clothing in each object's colour, the crop turned, another person's arm, 128 px
+tiles).
 """
 
 from __future__ import annotations

@@ -1,0 +1,93 @@
+"""What the crop measurement learns from the view itself, on real scene_009 crops: which way
+is down (a camera on its side), whose body covers a place (another person's arm too), and
+whether a place still shows an object's colour."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from carma.datasets import CarmaScene
+from carma.datasets.carma import read_image
+from carma.perception.crops import CropMeasurer, _upright_view
+from carma.perception.handmarks import HandLandmarker
+from carma.perception.hands import L_SHOULDER, R_SHOULDER, HandDetector
+from carma.testing.variants import arm_from_scene
+
+
+def _references(scene_dir: Path) -> list[tuple[str, np.ndarray]]:
+    return [(o.id, read_image(o.path)) for o in CarmaScene.open(scene_dir).objects]
+
+
+def test_a_crop_on_its_side_is_measured_upright(scene_crops: list[np.ndarray]) -> None:
+    crop = scene_crops[40]
+    detector = HandDetector()
+    try:
+        upright = detector.detect(crop)
+        assert upright.keypoints is not None
+        # Upright already: nothing turned, the very same image.
+        same, obs = _upright_view(crop, upright)
+        assert same is crop and obs is upright
+        for k in (1, 3):  # turned 90 degrees either way
+            turned = np.ascontiguousarray(np.rot90(crop, k))
+            seen = detector.detect(turned)
+            assert seen.found
+            back, obs = _upright_view(turned, seen)
+            assert np.array_equal(back, crop)
+            assert obs.keypoints is not None
+            # The pose found on the turned crop, turned back, lies on the upright pose.
+            for j in (L_SHOULDER, R_SHOULDER):
+                err = np.hypot(*(obs.keypoints[j, :2] - upright.keypoints[j, :2])) / upright.scale
+                assert err < 0.15, (k, j, err)
+    finally:
+        detector.close()
+
+
+def test_hand_landmarker_finds_another_persons_hand(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
+    crop = scene_crops[110]
+    marks = HandLandmarker()
+    try:
+        own = marks.hands(crop)
+        with_arm = marks.hands(arm_from_scene("left")(scene_dir)(crop))
+        assert all(h.shape == (21, 2) for h in own + with_arm)
+        # The composed arm's hand is found at the crop's left edge, besides the person's own.
+        assert len(with_arm) == len(own) + 1
+        assert min(float(h[:, 0].mean()) for h in with_arm) < 0.2 * crop.shape[1]
+    finally:
+        marks.close()
+
+
+def test_covered_and_colour_at_tell_a_hidden_place_from_an_empty_one(
+    scene_dir: Path, scene_crops: list[np.ndarray]
+) -> None:
+    measurer = CropMeasurer()
+    try:
+        measurer.set_references(_references(scene_dir))
+        crop = scene_crops[40]
+        for earlier in scene_crops[25:40]:
+            measurer.measure(earlier)  # the scene's scale is learnt from crops before
+        plain = measurer.measure(crop)
+        # The lying orange (object_4): its place shows its colour; the bare table beside it
+        # does not, and no body covers it (the segmentation, which spills onto the table
+        # around the person, may lump a dark object lying there with the body: "covered"
+        # then vetoes "taken", the cautious side).
+        loc = plain.locations.get("object_4")
+        assert loc is not None
+        orange = plain.rel(loc.centre)
+        assert (measurer.colour_at(plain, "object_4", orange, 0.15) or 0.0) >= 0.3
+        table = (orange[0], orange[1] + 0.45)
+        assert (measurer.colour_at(plain, "object_4", table, 0.15) or 0.0) < 0.05
+        assert measurer.covered(plain, table, 0.15) < 0.1
+        # The person's own shirt is a body; so is another person's arm composed in at the left.
+        assert measurer.covered(plain, (0.0, 0.6), 0.15) > 0.9
+        armed = measurer.measure(arm_from_scene("left")(scene_dir)(crop))
+        assert armed.image is not None and plain.image is not None
+        ys, xs = np.nonzero(np.abs(armed.image.astype(int) - plain.image.astype(int)).sum(axis=2) > 60)
+        assert len(xs) > 0
+        inside = armed.rel((float(np.median(xs)), float(np.median(ys))))
+        assert measurer.covered(armed, inside, 0.1) > 0.5
+        # Achromatic objects have no colour to look for.
+        assert measurer.colour_at(plain, "object_3", orange, 0.15) is None
+    finally:
+        measurer.close()
