@@ -10,8 +10,9 @@ the unchanged scene's (the robustness criterion: within 0.1), sequence accuracy,
 real-time factor (wall time of the run / the scene's duration; < 1 is faster than real
 time; only meaningful with ``--jobs 1``). The variants are
 :data:`carma.testing.variants.VARIANTS`: the same recording as another camera or room would
-give it (resolution, distance, white balance, gamma, brightness, JPEG, noise, blur, mirror,
-and combinations). For the pose detector it also reports trigger recall: the share of
+give it (resolution, distance, white balance, gamma, brightness, JPEG, noise, blur, mirror),
+what changes in the picture (clothing in each object's colour, the crop turned or shifted,
+another person's arm composed in, 128 px tiles), and combinations. For the pose detector it also reports trigger recall: the share of
 non-idle ground-truth events with a trigger within +-1.0 s, and the trigger count.
 Writes benchmarks/results/local.md. Run on one core per job: ``taskset -c 0 python ...``.
 """

@@ -9,15 +9,13 @@ belong to no detected body: another person's arm reaching into this person's cro
 
 from __future__ import annotations
 
-import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from carma.errors import PerceptionError
 from carma.perception.imagecache import ImageCache
-from carma.perception.pose import EXTRA_HINT
+from carma.perception.mpgraph import LazyGraph, bundled
 
 #: Up to this many hands per crop: the crop owner's two and another person's two.
 MAX_HANDS = 4
@@ -26,32 +24,21 @@ MAX_HANDS = 4
 MIN_HAND_SCORE = 0.3
 
 
-def _model_files() -> list[Path]:
-    try:
-        import mediapipe as mp
-    except ImportError as e:
-        raise PerceptionError(f"MediaPipe is not installed (needed for hand landmarks): {EXTRA_HINT}") from e
-    root = Path(mp.__file__).parent / "modules"
-    return [
-        root / "hand_landmark" / "hand_landmark_full.tflite",
-        root / "palm_detection" / "palm_detection_full.tflite",
-    ]
-
-
-class HandLandmarker:
+class HandLandmarker(LazyGraph):
     """``hands(image)`` -> list of (21, 2) float64 arrays (x, y pixels), one per hand found,
-    in the model's order; cached by content, serialised by a lock; ``calls`` counts runs."""
+    in the model's order; cached by content; ``calls`` counts model runs."""
 
     def __init__(self, cache_size: int = 64) -> None:
-        self._graph: Any = None
-        self._lock = threading.Lock()
+        super().__init__()
         self._cache: ImageCache[list[np.ndarray]] = ImageCache(cache_size)
-        self.calls = 0
+
+    def models(self) -> list[Path]:
+        return [
+            bundled("hand_landmark", "hand_landmark_full.tflite"),
+            bundled("palm_detection", "palm_detection_full.tflite"),
+        ]
 
     def _build(self) -> Any:
-        for model in _model_files():
-            if not model.exists():
-                raise PerceptionError(f"{model}: MediaPipe's bundled hand model is missing (reinstall: {EXTRA_HINT})")
         import mediapipe as mp
 
         return mp.solutions.hands.Hands(
@@ -63,19 +50,8 @@ class HandLandmarker:
 
     def _hands(self, image: np.ndarray) -> list[np.ndarray]:
         h, w = image.shape[:2]
-        rgb = np.ascontiguousarray(image[:, :, ::-1])
-        with self._lock:
-            if self._graph is None:
-                self._graph = self._build()
-            self.calls += 1
-            result = self._graph.process(rgb)
+        result = self._process(image)
         return [
             np.array([(p.x * w, p.y * h) for p in lm.landmark], np.float64)
             for lm in (result.multi_hand_landmarks or [])
         ]
-
-    def close(self) -> None:
-        with self._lock:
-            if self._graph is not None:
-                self._graph.close()
-                self._graph = None
