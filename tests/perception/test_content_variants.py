@@ -7,9 +7,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from carma.datasets import CarmaScene
 from carma.datasets.carma import read_image
+from carma.errors import PerceptionError
 from carma.perception.segmentation import PersonSegmenter
 from carma.testing.variants import (
     VARIANTS,
@@ -114,3 +116,12 @@ def test_content_variants_are_in_the_catalogue_and_build_from_the_scene(scene_di
     for name in content:
         built = VARIANTS[name].for_scene(scene_dir)
         assert built.crops is not None and built.scene is None, name
+
+
+def test_a_missing_bundled_model_is_refused_not_downloaded(tmp_path: Path) -> None:
+    class Missing(PersonSegmenter):
+        def models(self) -> list[Path]:
+            return [tmp_path / "selfie_segmentation.tflite"]
+
+    with pytest.raises(PerceptionError, match="bundled MediaPipe model is missing"):
+        Missing().mask(np.zeros((8, 8, 3), np.uint8))
