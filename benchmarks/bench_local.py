@@ -12,8 +12,9 @@ time; only meaningful with ``--jobs 1``). The variants are
 :data:`carma.testing.variants.VARIANTS`: the same recording as another camera or room would
 give it (resolution, distance, white balance, gamma, brightness, JPEG, noise, blur, mirror),
 what changes in the picture (clothing in each object's colour, the crop turned or shifted,
-another person's arm composed in, 128 px tiles), and combinations. For the pose detector it also reports trigger recall: the share of
-non-idle ground-truth events with a trigger within +-1.0 s, and the trigger count.
+another person's arm composed in, 128 px tiles), and combinations. For the pose detector it
+also reports trigger recall: the share of non-idle ground-truth events with a trigger
+within +-1.0 s, and the trigger count.
 Writes benchmarks/results/local.md. Run on one core per job: ``taskset -c 0 python ...``.
 """
 

@@ -87,6 +87,10 @@ def test_covered_and_colour_at_tell_a_hidden_place_from_an_empty_one(
         assert len(xs) > 0
         inside = armed.rel((float(np.median(xs)), float(np.median(ys))))
         assert measurer.covered(armed, inside, 0.1) > 0.5
+        # A place off the crop (a remembered rest the crop no longer shows) says nothing.
+        off = (-50.0, 50.0)
+        assert measurer.covered(plain, off, 0.15) == 0.0
+        assert measurer.colour_at(plain, "object_4", off, 0.15) is None
         # Achromatic objects have no colour to look for.
         assert measurer.colour_at(plain, "object_3", orange, 0.15) is None
     finally:

@@ -520,7 +520,8 @@ class CropMeasurer:
         self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float
     ) -> tuple[slice, slice, np.ndarray] | None:
         """Rows, columns and the disc mask (in that box) of a disc ``radius_sw`` shoulder
-        widths about ``point`` (shoulder widths from the shoulders); ``None`` off the crop."""
+        widths about ``point`` (shoulder widths from the shoulders); ``None`` when no pixel of
+        it is in the crop."""
         sx, sy = analysis.hands.shoulders or (analysis.hands.image_size[0] / 2.0, 0.0)
         scale = analysis.hands.scale
         x, y = sx + point[0] * scale, sy + point[1] * scale
@@ -530,7 +531,9 @@ class CropMeasurer:
         if x1 <= x0 or y1 <= y0:
             return None
         yy, xx = np.mgrid[y0:y1, x0:x1]
-        return slice(y0, y1), slice(x0, x1), (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+        inside = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+        # A centre off the crop can leave a box with no pixel of the disc in it.
+        return (slice(y0, y1), slice(x0, x1), inside) if inside.any() else None
 
     def colour_at(
         self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
