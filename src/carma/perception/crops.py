@@ -3,6 +3,11 @@
 :class:`CropMeasurer` turns one person crop into a :class:`CropMeasurement`, with no
 decision in it:
 
+* **view**: the crop is turned upright by quarter turns when the person's shoulder line
+  says "down" is to a side (:func:`_upright_view`);
+* **bodies** (:meth:`CropMeasurer.covered`, on demand): someone's body (the person
+  segmentation, darker than the table, and every hand the hand landmarker finds, with its
+  forearm), and an object's colour at a place (:meth:`CropMeasurer.colour_at`);
 * **scale**: the person's pose (:class:`~carma.perception.hands.HandDetector`) gives the
   shoulder width; the crop is resampled so that it is :data:`CANONICAL_SCALE` pixels, so
   every size below means the same at any camera resolution or distance;
@@ -48,14 +53,17 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.colour import balance, normalise_lighting
+from carma.perception.colour import HIGHLIGHT_SHARE, balance, normalise_lighting
+from carma.perception.handmarks import HandLandmarker
 from carma.perception.hands import (
     L_ELBOW,
     L_INDEX,
+    L_SHOULDER,
     L_WRIST,
     NOSE,
     R_ELBOW,
     R_INDEX,
+    R_SHOULDER,
     R_WRIST,
     Hand,
     HandDetector,
@@ -64,6 +72,7 @@ from carma.perception.hands import (
 )
 from carma.perception.imagecache import ImageCache
 from carma.perception.localize import H_BINS, MIN_SATURATION, S_BINS, WIDE_SCALES, ObjectLocalizer, ObjectLocation
+from carma.perception.segmentation import PersonSegmenter
 from carma.types import ROBOT_HAND
 
 logger = logging.getLogger(__name__)
@@ -230,8 +239,11 @@ def grasp_point(hand: Hand) -> tuple[float, float]:
 class CropMeasurer:
     """Measures person crops against one set of reference crops (see the module docstring)."""
 
-    def __init__(self, hands: HandDetector | None = None) -> None:
+    def __init__(self, hands: HandDetector | None = None, segmenter: PersonSegmenter | None = None) -> None:
         self.hands = hands or HandDetector()
+        self.segmenter = segmenter or PersonSegmenter()
+        self.landmarker = HandLandmarker()
+        self._bodies: ImageCache[np.ndarray] = ImageCache(16)
         self._localizer: ObjectLocalizer | None = None
         self._localizer_key = ""
         self._ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
@@ -251,6 +263,8 @@ class CropMeasurer:
 
     def close(self) -> None:
         self.hands.close()
+        self.segmenter.close()
+        self.landmarker.close()
 
     def set_references(self, references: Sequence[tuple[str, np.ndarray]]) -> ObjectLocalizer:
         """Use these reference crops (id, BGR image) from now on; a new set resets what was
@@ -502,6 +516,81 @@ class CropMeasurer:
         result = CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
         return result
 
+    def _disc(
+        self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float
+    ) -> tuple[slice, slice, np.ndarray] | None:
+        """Rows, columns and the disc mask (in that box) of a disc ``radius_sw`` shoulder
+        widths about ``point`` (shoulder widths from the shoulders); ``None`` when no pixel of
+        it is in the crop."""
+        sx, sy = analysis.hands.shoulders or (analysis.hands.image_size[0] / 2.0, 0.0)
+        scale = analysis.hands.scale
+        x, y = sx + point[0] * scale, sy + point[1] * scale
+        r = max(1.0, radius_sw * scale)
+        h, w = analysis.hsv.shape[:2]
+        x0, x1, y0, y1 = max(0, int(x - r)), min(w, int(x + r) + 1), max(0, int(y - r)), min(h, int(y + r) + 1)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        inside = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+        # A centre off the crop can leave a box with no pixel of the disc in it.
+        return (slice(y0, y1), slice(x0, x1), inside) if inside.any() else None
+
+    def colour_at(
+        self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
+    ) -> float | None:
+        """The share of a disc about ``point`` in ``obj``'s colour (``None`` for an object
+        without a hue to look for, or off the crop): an object that lies there still shows
+        its colour even when a neighbour's arm spoils its whole appearance."""
+        localizer = self._localizer
+        ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
+        disc = self._disc(analysis, point, radius_sw)
+        if localizer is None or ref is None or not ref.chromatic or disc is None:
+            return None
+        rows, cols, inside = disc
+        colour = localizer.backproject(analysis.hsv[rows, cols], obj) > 0.5
+        return float(colour[inside].mean())
+
+    def covered(self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float) -> float:
+        """The share of a disc (``radius_sw`` shoulder widths) about ``point`` (shoulder
+        widths from the shoulders, as :meth:`CropMeasurement.rel` gives) that someone's
+        body covers: this person's or another's arm, hand or clothes. Measured only when
+        asked (two more models run on the crop), 0 without the crop's image. The
+        segmentation spills onto the table next to a person, so a dark object lying there
+        may count as covered too; the bright table itself never does."""
+        if analysis.image is None:
+            return 0.0
+        disc = self._disc(analysis, point, radius_sw)
+        if disc is None:
+            return 0.0
+        rows, cols, inside = disc
+        return float(self._bodies.get(analysis.image, self._body)[rows, cols][inside].mean())
+
+    def _body(self, crop: np.ndarray) -> np.ndarray:
+        """Someone's body in ``crop``: segmented person pixels darker than the table
+        (:data:`BODY_BELOW_WHITE`), and every hand the hand landmarker finds (its points'
+        hull, widened by :data:`HAND_MARGIN`, and its forearm), whoever it belongs to: the segmentation
+        misses an arm whose body is outside the crop, the hand model does not."""
+        import cv2
+
+        person = self.segmenter.mask(crop)
+        lum = crop.mean(axis=2)
+        white = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
+        body = (person & (lum < BODY_BELOW_WHITE * white)).astype(np.uint8)
+        for pts in self.landmarker.hands(crop):
+            hull = cv2.convexHull(pts.astype(np.int32))
+            cv2.fillConvexPoly(body, hull, (1,))
+            span = float(np.ptp(pts, axis=0).max())
+            cv2.polylines(body, [hull], True, (1,), max(1, int(HAND_MARGIN * span)))
+            # A hand hangs on a forearm: from the wrist (point 0) away from the middle
+            # finger's knuckle (point 9), as wide as the hand.
+            wrist, knuckle = pts[0], pts[9]
+            length = float(np.hypot(*(wrist - knuckle)))
+            if length > 1.0:
+                elbow = wrist + (wrist - knuckle) / length * FOREARM_HANDS * span
+                width = max(1, int(0.8 * span))
+                cv2.line(body, (int(wrist[0]), int(wrist[1])), (int(elbow[0]), int(elbow[1])), (1,), width)
+        return body.astype(bool)
+
     def _upright(self, window: np.ndarray, hsv: np.ndarray, obj: str) -> np.ndarray | None:
         """``window`` rotated about its centre so that the pixels of ``obj``'s colour line up
         with the reference silhouette's principal axis; ``None`` when the object has no
@@ -533,6 +622,8 @@ class CropMeasurer:
         obs = self.hands.detect(crop)
         if not obs.found or obs.keypoints is None:
             return crop, obs, 1.0
+        crop, obs = _upright_view(crop, obs)
+        assert obs.keypoints is not None  # _upright_view keeps the pose
         f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
         if abs(np.log(f)) < np.log(1.2):
             return crop, obs, 1.0
@@ -758,6 +849,64 @@ class CropMeasurer:
         if not area:
             return 0.15 * analysis.hands.scale
         return float(np.sqrt(area / np.pi))
+
+
+#: Segmented person pixels darker than this share of the white patch's level are a body
+#: (clothes, skin); brighter ones are the white table the segmentation spills onto next to
+#: a person (the lit table is the brightest surface; cloth or skin in the same light
+#: reflects at most ~0.7 of it).
+BODY_BELOW_WHITE = 0.75
+#: A hand's landmarks are its joints; the skin and the sleeve's cuff reach beyond them by
+#: about this share of the hand's span on every side.
+HAND_MARGIN = 0.15
+#: A forearm is about this many hand spans long (wrist to elbow ~1.4 hand lengths).
+FOREARM_HANDS = 1.4
+
+#: Shoulders narrower than this share of the body scale (which the head's height also
+#: bounds, see :func:`~carma.perception.hands.observation_from_keypoints`) are a person
+#: seen from the side: the shoulder line's normal then says nothing about "down".
+FRONTAL_SHOULDERS = 0.6
+
+
+def _upright_view(crop: np.ndarray, obs: HandObservation) -> tuple[np.ndarray, HandObservation]:
+    """``crop`` turned by the multiple of 90 degrees that puts the person's body below the
+    shoulders, with its pose turned alike.
+
+    The camera's roll is learnt from the person, not assumed: "down" is the normal of the
+    shoulder line pointing away from the face (the torso's direction; a person at a table
+    has the table on that side). A camera turned on its side, or a crop in which the table
+    fills one side, is measured as if upright. Within 45 degrees of upright the crop is
+    left as it is (a person leaning or reaching tilts the shoulders, the table stays
+    below); without a visible nose, or seen from the side (:data:`FRONTAL_SHOULDERS`), the
+    direction is unknown and nothing is turned.
+    """
+    kp = obs.keypoints
+    assert kp is not None
+    ls, rs, nose = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2], kp[NOSE, :2]
+    if kp[NOSE, 2] < HAND_VISIBILITY or float(np.hypot(*(rs - ls))) < FRONTAL_SHOULDERS * obs.scale:
+        return crop, obs
+    mid = (ls + rs) / 2.0
+    normal = np.array([-(rs - ls)[1], (rs - ls)[0]])
+    if float(np.dot(normal, nose - mid)) > 0:
+        normal = -normal
+    # np.rot90 (counter-clockwise) maps a vector (dx, dy) to (dy, -dx): pick the number of
+    # quarter turns after which "down" points most nearly along +y.
+    best, vec = 0, normal.copy()
+    best_y = vec[1]
+    for k in (1, 2, 3):
+        vec = np.array([vec[1], -vec[0]])
+        if vec[1] > best_y + 1e-9:
+            best, best_y = k, vec[1]
+    if best == 0:
+        return crop, obs
+    pts = np.array(kp, dtype=np.float64, copy=True)
+    h, w = crop.shape[:2]
+    for _ in range(best):
+        # A pixel (x, y) of an image w wide goes to (y, w - 1 - x); width and height swap.
+        pts[:, 0], pts[:, 1] = pts[:, 1].copy(), (w - 1) - pts[:, 0]
+        h, w = w, h
+    turned = np.ascontiguousarray(np.rot90(crop, best))
+    return turned, observation_from_keypoints(pts, (turned.shape[1], turned.shape[0]))
 
 
 #: Consecutive rows (columns) differing by less than this (mean absolute, grey levels) are
