@@ -35,6 +35,7 @@ def _run(scene_dir: Path, out: Path, detector: str = "recorded", variant: Varian
         out=out,
         detector=detector,
         concurrency=1,
+        save_prompts=False,  # the triplets are what is scored; mosaics only cost time here
     )
     pipeline = variant_pipeline(config, variant)
     try:
