@@ -3,6 +3,7 @@
 #                   extra), runs the pipeline offline on the sample scene
 #   make test       creates .venv if missing, installs carma with every extra and the dev tools, starts
 #                   PostgreSQL and installs Chromium where possible (root), runs the default test tier
+#                   on two xdist workers
 #   make test-all   the same set-up, then every test (the full tier) on two xdist workers
 PYTHON ?= python3.11
 VENV := .venv
@@ -42,7 +43,7 @@ endef
 
 test: install
 	@$(services); \
-	$(PYTEST) -q -m "not slow"
+	$(PYTEST) -q -m "not slow" -n $(WORKERS) --dist loadgroup
 
 test-all: install
 	@$(services); \

@@ -68,24 +68,38 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group(group))
 
 
-_deselected: list[pytest.Item] = []
+_deselected: dict[str, int] = {}  # mark -> tests deselected; "" -> all of them
 
 
 def pytest_deselected(items: list[pytest.Item]) -> None:
-    _deselected.extend(items)
+    for item in items:
+        _deselected[""] = _deselected.get("", 0) + 1
+        for name in {m.name for m in item.iter_markers()} - {"parametrize", "xdist_group", "usefixtures"}:
+            _deselected[name] = _deselected.get(name, 0) + 1
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:  # an xdist worker: deselection happens here, the controller reports
+        workeroutput["carma_deselected"] = dict(_deselected)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node: Any, error: Any) -> None:
+    """xdist's controller: every worker collects (and deselects) the same tests; keep one count."""
+    counts = getattr(node, "workeroutput", {}).get("carma_deselected")
+    if counts and not _deselected:
+        _deselected.update(counts)
 
 
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
     """Say what a tier left out, by mark, so a green default tier is not mistaken for the whole suite."""
     if not _deselected:
         return
-    counts: dict[str, int] = {}
-    for item in _deselected:
-        for name in {m.name for m in item.iter_markers()} - {"parametrize", "xdist_group", "usefixtures"}:
-            counts[name] = counts.get(name, 0) + 1
+    counts = {k: v for k, v in _deselected.items() if k}
     marks = ", ".join(f"{n} {name}" for name, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
     tier = "; make test-all runs them" if config.getoption("markexpr") == "not slow" else ""
-    terminalreporter.write_line(f"deselected {len(_deselected)} tests (marks among them: {marks}){tier}")
+    terminalreporter.write_line(f"deselected {_deselected['']} tests (marks among them: {marks}){tier}")
 
 
 def data_root() -> Path | None:

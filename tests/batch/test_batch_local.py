@@ -87,6 +87,7 @@ def test_cells_are_carma_runs_skipped_when_complete_and_failures_stay_local(scen
     assert at5.overall["trigger/replay"].folders == 1
 
 
+@pytest.mark.slow  # resume after a crash is in the default tier through test_crash_resume
 def test_a_cell_that_crashed_is_resumed_not_restarted(scene_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "grid"
     config = _grid(scene_dir, out, Configuration.TRIGGER)

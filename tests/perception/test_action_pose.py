@@ -82,6 +82,7 @@ def test_registered_as_pose() -> None:
 
 
 @pytest.mark.dataset
+@pytest.mark.slow  # a whole scene through MediaPipe; the default tier's raw-input runs use this detector
 def test_triggers_cover_every_event_of_the_real_scene(scene_dir: Path) -> None:
     from carma.datasets import CarmaScene
 

@@ -72,9 +72,10 @@ def _written(out: Path) -> dict[str, str]:
     ("cfg", "overlap"),
     [
         (Configuration.TRIGGER, True),  # no previous triplet: every prompt is independent
-        (Configuration.TRIGGER_PREV, False),  # one person, each prompt waits for the previous answer
-        (Configuration.TRIGGER_LABEL_PREV, False),
-        (Configuration.SAMPLING_PREV, False),
+        # one person, each prompt waits for the previous answer (the full tier)
+        pytest.param(Configuration.TRIGGER_PREV, False, marks=pytest.mark.slow),
+        pytest.param(Configuration.TRIGGER_LABEL_PREV, False, marks=pytest.mark.slow),
+        pytest.param(Configuration.SAMPLING_PREV, False, marks=pytest.mark.slow),
     ],
 )
 def test_concurrent_run_writes_what_a_sequential_run_writes(
