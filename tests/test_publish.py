@@ -38,6 +38,7 @@ def test_triplets_reach_the_bridge_as_std_msgs_string_json():
         for i in range(5):
             pub.publish(_tt(i))
         pub.close()
+        _wait(lambda: len(bridge.published()) >= 5)  # sent is not yet read by the bridge's own thread
         assert not bridge.problems, bridge.problems
         got = bridge.published()
     assert [m["object"] for m in got] == [f"object_{i}" for i in range(5)]

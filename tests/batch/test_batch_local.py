@@ -129,6 +129,7 @@ def test_one_budget_holds_across_worker_processes(tmp_path: Path, limit: int | N
         assert in_flight > 1
 
 
+@pytest.mark.slow  # the default tier keeps the shared budget's own test
 def test_a_429_pauses_every_worker(tmp_path: Path) -> None:
     with FakeOpenAIServer(expected_model=MODEL) as server:
         server.script(Fail(429, headers={"Retry-After": "1"}))

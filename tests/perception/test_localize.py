@@ -62,7 +62,7 @@ FRUIT = ("object_1", "object_2", "object_4")
         (False, 0.9, 0.9),  # the brief's bar: IoU >= 0.5 for >= 90% of pastes
         # A hand over part of the object: the fruit (colour cue) stay found; the plate and
         # the bowl, found mostly by shape, suffer (known limit, see the module docstring).
-        (True, 0.7, 0.9),
+        pytest.param(True, 0.7, 0.9, marks=pytest.mark.slow),
     ],
 )
 def test_pasted_references_are_found(

@@ -86,6 +86,7 @@ def test_rgbd_recording_without_crops_detects_the_objects(tmp_path: Path, capsys
 NATIVE_LINE = re.compile(r"^(?:[IWEF]\d{4} \d\d:\d\d|INFO: |WARNING: All log messages before absl)", re.M)
 
 
+@pytest.mark.slow  # the default tier runs raw input through the pose detector in the image-folder test
 def test_raw_input_defaults_to_the_pose_detector(clip: Path, scene_dir: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
     argv = ["run", str(clip), "--objects", str(scene_dir / "object_images"), "--out", str(out), "--json"]
