@@ -148,6 +148,14 @@ def _start_bridge_run(bridge: Any, topic: str, scene_dir: Path, out: Path, *extr
     return proc
 
 
+def _finished(proc: Any, bridge: Any, timeout: float) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The run's JSON summary and what the bridge received, once the run ended cleanly."""
+    out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err[-2000:]
+    assert not bridge.problems, bridge.problems
+    return json.loads(out), bridge.published()
+
+
 TOPIC = "/camera/color/image_raw/compressed"
 
 
@@ -160,13 +168,9 @@ def test_robot_loop_topic_in_triplets_out_through_rosbridge(scene_dir: Path, tmp
         proc = _start_bridge_run(bridge, TOPIC, scene_dir, tmp_path / "o", "--topic-queue", "64", "--topic-idle", "3")
         try:
             sent = _send_person_frames(bridge, TOPIC, scene_dir)
-            out, err = proc.communicate(timeout=300)
+            summary, received = _finished(proc, bridge, timeout=300)
         finally:
             proc.kill()
-        assert proc.returncode == 0, err[-2000:]
-        assert not bridge.problems, bridge.problems
-        received = bridge.published()
-    summary = json.loads(out)
     assert summary["counts"]["frames"] == sent == 24 and summary["triplets"]
     assert all(1742756700 <= t["t"] < 1742756706 for t in summary["triplets"])  # the camera's stamps
     assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]
@@ -187,12 +191,8 @@ def test_ctrl_c_on_a_topic_run_writes_and_publishes_what_is_still_out(scene_dir:
                 assert proc.poll() is None and time.monotonic() < deadline, "no triplet published"
                 t0 += _send_person_frames(bridge, TOPIC, scene_dir, t0) // 4 + 10  # the recording again, later
             proc.send_signal(signal.SIGINT)  # the operator stops carma
-            out, err = proc.communicate(timeout=120)
+            summary, received = _finished(proc, bridge, timeout=120)
         finally:
             proc.kill()
-        assert proc.returncode == 0, err[-2000:]
-        assert not bridge.problems, bridge.problems
-        received = bridge.published()
-    summary = json.loads(out)
     assert summary["counts"]["frames"] >= 1 and summary["triplets"]
     assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]
