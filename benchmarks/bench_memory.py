@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from carma.config import redact_url
 from carma.memory import Instance, MemoryStore, Observation, RunRecord, open_memory
+from carma.redaction import redact_url
 from carma.types import TimedTriplet, Triplet
 
 logger = logging.getLogger("bench_memory")

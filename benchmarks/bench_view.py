@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "view"))
 
 from browser import offline_chromium, remote, requested_urls
 
-from carma.datasets import parse_result_name, result_name
+from carma.runfolder import parse_result_name, result_name
 from carma.view import load_run, write_report
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from carma.errors import CarmaError, DatasetError
-from carma.pipeline import OutputFolder
+from carma.runfolder import OutputFolder
 from carma.untrusted import (
     MAX_JSON_BYTES,
     check_record,

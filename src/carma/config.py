@@ -3,69 +3,26 @@
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from carma.errors import ConfigError
+from carma.memory.grounding import parse_write_rule
+from carma.reasoner.base import ReasonerSpec, parse_spec
+from carma.redaction import redact_url
+from carma.runfolder import default_memory_url
+from carma.types import Configuration
+
+if TYPE_CHECKING:
+    from carma.perception.sources import Input
+
+__all__ = ["Configuration", "MemoryConfig", "ReasonerConfig", "RunConfig"]
 
 #: Longest ``--timeout`` (one request's deadline): an hour; ``inf`` or ``nan`` is refused.
 MAX_TIMEOUT_S = 3600.0
-
-
-class Configuration(str, Enum):
-    """When the reasoner is asked and what its prompt gets (paper, end of section III)."""
-
-    SAMPLING_PREV = "sampling-prev"
-    TRIGGER_PREV = "trigger-prev"
-    TRIGGER = "trigger"
-    TRIGGER_LABEL_PREV = "trigger-label-prev"
-
-    @property
-    def number(self) -> int:
-        """The paper's numbering, 1-4."""
-        return list(Configuration).index(self) + 1
-
-    @property
-    def use_trigger(self) -> bool:
-        return self is not Configuration.SAMPLING_PREV
-
-    @property
-    def use_label(self) -> bool:
-        return self is Configuration.TRIGGER_LABEL_PREV
-
-    @property
-    def use_previous(self) -> bool:
-        return self is not Configuration.TRIGGER
-
-    @property
-    def folder(self) -> str:
-        """The dataset's folder name: ``use_label-use_trigger-use_previous_triplet``."""
-        return f"{self.use_label}-{self.use_trigger}-{self.use_previous}"
-
-    @property
-    def description(self) -> str:
-        return {
-            Configuration.SAMPLING_PREV: "discrete sampling + previous triplet",
-            Configuration.TRIGGER_PREV: "action trigger + previous triplet",
-            Configuration.TRIGGER: "action trigger",
-            Configuration.TRIGGER_LABEL_PREV: "action trigger + action label + previous triplet",
-        }[self]
-
-    @classmethod
-    def parse(cls, value: str | int | Configuration) -> Configuration:
-        """Accept a name (``trigger-prev``), a paper number (``2``) or a folder name."""
-        if isinstance(value, Configuration):
-            return value
-        text = str(value).strip()
-        for member in cls:
-            if text in (member.value, str(member.number), member.folder):
-                return member
-        names = ", ".join(f"{m.value} ({m.number})" for m in cls)
-        raise ConfigError(f"unknown configuration {value!r}; expected one of {names}")
 
 
 @dataclass(frozen=True)
@@ -89,9 +46,14 @@ class ReasonerConfig:
     options: Mapping[str, Any] = field(default_factory=dict)
 
     @property
+    def parsed(self) -> ReasonerSpec:
+        """The spec parsed once (:func:`carma.reasoner.base.parse_spec`): name, argument, traits."""
+        return parse_spec(self.spec)
+
+    @property
     def name(self) -> str:
         """The backend: ``openai`` of ``openai:gpt-4o``."""
-        return self.spec.partition(":")[0].strip().lower()
+        return self.parsed.name
 
     def backend_options(self) -> dict[str, Any]:
         """The options the backend is built with: the request settings where it takes them
@@ -132,7 +94,7 @@ class MemoryConfig:
     url: str | None = None
 
     def url_for(self, out: Path) -> str:
-        return self.url or f"sqlite:///{(Path(out) / 'memory.db').as_posix()}"
+        return self.url or default_memory_url(out)
 
 
 @dataclass(frozen=True)
@@ -140,7 +102,8 @@ class RunConfig:
     """Everything that determines one pipeline run; saved into ``run.json``.
 
     Attributes:
-        scene: the scene folder (a dataset scene or a raw-input source).
+        scene: the input as given (a dataset scene folder, a video, ``camera:0``, a URL, …), or
+            resolved (:attr:`input`; the pipeline resolves it once and carries the result).
         configuration: one of the paper's four configurations.
         reasoner: the reasoner and its settings (a spec string is taken as ``ReasonerConfig(spec)``).
         out: output folder for the triplet files and ``run.json``.
@@ -170,7 +133,7 @@ class RunConfig:
             ``topic``, …; checked by the source chosen, :func:`carma.perception.sources.open_source`).
     """
 
-    scene: Path
+    scene: Path | str | Input
     configuration: Configuration
     reasoner: ReasonerConfig = field(default_factory=ReasonerConfig)
     out: Path = Path("out")
@@ -207,9 +170,19 @@ class RunConfig:
             raise ConfigError(f"timeout must be > 0 and at most {MAX_TIMEOUT_S:g} s, got {self.reasoner.timeout_s}")
         if self.resume and self.overwrite:
             raise ConfigError("resume and overwrite exclude each other")
-        from carma.memory.grounding import parse_write_rule  # not at import time: memory imports config
-
         parse_write_rule(self.write_rule)
+
+    @property
+    def input(self) -> Input:
+        """The scene as a typed :class:`~carma.perception.sources.Input`: its kind (video,
+        camera, bag, dataset scene…), what that kind is (live, depth, raw) and its checked
+        source options. The pipeline resolves it once and carries it as ``scene``
+        (``replace(config, scene=config.input)``): nothing downstream parses the string again."""
+        from carma.perception.sources import Input, resolve_input
+
+        if isinstance(self.scene, Input):
+            return self.scene
+        return resolve_input(self.scene, **self.source_options)
 
     @property
     def memory_url(self) -> str:
@@ -221,6 +194,7 @@ class RunConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             data[f.name] = _jsonable(value)
+        data["scene"] = str(self.scene)
         data["configuration"] = self.configuration.value
         data["configuration_number"] = self.configuration.number
         data["configuration_folder"] = self.configuration.folder
@@ -241,43 +215,3 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (str, int, float, bool)) or value is None:
         return value
     return repr(value)  # a callable or an object given in code: named, not serialised
-
-
-#: Query parameters whose values are secrets (``?api_key=…``, ``&token=…``).
-_SECRET_QUERY = re.compile(
-    r"(?i)([?&;](?:[a-z0-9_\-]*(?:key|token|secret|password|passwd|pwd|signature|sig|auth)[a-z0-9_\-]*)=)[^&;#]*"
-)
-
-
-def redact_url(url: str) -> str:
-    """Hide the secrets of a URL before it is logged or written: a password (``user:***@``),
-    a token given as the user of an ``http(s)`` URL (``***@``), and query values of
-    parameters named like secrets (``?api_key=***``)."""
-    if "://" in url:
-        scheme, rest = url.split("://", 1)
-        authority, sep, path = rest.partition("/")
-        if "@" in authority:
-            creds, host = authority.rsplit("@", 1)
-            user, has_password, _ = creds.partition(":")
-            if has_password:
-                authority = f"{user}:***@{host}"
-            elif scheme.lower() in ("http", "https"):
-                authority = f"***@{host}"
-        url = f"{scheme}://{authority}{sep}{path}"
-    return _SECRET_QUERY.sub(lambda m: m.group(1) + "***", url)
-
-
-def url_secrets(url: str) -> tuple[str, ...]:
-    """The secret parts of a URL (password, token user, secret query values), to redact
-    wherever they might be echoed."""
-    found: list[str] = []
-    if "://" in url:
-        authority = url.split("://", 1)[1].partition("/")[0]
-        if "@" in authority:
-            creds = authority.rsplit("@", 1)[0]
-            user, has_password, password = creds.partition(":")
-            found.append(password if has_password else user)
-    for match in _SECRET_QUERY.finditer(url):
-        value = url[match.end(1) : match.end()]
-        found.append(value)
-    return tuple(s for s in found if len(s) >= 4)

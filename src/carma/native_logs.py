@@ -26,12 +26,15 @@ import threading
 from collections.abc import Callable
 
 #: absl/glog records (``W0000 00:00:1797195463.915103    1984 file.cc:114] …``) but not fatal
-#: ones, TensorFlow Lite's ``INFO: …`` lines, absl's pre-initialisation notice, and OpenCV's
-#: ``[ WARN:0@0.045] global cap_v4l.cpp:913 …`` records (carma says what failed in one line).
+#: ones, TensorFlow Lite's ``INFO: …`` lines, absl's pre-initialisation notice, OpenCV's
+#: ``[ WARN:0@0.045] global cap_v4l.cpp:913 …`` records and FFmpeg's ``[tcp @ 0x55…] …``
+#: (a network stream's URL, credentials included, can be in them; carma says what failed in
+#: one line, redacted).
 NATIVE_LOG_LINE = re.compile(
     rb"^(?:[IWE]\d{4} \d\d:\d\d:\d+\.\d+\s+\d+ [^\]]*\] "
     rb"|INFO: "
     rb"|\[ ?(?:WARN|ERROR|INFO):\d+@[\d.]+\] global "  # OpenCV's (a camera index that does not open)
+    rb"|\[[A-Za-z0-9_]+ @ 0x[0-9a-f]+\] "  # FFmpeg's (a stream that does not answer)
     rb"|WARNING: All log messages before absl::InitializeLog\(\) is called)"
 )
 

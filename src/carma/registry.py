@@ -52,11 +52,14 @@ class NoOptions:
 
 @dataclass(frozen=True)
 class Entry:
-    """One registered backend: its factory ``(arg, options) -> backend`` and its options' dataclass."""
+    """One registered backend: its factory ``(arg, options) -> backend``, its options' dataclass,
+    and its ``traits``: what the name means before anything is built (a frame source's
+    recogniser and whether it is live; a reasoner's remoteness), a dataclass of the kind's own."""
 
     name: str
     factory: Callable[[str, Any], Any]
     options: type
+    traits: Any = None
 
     def option_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(self.options))
@@ -78,24 +81,33 @@ class Registry(Generic[T]):
         self._usage = dict(usage or {})
         self._entries: dict[str, Entry] = {}
 
-    def register(self, name: str, options: type = NoOptions) -> Callable[[F], F]:
-        """Decorate a factory ``(arg: str, options) -> backend`` to register it as ``name``."""
+    def register(self, name: str, options: type = NoOptions, traits: Any = None) -> Callable[[F], F]:
+        """Decorate a factory ``(arg: str, options) -> backend`` to register it as ``name``
+        (with the kind's ``traits``, see :class:`Entry`)."""
         if not dataclasses.is_dataclass(options):
             raise TypeError(f"{self.kind} {name}: options must be a dataclass, got {options!r}")
 
         def decorate(factory: F) -> F:
-            self._entries[name] = Entry(name, factory, options)
+            self._entries[name] = Entry(name, factory, options, traits)
             return factory
 
         return decorate
+
+    def entries(self) -> tuple[Entry, ...]:
+        """Every entry, the built-ins' modules imported (to ask each what a name means)."""
+        return tuple(self.entry(name) for name in self.names())
 
     def names(self) -> tuple[str, ...]:
         """Every name that may be chosen: the built-ins and those registered."""
         return tuple(sorted({*self._builtin, *self._entries}))
 
+    def usages(self) -> tuple[str, ...]:
+        """The names as a user writes them (``openai:MODEL``), for help texts and messages."""
+        return tuple(self._usage.get(n, n) for n in self.names())
+
     def known(self) -> str:
         """The names as a user writes them, for messages."""
-        return ", ".join(self._usage.get(n, n) for n in self.names())
+        return ", ".join(self.usages())
 
     def entry(self, name: str) -> Entry:
         """The backend registered as ``name``, its module imported if it is a built-in."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
-from carma.errors import CarmaError
+from carma.errors import CarmaError, ConfigError
 
 #: The dataset's id of the robot's hand (a reference crop, a holder, a receiver).
 ROBOT_HAND = "robot_hand"
@@ -237,3 +237,55 @@ class Frame:
             if view.person_id == person_id:
                 return view
         return None
+
+
+class Configuration(str, Enum):
+    """When the reasoner is asked and what its prompt gets (paper, end of section III)."""
+
+    SAMPLING_PREV = "sampling-prev"
+    TRIGGER_PREV = "trigger-prev"
+    TRIGGER = "trigger"
+    TRIGGER_LABEL_PREV = "trigger-label-prev"
+
+    @property
+    def number(self) -> int:
+        """The paper's numbering, 1-4."""
+        return list(Configuration).index(self) + 1
+
+    @property
+    def use_trigger(self) -> bool:
+        return self is not Configuration.SAMPLING_PREV
+
+    @property
+    def use_label(self) -> bool:
+        return self is Configuration.TRIGGER_LABEL_PREV
+
+    @property
+    def use_previous(self) -> bool:
+        return self is not Configuration.TRIGGER
+
+    @property
+    def folder(self) -> str:
+        """The dataset's folder name: ``use_label-use_trigger-use_previous_triplet``."""
+        return f"{self.use_label}-{self.use_trigger}-{self.use_previous}"
+
+    @property
+    def description(self) -> str:
+        return {
+            Configuration.SAMPLING_PREV: "discrete sampling + previous triplet",
+            Configuration.TRIGGER_PREV: "action trigger + previous triplet",
+            Configuration.TRIGGER: "action trigger",
+            Configuration.TRIGGER_LABEL_PREV: "action trigger + action label + previous triplet",
+        }[self]
+
+    @classmethod
+    def parse(cls, value: str | int | Configuration) -> Configuration:
+        """Accept a name (``trigger-prev``), a paper number (``2``) or a folder name."""
+        if isinstance(value, Configuration):
+            return value
+        text = str(value).strip()
+        for member in cls:
+            if text in (member.value, str(member.number), member.folder):
+                return member
+        names = ", ".join(f"{m.value} ({m.number})" for m in cls)
+        raise ConfigError(f"unknown configuration {value!r}; expected one of {names}")

@@ -11,7 +11,8 @@ from typing import Any
 
 import pytest
 
-from carma.config import Configuration, ReasonerConfig, RunConfig, redact_url, url_secrets
+from carma.config import Configuration, ReasonerConfig, RunConfig
+from carma.redaction import redact_url, url_secrets
 from fakes.hostile import make_scene, run_cli
 from fakes.openai_server import FAKE_KEY, MODEL, Fail, FakeOpenAIServer, Raw, Reply
 

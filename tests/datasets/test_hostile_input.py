@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from carma.datasets import load_pickle, loads_restricted, parse_result_name, read_image, read_json
+from carma.datasets import load_pickle, loads_restricted, read_image, read_json
 from carma.datasets.carma import FrameRef, image_size
 from carma.errors import DatasetError, UnsafePickleError
+from carma.runfolder import parse_result_name
 from carma.untrusted import json_depth
 from fakes.hostile import Reduce, _reconstruct, png_header
 
@@ -242,7 +243,7 @@ def test_unsafe_pickle_keeps_its_class() -> None:
 
 @pytest.mark.parametrize("person", ["x/../../tmp/PWNED", "a\0b", "..", "p" * 200])
 def test_result_names_refuse_ids_that_leave_the_folder(person: str) -> None:
-    from carma.datasets import result_name
+    from carma.runfolder import result_name
 
     with pytest.raises(DatasetError, match="person id"):
         result_name(1742756710.5, person)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from carma.config import Configuration
-from carma.datasets import CarmaScene, parse_result_name, read_timeline, resolve_scene
+from carma.datasets import CarmaScene, read_timeline, resolve_scene
 from carma.errors import DatasetError
+from carma.runfolder import parse_result_name
 
 PERSON = "67bc6c24b50c035c485bbf56"
 

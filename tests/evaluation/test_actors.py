@@ -14,9 +14,9 @@ import pytest
 
 from carma.cli import cli
 from carma.datasets import CarmaScene
-from carma.datasets.carma import result_name
 from carma.evaluation import flatten_timeline, score_events
 from carma.evaluation.actors import assign, foreign_actors_note, match_actors
+from carma.runfolder import result_name
 from carma.types import TimedTriplet, Triplet
 
 SCENE_2P = "scene_020_sf2P"

@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -240,6 +241,8 @@ class FakeOpenAIServer:
         echo_key_in_errors: put the received Authorization header in 401 bodies, like
             real APIs that quote the key they refused (tests that it never leaks on).
         delay_s: seconds every answer takes (a model's latency), requests served in parallel.
+        serves_get: answer ``GET`` (404, as a server without ``/models``); ``False``: no
+            ``GET`` at all, so Python's ``http.server`` answers 501.
     """
 
     def __init__(
@@ -252,7 +255,9 @@ class FakeOpenAIServer:
         reject_json_object: bool = False,
         echo_key_in_errors: bool = True,
         delay_s: float = 0.0,
+        serves_get: bool = True,
     ) -> None:
+        self.serves_get = serves_get
         self.expected_key = expected_key
         self.expected_model = expected_model
         self.require_response_format = require_response_format
@@ -308,6 +313,9 @@ class FakeOpenAIServer:
             def do_GET(self) -> None:
                 server._send(self, 404, {"error": {"message": "not found", "type": "invalid_request_error"}})
 
+        if not self.serves_get:
+            del Handler.do_GET  # http.server then answers 501 "Unsupported method ('GET')"
+
         self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self._httpd.daemon_threads = True
         self._httpd.block_on_close = False
@@ -343,7 +351,7 @@ class FakeOpenAIServer:
             body = None
         record = RecordedRequest(path=handler.path, headers=headers, body=body)
         record.authorization = headers.get("authorization")
-        if not handler.path.rstrip("/").endswith("/chat/completions"):
+        if not urlsplit(handler.path).path.rstrip("/").endswith("/chat/completions"):
             record.problems.append(f"unexpected path {handler.path}")
         if self.expected_key is not None and record.authorization != f"Bearer {self.expected_key}":
             with self._lock:

@@ -18,7 +18,7 @@ import pytest
 from raw_clips import person_frames, run_argv, run_carma, run_env
 
 from carma.cli import cli
-from carma.pipeline.outdir import JOURNAL, LOCK_FILE, MANIFEST
+from carma.runfolder import JOURNAL, LOCK_FILE, MANIFEST
 from fakes.openai_server import MODEL, FakeOpenAIServer
 
 

@@ -14,7 +14,8 @@ import pytest
 
 from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.memory import open_memory
-from carma.pipeline import OutputFolder, run_pipeline
+from carma.pipeline import run_pipeline
+from carma.runfolder import OutputFolder
 from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer
 
 CFG = Configuration.TRIGGER

@@ -9,10 +9,11 @@ import pytest
 
 from carma.cli import cli
 from carma.config import Configuration, RunConfig
-from carma.datasets import CarmaScene, parse_result_name
+from carma.datasets import CarmaScene
 from carma.errors import ConfigError
 from carma.evaluation import task_success_rate
 from carma.pipeline import run_pipeline
+from carma.runfolder import parse_result_name
 
 PUBLISHED_TSR = {
     Configuration.SAMPLING_PREV: 0.529,

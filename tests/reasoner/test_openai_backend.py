@@ -345,3 +345,13 @@ def test_repr_shows_config_not_secrets(openai_key: str) -> None:
     assert "openai:gpt-4o" in text and "timeout_s=5.0" in text
     assert FAKE_KEY not in text and ":pw@" not in text
     reasoner.close()
+
+
+def test_a_server_without_get_has_answered_the_reachability_check(openai_key: str) -> None:
+    # Python's own http.server answers 501 to a method its handler lacks: the server is there.
+    with FakeOpenAIServer(serves_get=False) as server:
+        server.script(Reply(VALID))
+        with get_reasoner(f"openai:{MODEL}", base_url=server.base_url) as reasoner:
+            reasoner.preflight()
+            answer = reasoner.answer(make_prompt("2", 1712345678.5))
+    assert answer.triplet is not None and answer.triplet.describe() == "hold object_2"

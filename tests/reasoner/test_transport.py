@@ -17,8 +17,8 @@ from carma.reasoner.transport import (
     check_request_allowed,
     is_loopback_url,
     parse_retry_after,
-    redact,
 )
+from carma.redaction import redact
 
 NOW = 1_800_000_000.0  # a fixed wall clock for HTTP dates
 

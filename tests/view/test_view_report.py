@@ -144,7 +144,8 @@ def test_prompt_details_carry_the_record(demo_run: Path) -> None:
     assert str(written.evidence["reason"]) in template
     assert written.captions and all(f"<li>{c}</li>" in template for c in written.captions)
     rejected = next(p for p in view.prompts if p.outcome == "rejected")
-    assert rejected.grounding and rejected.grounding.split(": ", 1)[1] in text
+    reason = view.grounding(rejected)
+    assert reason and reason.split(": ", 1)[1] in text
 
 
 def test_a_failed_prompt_shows_its_failure(run_copy: Callable[[], Path], tmp_path: Path) -> None:

@@ -34,8 +34,10 @@ from typing import Any
 
 from carma.batch.grid import BatchConfig, Cell, finished_run, validate
 from carma.batch.worker import DONE, FAILED, SKIPPED, CellResult
+from carma.errors import CarmaError
 from carma.files import write_private
 from carma.reasoner.limits import Limits
+from carma.runfolder import read_run_record
 
 #: The batch's own record, beside the cells.
 BATCH_FILE = "batch.json"
@@ -72,10 +74,11 @@ class BatchResult:
 def _skipped(config: BatchConfig, cell: Cell) -> CellResult:
     out = Path(config.out) / cell.folder
     try:
-        counts = json.loads((out / "run.json").read_text(encoding="utf-8")).get("counts") or {}
-    except (OSError, ValueError):
-        counts = {}
-    keep = {k: counts[k] for k in ("frames", "prompts", "triplets", "failed") if isinstance(counts.get(k), int)}
+        record = read_run_record(out)
+    except CarmaError:
+        record = None
+    counts = record.counts if record is not None else {}
+    keep = {k: counts[k] for k in ("frames", "prompts", "triplets", "failed") if k in counts}
     return CellResult(cell, SKIPPED, out, counts=keep)
 
 

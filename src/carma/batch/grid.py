@@ -12,7 +12,6 @@ configuration": ``replay:<scene>/runs/<use_label-use_trigger-use_previous>``.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -21,16 +20,15 @@ from typing import Any
 
 from carma.config import Configuration, ReasonerConfig, RunConfig
 from carma.datasets.paths import GROUND_TRUTH_FILE, RUNS, is_dataset_scene
-from carma.errors import ConfigError
+from carma.errors import CarmaError, ConfigError
+from carma.reasoner.base import parse_spec
 from carma.reasoner.limits import Limits
+from carma.runfolder import read_run_record
 
-RUN_FILE = "run.json"
 #: Written into a cell's folder when the cell failed with something other than a CarmaError.
 ERROR_FILE = "batch-error.txt"
 
 ENGINES = ("local", "ray")
-#: Backends that talk to a model server (these share the batch's budget).
-REMOTE_BACKENDS = ("openai", "gemini")
 #: ``run_options`` keys that are the reasoner's settings (:class:`~carma.config.ReasonerConfig`).
 REASONER_SETTINGS = ("base_url", "timeout_s", "max_retries", "options")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -134,17 +132,17 @@ class BatchConfig:
 
     @property
     def uses_remote_backend(self) -> bool:
-        return any(r.partition(":")[0].strip().lower() in REMOTE_BACKENDS for r in self.reasoners)
+        return any(parse_spec(r).traits.remote for r in self.reasoners)
 
     def run_config(self, cell: Cell, *, resume: bool = False) -> RunConfig:
         """The cell's ``carma run``: the reasoner settings of ``run_options`` (``base_url``,
         ``timeout_s``, ``max_retries``) go to its :class:`ReasonerConfig`, a ``base_url`` only to
         a backend that has a server (a grid may mix ``local`` with ``openai:…``)."""
-        from carma.reasoner.base import REASONERS, spec_name
+        from carma.reasoner.base import REASONERS
 
         options = dict(self.run_options)
         settings = {k: options.pop(k) for k in REASONER_SETTINGS if k in options}
-        if not REASONERS.accepts(spec_name(cell.spec), "base_url"):
+        if not REASONERS.accepts(parse_spec(cell.spec).name, "base_url"):
             settings.pop("base_url", None)
         return RunConfig(
             scene=cell.scene,
@@ -181,7 +179,7 @@ def validate(config: BatchConfig) -> list[Cell]:
     for cell in cells:
         run = config.run_config(cell)  # the run options are checked as ``carma run`` checks them
         REASONERS.options(run.reasoner.name, run.reasoner.backend_options())  # and the backend's, unbuilt
-        if cell.spec != cell.reasoner and not Path(cell.spec.partition(":")[2]).is_dir():
+        if cell.spec != cell.reasoner and not Path(parse_spec(cell.spec).arg).is_dir():
             raise ConfigError(
                 f"reasoner replay: {cell.scene.name} has no published run of configuration "
                 f"{cell.configuration.value} (runs/{cell.configuration.folder})"
@@ -196,33 +194,20 @@ def validate(config: BatchConfig) -> list[Cell]:
 
 def check_reasoner(spec: str) -> None:
     """A spec ``carma run`` would accept, checked without building the backend (no key needed yet)."""
-    from carma.reasoner.base import backend_names
-
-    name, sep, arg = spec.partition(":")
-    name = name.strip().lower()
-    if name not in backend_names():
-        known = "local, replay (the published run of each configuration), replay:DIR, openai:MODEL, gemini:MODEL"
-        raise ConfigError(f"unknown reasoner {spec!r}; expected one of {known}")
-    if name in REMOTE_BACKENDS and not arg.strip():
-        raise ConfigError(f"reasoner {spec!r} needs a model name, e.g. {name}:{'gpt-4o' if name == 'openai' else 'x'}")
-    if name == "replay" and sep and not arg.strip():
-        raise ConfigError("reasoner 'replay:' needs a folder (or plain 'replay' for the published runs)")
+    parse_spec(spec)  # the registry's message lists the backends; a missing model or folder is one line
 
 
 def finished_run(folder: Path, cell: Cell) -> bool:
     """Whether ``folder`` holds the finished run of ``cell`` (see the module docstring)."""
-    path = Path(folder) / RUN_FILE
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        record = read_run_record(folder)
+    except CarmaError:  # not a run record: not finished, so resumed from its journal
         return False
-    if not isinstance(data, dict) or not data.get("finished"):
-        return False
-    cfg = data.get("config")
     return (
-        isinstance(cfg, dict)
-        and cfg.get("configuration") == cell.configuration.value
-        and data.get("backend") == (cell.spec)
+        record is not None
+        and bool(record.finished)
+        and record.configuration == cell.configuration.value
+        and record.backend == cell.spec
     )
 
 

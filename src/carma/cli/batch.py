@@ -17,6 +17,7 @@ from typing import Any
 
 from carma.cli.common import add_run_settings, progress
 from carma.config import Configuration
+from carma.reasoner.base import REASONERS
 from carma.registry import parse_option_pairs
 from carma.untrusted import printable
 
@@ -42,7 +43,7 @@ def add_parser(sub: Any) -> None:
         nargs="+",
         required=True,
         metavar="SPEC",
-        help="local | replay (each configuration's published run) | replay:DIR | openai:MODEL | gemini:MODEL",
+        help=f"{' | '.join(REASONERS.usages())}; plain replay: each configuration's published run",
     )
     p.add_argument("--repeat", type=int, default=1, metavar="N", help="run each cell N times (folders <reasoner>-k)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output root of the grid")
@@ -75,10 +76,10 @@ def _configurations(values: list[str]) -> tuple[Configuration, ...]:
 
 def build_config(args: argparse.Namespace) -> Any:
     from carma.batch import BatchConfig
-    from carma.cli.run import _scene_arg
+    from carma.cli.run import scene_input
     from carma.reasoner.limits import Limits
 
-    scenes = tuple(_scene_arg(argparse.Namespace(scene=s, data=args.data)).resolve() for s in args.scenes)
+    scenes = tuple(Path(str(scene_input(s, args.data))).resolve() for s in args.scenes)
     return BatchConfig(
         scenes=scenes,
         configurations=_configurations(args.config),

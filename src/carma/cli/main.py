@@ -52,7 +52,7 @@ class _SafeRecords(logging.Filter):
     hold ``user:password@`` or ``?api_key=``."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        from carma.reasoner.transport import redact
+        from carma.redaction import redact
         from carma.untrusted import printable
 
         record.msg = printable(redact(record.getMessage()))

@@ -19,6 +19,7 @@ from typing import Any
 
 from carma.cli.common import add_reasoner_settings, console, progress, reasoner_config
 from carma.datasets import resolve_scene
+from carma.reasoner.base import REASONERS
 
 
 def add_eval_parser(ev_sub: Any) -> None:
@@ -41,7 +42,7 @@ def add_eval_parser(ev_sub: Any) -> None:
         "--reasoner",
         default="local",
         metavar="BACKEND",
-        help="local | openai:MODEL | gemini:MODEL | replay:DIR (default local)",
+        help=f"{' | '.join(REASONERS.usages())} (default local)",
     )
     p.add_argument(
         "--match",

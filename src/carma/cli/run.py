@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from carma.cli.common import add_run_settings, console, default_of, progress, reasoner_config
 from carma.config import Configuration, MemoryConfig, ReasonerConfig, RunConfig
 from carma.datasets import resolve_scene
-from carma.datasets.paths import is_dataset_scene
+from carma.perception.sources import described_inputs
+from carma.reasoner.base import REASONERS
+
+if TYPE_CHECKING:
+    from carma.perception.sources import Input
 
 
 def add_parser(sub: Any) -> None:
@@ -21,8 +25,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "scene",
         metavar="SCENE_DIR",
-        help="a dataset scene folder (or name under the data root), or raw input: a video, camera:N, "
-        "an image folder, an RGB-D recording, a ROS 2 bag (folder, .mcap, .db3), rosbridge://HOST:PORT --topic T",
+        help=f"a dataset scene's name under the data root, or any of: {described_inputs()}",
     )
     p.add_argument("--objects", type=Path, help="reference crops object_x.jpg of the known objects (raw input)")
     p.add_argument(
@@ -34,7 +37,7 @@ def add_parser(sub: Any) -> None:
         "--reasoner",
         default=default_of(ReasonerConfig, "spec"),
         metavar="BACKEND",
-        help="local | openai:MODEL | gemini:MODEL | replay:DIR | test[:FILE] (default local)",
+        help=f"{' | '.join(REASONERS.usages())} (default local)",
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     add_run_settings(p)
@@ -100,7 +103,7 @@ def add_parser(sub: Any) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from carma.pipeline import Pipeline
 
-    scene = _scene_arg(args)
+    scene = scene_input(args.scene, args.data, source_options(args))
     config = RunConfig(
         scene=scene,
         configuration=Configuration.parse(args.config),
@@ -117,18 +120,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         write_rule=args.write_rule,
         objects=args.objects,
         save_prompts=args.save_prompts,
-        source_options={
-            "start_time": args.start_time,
-            "fps": args.fps,
-            "topic": args.topic,
-            "queue": args.topic_queue,
-            "idle_s": args.topic_idle,
-        },
+        source_options=source_options(args),
     )
-    from carma.pipeline.inputs import LIVE_INPUTS
     from carma.publish import open_publisher
 
-    if args.live or str(config.scene).startswith(LIVE_INPUTS):
+    if args.live or config.input.live:
         return _cmd_live(args, config)
     pipeline = Pipeline(config)
     publishers: list[Any] = []
@@ -188,24 +184,18 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
     """The live loop over a camera (at its rate) or a recording (played at its own clock)."""
     import time
 
-    from carma.pipeline.inputs import LIVE_INPUTS, source_options
     from carma.pipeline.live import LivePipeline
     from carma.publish import open_publisher
 
     live = LivePipeline(config, max_pending=args.max_pending)
     publishers: list[Any] = []
-    camera = str(config.scene).startswith(LIVE_INPUTS)  # frames come at their own rate
+    camera = live.pipeline.input.live  # frames come at their own rate
     try:
         live.start()
         publishers = [open_publisher(spec) for spec in args.publish]
-        if live.pipeline.raw:
-            from carma.perception.sources import open_source
-
-            source: Any = open_source(str(config.scene), **source_options(config))
-        else:
-            source = live.pipeline.scene.iter_frames()
+        source = live.pipeline.input.open()
         with progress() as bar:
-            total = source.total if live.pipeline.raw else live.pipeline.frame_total()
+            total = None if camera else live.pipeline.frame_total()
             task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=total, status="")
             wall0, first = 0.0, None
             try:
@@ -224,9 +214,7 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
             except KeyboardInterrupt:  # stopping a camera: the answers still out are waited for
                 pass
             finally:
-                close = getattr(source, "close", None)
-                if close is not None:
-                    close()
+                source.close()
         before = len(live.result.triplets)
         result = live.finish()
         for tt in result.triplets[before:]:
@@ -239,24 +227,25 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
     return _report(args, config, result, publishers, live)
 
 
-def _scene_arg(args: argparse.Namespace) -> Path:
-    from carma.perception.rosbag import is_rosbag
-    from carma.perception.sources import VIDEO_SUFFIXES
+def source_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The frame source's options as the command line gives them (``None``: not given)."""
+    return {
+        "start_time": args.start_time,
+        "fps": args.fps,
+        "topic": args.topic,
+        "queue": args.topic_queue,
+        "idle_s": args.topic_idle,
+    }
 
-    text = str(args.scene)
-    path = Path(text)
-    if (
-        text.startswith(("camera:", "rosbridge://"))
-        or is_rosbag(path)
-        or path.suffix.lower() in VIDEO_SUFFIXES
-        or (path.is_dir() and not is_dataset_scene(path))
-    ):
-        if not text.startswith(("camera:", "rosbridge://")) and not path.exists():
-            from carma.errors import DatasetError
 
-            raise DatasetError(f"{path}: no such file")
-        return path
-    return resolve_scene(args.scene, args.data)
+def scene_input(scene: str, data: str | None, options: dict[str, Any] | None = None) -> Path | Input:
+    """The input: what a registered source recognises (a video, a camera, a URL, a bag, a
+    folder), else a dataset scene's name under the data root."""
+    from carma.perception.sources import recognise, resolve_input
+
+    if recognise(scene) is not None:
+        return resolve_input(scene, **(options or {}))
+    return resolve_scene(scene, data)
 
 
 def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
@@ -272,9 +261,9 @@ def _summary(config: RunConfig, result: Any, evaluate: bool) -> dict[str, Any]:
     }
     if not evaluate:
         return summary
-    if not is_dataset_scene(config.scene):
+    if config.input.raw:
         return summary
-    scene = CarmaScene.open(config.scene)
+    scene = CarmaScene.open(config.input.path)
     if (scene.root / "ground_truth.json").exists():
         gt = flatten_timeline(scene.timeline)
         events = score_events(gt, result.triplets)

@@ -6,13 +6,11 @@ from carma.datasets.carma import (
     ObjectInstance,
     RunFolder,
     correct_entry,
-    parse_result_name,
     read_image,
     read_json,
     read_result_folder,
     read_timeline,
     read_triplet_file,
-    result_name,
 )
 from carma.datasets.paths import ENV_VAR, cache_dir, data_root, find_scenes, is_dataset_scene, resolve_scene
 from carma.datasets.safe_pickle import RestrictedUnpickler, load_pickle, loads_restricted
@@ -31,12 +29,10 @@ __all__ = [
     "is_dataset_scene",
     "load_pickle",
     "loads_restricted",
-    "parse_result_name",
     "read_image",
     "read_json",
     "read_result_folder",
     "read_timeline",
     "read_triplet_file",
     "resolve_scene",
-    "result_name",
 ]

@@ -15,7 +15,6 @@ Example::
 from __future__ import annotations
 
 import logging
-import math
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
@@ -25,69 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from carma.config import Configuration
 from carma.datasets.paths import GROUND_TRUTH, GROUND_TRUTH_FILE, OBJECT_IMAGES, PERSON_ACTIONS, RUNS
 from carma.datasets.safe_pickle import load_pickle, read_regular_file
 from carma.errors import DatasetError
-from carma.types import ROBOT_HAND, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
+from carma.runfolder.layout import check_person_id, check_timestamp, is_result_name, parse_result_name
+from carma.types import ROBOT_HAND, Configuration, DetectorMessage, Frame, PersonView, TimedTriplet, Triplet
 from carma.untrusted import PIXELS_ENV_VAR, check_pixels, decode_image, image_size, load_json_file, max_pixels
 
 logger = logging.getLogger(__name__)
-
-_RESULT_NAME = re.compile(r"^(?P<ts>\d+(?:\.\d+)?)_id_(?P<person>[^/\\]+)\.(?P<ext>json|pkl|jpg)$")
-
-
-#: Plausible timestamps (seconds since 1970): after the epoch, before the year 5138.
-MAX_TIMESTAMP = 1e11
-
-#: Longest person id (it becomes part of file names).
-MAX_ID_LENGTH = 128
-
-
-def check_timestamp(t: float, where: object) -> float:
-    """``t`` if it is a finite, plausible time in seconds (0 <= t < 1e11); else a :class:`DatasetError`."""
-    if not (math.isfinite(t) and 0 <= t < MAX_TIMESTAMP):
-        raise DatasetError(f"{where}: implausible timestamp {t!r:.40} (expected seconds, 0 <= t < {MAX_TIMESTAMP:.0e})")
-    return t
-
-
-def check_person_id(person: str, where: object) -> str:
-    """``person`` if it can be part of a file name; else a :class:`DatasetError` naming it."""
-    problem = None
-    if not person:
-        problem = "is empty"
-    elif len(person) > MAX_ID_LENGTH:
-        problem = f"is longer than {MAX_ID_LENGTH} characters"
-    elif any(c in person for c in "/\\\0") or person in (".", "..") or ".." in person:
-        problem = "contains a path separator, NUL or '..'"
-    elif any(ord(c) < 32 or ord(c) == 127 for c in person):
-        problem = "contains a control character"
-    else:
-        try:
-            person.encode("utf-8")
-        except UnicodeEncodeError:
-            problem = "is not valid Unicode (a lone surrogate)"
-    if problem:
-        shown = person.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
-        raise DatasetError(f"{where}: person id {shown[:40]!r} {problem}")
-    return person
-
-
-def result_name(t: float, person: str, ext: str = "json") -> str:
-    """The dataset's file name for a result of ``person`` at ``t`` (``repr`` keeps all digits).
-
-    A person id that cannot be part of a file name (``/``, ``..``, NUL, …) is a
-    :class:`DatasetError`: nothing is ever written outside the folder it is joined to.
-    """
-    return f"{check_timestamp(t, 'result time')!r}_id_{check_person_id(person, 'result file')}.{ext}"
-
-
-def parse_result_name(name: str) -> tuple[float, str]:
-    """``1742756710.40_id_67bc….json`` → ``(1742756710.40, "67bc…")``."""
-    match = _RESULT_NAME.match(name)
-    if not match:
-        raise DatasetError(f"{name}: not a '<timestamp>_id_<person>' file name")
-    return check_timestamp(float(match["ts"]), name), check_person_id(match["person"], name)
 
 
 def read_json(path: Path) -> Any:
@@ -216,7 +160,7 @@ def read_result_folder(folder: Path) -> list[TimedTriplet]:
     out: list[TimedTriplet] = []
     corrected = 0
     for path in sorted(folder.iterdir()):
-        if path.suffix != ".json" or not _RESULT_NAME.match(path.name):
+        if not is_result_name(path.name):
             continue
         t, person = parse_result_name(path.name)
         entries, notes = _read_entries(path)

@@ -118,8 +118,8 @@ def match_tsr_actors(pred_dir: Path, gt_dir: Path) -> ActorMapping:
 def _files_by_person(folder: Path, side: str) -> dict[str, dict[float, Path]]:
     """A results folder's ``<ts>_id_<person>.json`` files (a run's answer stream, as TSR
     scores it): person -> time -> path."""
-    from carma.datasets.carma import parse_result_name
     from carma.evaluation.tsr import _result_files, answer_stream
+    from carma.runfolder import parse_result_name
 
     out: dict[str, dict[float, Path]] = {}
     for name, path in _result_files(answer_stream(folder), side).items():

@@ -74,11 +74,12 @@ from typing import Any, Literal
 import numpy as np
 
 from carma.config import Configuration, ReasonerConfig
-from carma.datasets.carma import CarmaScene, parse_result_name, read_image, read_triplet_file
+from carma.datasets.carma import CarmaScene, read_image, read_triplet_file
 from carma.errors import ConfigError, DatasetError, ReasonerError
 from carma.evaluation.tsr import same_action
 from carma.reasoner.base import Reasoner
 from carma.reasoner.prompt import ObjectGallery, Prompt, build_prompt, encode_image
+from carma.runfolder import parse_result_name
 from carma.types import ROBOT_HAND, PersonView, TimedTriplet, Triplet, eval_action
 
 logger = logging.getLogger(__name__)

@@ -33,6 +33,7 @@ from carma.errors import DatasetError
 from carma.evaluation.events import ROLES, EventResult, flatten_timeline, score_events
 from carma.evaluation.sequence import sequence_accuracy
 from carma.evaluation.tables import Table
+from carma.runfolder import read_run_record
 from carma.types import TimedTriplet
 
 #: The authors' task groups (dataset README), by scene number.
@@ -112,14 +113,11 @@ def folder_timing(path: Path, family: str) -> tuple[float | None, int]:
                 extra = DETECTOR_S_PER_IMAGE * images if family.startswith("trigger") else 0.0
                 return float(seconds) + extra, int(images)
         return None, 0
-    run_file = path / "run.json"
-    if run_file.exists():
-        data = read_json(run_file)
-        if isinstance(data, dict):
-            total = (data.get("timings") or {}).get("total_s")
-            frames = (data.get("counts") or {}).get("frames")
-            if isinstance(total, (int, float)) and isinstance(frames, int) and frames > 0:
-                return float(total), frames
+    record = read_run_record(path)
+    if record is not None:
+        total, frames = record.timings.get("total_s"), record.counts.get("frames")
+        if total is not None and frames is not None and frames > 0:
+            return total, frames
     return None, 0
 
 
@@ -162,11 +160,9 @@ def user_folders(name: str, folder: Path, scenes: Sequence[CarmaScene]) -> list[
 
 
 def _scene_of(folder: Path, scenes: Sequence[CarmaScene]) -> str | None:
-    run_file = folder / "run.json"
-    if run_file.exists():
-        data = read_json(run_file)
-        if isinstance(data, dict) and data.get("scene") in {s.name for s in scenes}:
-            return str(data["scene"])
+    record = read_run_record(folder)
+    if record is not None and record.scene in {s.name for s in scenes}:
+        return record.scene
     return scenes[0].name if len(scenes) == 1 else None
 
 

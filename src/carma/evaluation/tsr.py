@@ -18,8 +18,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from carma.datasets.carma import _RESULT_NAME, read_triplet_file
+from carma.datasets.carma import read_triplet_file
 from carma.errors import DatasetError
+from carma.runfolder.layout import RESULT_NAME, is_result_name
 from carma.types import ACTION_SYNONYMS
 
 
@@ -46,11 +47,11 @@ def _result_files(folder: Path, side: str) -> dict[str, Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such {side} folder")
-    return {p.name: p for p in folder.iterdir() if p.suffix == ".json" and _RESULT_NAME.match(p.name)}
+    return {p.name: p for p in folder.iterdir() if is_result_name(p.name)}
 
 
 def _renamed(name: str, actors: Mapping[str, str]) -> str:
-    match = _RESULT_NAME.match(name)
+    match = RESULT_NAME.match(name)
     if match is None or match["person"] not in actors:
         return name
     return f"{match['ts']}_id_{actors[match['person']]}.{match['ext']}"

@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from carma.config import redact_url
 from carma.memory.base import (
     SCHEMA_VERSION,
     Instance,
@@ -30,6 +29,7 @@ from carma.memory.base import (
     triplet_to_json,
 )
 from carma.memory.worldstate import WorldState, changes_state, replay_world
+from carma.redaction import redact_url
 from carma.registry import Registry
 
 logger = logging.getLogger(__name__)

@@ -24,8 +24,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from carma.config import redact_url
 from carma.errors import DatasetError, MemoryStoreError
+from carma.redaction import redact_url
 from carma.types import TimedTriplet, Triplet
 
 

@@ -401,8 +401,17 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
     """
     import json
 
-    from carma.datasets.carma import _RESULT_NAME, read_result_folder, result_name
-    from carma.pipeline.outdir import ANSWERS_DIR, GROUNDING_FILE, JOURNAL, MANIFEST, OutputFolder, triplet_tables
+    from carma.datasets.carma import read_result_folder
+    from carma.runfolder import (
+        ANSWERS_DIR,
+        GROUNDING_FILE,
+        JOURNAL,
+        MANIFEST,
+        OutputFolder,
+        is_result_name,
+        result_name,
+        triplet_tables,
+    )
     from carma.untrusted import read_untrusted
 
     run_dir, out = Path(run_dir), Path(out)
@@ -415,7 +424,7 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
         stream = answer_changes(answers)
     else:
         answers = stream = read_result_folder(run_dir)
-    held = out.is_dir() and ((out / MANIFEST).exists() or any(_RESULT_NAME.match(p.name) for p in out.iterdir()))
+    held = out.is_dir() and ((out / MANIFEST).exists() or any(is_result_name(p.name) for p in out.iterdir()))
     if held and not overwrite:
         raise ConfigError(f"{out}: already holds triplet files; pass --overwrite to replace them")
     result = ground_answers(answers, objects=scene.object_ids())
@@ -436,7 +445,7 @@ def ground_run_folder(run_dir: Path, scene: Any, out: Path, overwrite: bool = Fa
                 for sub in ("", f"{ANSWERS_DIR}/")
                 if (out / sub).is_dir()
                 for p in (out / sub).iterdir()
-                if _RESULT_NAME.match(p.name) and f"{sub}{p.name}" not in ours
+                if is_result_name(p.name) and f"{sub}{p.name}" not in ours
             )
             if foreign:  # checked before anything is removed: nothing is lost
                 raise ConfigError(

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.sources import SOURCES, BagOptions, FrameSource, Intrinsics
+from carma.perception.sources import SOURCES, BagOptions, FrameSource, Intrinsics, SourceTraits
 from carma.registry import as_kwargs
 from carma.types import Frame
 
@@ -224,6 +224,15 @@ class RosbagSource(FrameSource):
                 logger.debug("%s: error on close: %s", self.path, e)
 
 
-@SOURCES.register("rosbag", options=BagOptions)
+@SOURCES.register(
+    "rosbag",
+    options=BagOptions,
+    traits=SourceTraits(
+        lambda spec: is_rosbag(Path(spec)),
+        "a ROS 2 bag, whose messages carry their own times",
+        priority=25,
+        usage="folder, .mcap, .db3",
+    ),
+)
 def _open(spec: str, options: BagOptions) -> RosbagSource:
     return RosbagSource(Path(spec), **as_kwargs(options))

@@ -30,7 +30,7 @@ import numpy as np
 
 from carma.errors import CarmaError, ConfigError, PerceptionError
 from carma.perception.rosbag import COMPRESSED, IMAGE, decode_image
-from carma.perception.sources import SOURCES, FrameSource, TopicOptions
+from carma.perception.sources import SOURCES, FrameSource, SourceTraits, TopicOptions
 from carma.registry import as_kwargs
 from carma.types import Frame
 from carma.untrusted import loads_json
@@ -234,6 +234,21 @@ class RosbridgeSource(FrameSource):
         self._thread.join(timeout=3.0)
 
 
-@SOURCES.register("rosbridge", options=TopicOptions)
+def _check(spec: str, options: dict[str, Any]) -> None:
+    check_bridge(spec, options.get("topic"))  # opened, it would subscribe: only asked whether it answers
+
+
+@SOURCES.register(
+    "rosbridge",
+    options=TopicOptions,
+    traits=SourceTraits(
+        is_rosbridge,
+        "a rosbridge topic, whose messages carry their own times",
+        live=True,
+        priority=10,
+        check=_check,
+        usage="rosbridge://HOST:PORT --topic T",
+    ),
+)
 def _open(spec: str, options: TopicOptions) -> RosbridgeSource:
     return RosbridgeSource(spec, **as_kwargs(options))

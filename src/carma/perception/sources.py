@@ -54,8 +54,8 @@ import logging
 import math
 import os
 import struct
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -511,95 +511,199 @@ class TopicOptions:
     queue: int | None = None
 
 
-#: Frame sources by kind; :func:`source_kind` tells which kind a spec is.
+@dataclass(frozen=True)
+class SourceTraits:
+    """What a frame source's name means, declared where it registers (:data:`SOURCES`).
+
+    Attributes:
+        recognise: whether a spec (a path or a URL, as the user wrote it) is this kind.
+        about: the kind as messages name it ("a video").
+        live: frames come as they happen (a camera, a topic): no total, opened only when the
+            frames are wanted, and the run is the live loop.
+        depth: frames carry depth (the Object Detector finds the objects in the first one).
+        raw: frames are whole images (the Person Tracker makes the persons); a dataset scene
+            brings its person crops and their labels instead.
+        priority: recognisers are asked lowest first (a URL scheme before a folder's layout,
+            an RGB-D or dataset layout before "any folder of images").
+        check: how a dead input is found before the first frame (``check(spec, options)``);
+            ``None``: it is opened and closed once.
+    """
+
+    recognise: Callable[[str], bool]
+    about: str
+    live: bool = False
+    depth: bool = False
+    raw: bool = True
+    priority: int = 50
+    check: Callable[[str, dict[str, Any]], None] | None = None
+    #: How the spec is written, for help texts (``camera:N``).
+    usage: str = ""
+
+
+def described_inputs() -> str:
+    """Every registered input kind with how it is written, for help texts and messages."""
+    ranked = sorted((e for e in SOURCES.entries() if e.traits is not None), key=lambda e: e.traits.priority)
+    return ", ".join(f"{e.traits.about} ({e.traits.usage})" if e.traits.usage else e.traits.about for e in ranked)
+
+
+#: Frame sources by kind, each with its :class:`SourceTraits`; :func:`resolve_input` asks
+#: their recognisers which one a spec is. Built-ins with dependencies of their own are
+#: imported when resolution asks them.
 SOURCES: Registry[FrameSource] = Registry(
     "frame source",
-    builtin={"rosbag": "carma.perception.rosbag", "rosbridge": "carma.perception.rosbridge_source"},
+    builtin={
+        "rosbag": "carma.perception.rosbag",
+        "rosbridge": "carma.perception.rosbridge_source",
+        "stream": "carma.perception.stream",
+    },
 )
 
-#: How each kind is named in messages.
-_KIND_NAMES = {
-    "camera": "a camera",
-    "video": "a video",
-    "rgbd": "an RGB-D recording",
-    "dataset": "a dataset scene (options are only for raw input)",
-    "images": "an image folder",
-    "rosbag": "a ROS 2 bag, whose messages carry their own times",
-    "rosbridge": "a rosbridge topic, whose messages carry their own times",
-}
+
+def _is_video_file(spec: str) -> bool:
+    return Path(spec).suffix.lower() in VIDEO_SUFFIXES and "://" not in spec
 
 
-@SOURCES.register("camera", options=ClockOptions)
-@SOURCES.register("video", options=ClockOptions)
+def _is_folder_with(*parts: str) -> Callable[[str], bool]:
+    return lambda spec: Path(spec).is_dir() and all((Path(spec) / part).is_dir() for part in parts)
+
+
+@SOURCES.register(
+    "camera",
+    options=ClockOptions,
+    traits=SourceTraits(lambda s: s.startswith("camera:"), "a camera", live=True, priority=10, usage="camera:N"),
+)
+@SOURCES.register(
+    "video", options=ClockOptions, traits=SourceTraits(_is_video_file, "a video", priority=30, usage="clip.mp4")
+)
 def _video(spec: str, options: ClockOptions) -> FrameSource:
     return VideoSource(spec if spec.startswith("camera:") else Path(spec), **as_kwargs(options))
 
 
-@SOURCES.register("rgbd", options=FolderOptions)
+@SOURCES.register(
+    "rgbd",
+    options=FolderOptions,
+    traits=SourceTraits(_is_folder_with("color", "depth"), "an RGB-D recording", depth=True, priority=60),
+)
 def _rgbd(spec: str, options: FolderOptions) -> FrameSource:
     return RGBDSource(spec, **as_kwargs(options))
 
 
-@SOURCES.register("images", options=FolderOptions)
+@SOURCES.register(
+    "images", options=FolderOptions, traits=SourceTraits(lambda s: Path(s).is_dir(), "an image folder", priority=90)
+)
 def _images(spec: str, options: FolderOptions) -> FrameSource:
     return ImageFolderSource(spec, **as_kwargs(options))
 
 
-@SOURCES.register("dataset")
+@SOURCES.register(
+    "dataset",
+    traits=SourceTraits(lambda s: is_dataset_scene(Path(s)), "a dataset scene folder", raw=False, priority=70),
+)
 def _dataset(spec: str, options: object) -> FrameSource:
     return DatasetSource(spec)
 
 
+@dataclass(frozen=True)
+class Input:
+    """A run's input, resolved once (:func:`resolve_input`): which source kind the spec is, what
+    that kind is (:class:`SourceTraits`) and the options it takes, checked. Everything
+    downstream asks this, never the spec string again."""
+
+    spec: str
+    kind: str
+    traits: SourceTraits = field(repr=False, compare=False)
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def live(self) -> bool:
+        return self.traits.live
+
+    @property
+    def depth(self) -> bool:
+        return self.traits.depth
+
+    @property
+    def raw(self) -> bool:
+        return self.traits.raw
+
+    @property
+    def path(self) -> Path:
+        """The spec as a path (the folder beside which ``object_images/`` is looked for)."""
+        return Path(self.spec)
+
+    def open(self) -> FrameSource:
+        """The frame source (opened: a file is read, a camera or a stream connected)."""
+        return SOURCES.create(self.kind, self.spec, **self.options)
+
+    def check(self) -> None:
+        """Find a dead input before the first frame: one line, nothing run (see :class:`SourceTraits`)."""
+        if self.traits.check is not None:
+            self.traits.check(self.spec, dict(self.options))
+        else:
+            self.open().close()
+
+    def __str__(self) -> str:
+        return self.spec
+
+
+def recognise(spec: str | Path) -> tuple[str, SourceTraits] | None:
+    """The kind of source ``spec`` is and its traits, by the registered recognisers; ``None``
+    when none of them knows it."""
+    text = str(spec)
+    ranked = sorted(SOURCES.entries(), key=lambda e: (e.traits.priority if e.traits else 99, e.name))
+    for entry in ranked:
+        if entry.traits is not None and entry.traits.recognise(text):
+            return entry.name, entry.traits
+    return None
+
+
+def is_live_input(spec: str | Path) -> bool:
+    """Whether ``spec`` names a live stream (a camera, a topic), without touching any file."""
+    # Live kinds are recognised by their scheme alone, so no file is looked at.
+    return any(e.traits is not None and e.traits.live and e.traits.recognise(str(spec)) for e in SOURCES.entries())
+
+
+def resolve_input(spec: str | Path | Input, **options: Any) -> Input:
+    """``spec`` (as the user wrote it) and its source ``options`` (``fps=``, ``start_time=``,
+    ``topic=``…; ``None`` values left out, ``start_time`` parsed) as an :class:`Input`; an
+    unknown input or an option its kind does not take is a one-line error naming it."""
+    if isinstance(spec, Input):
+        return spec
+    text = str(spec)
+    options = {k: v for k, v in options.items() if v is not None}
+    if "start_time" in options:
+        options["start_time"] = parse_start_time(options["start_time"])
+    found = recognise(text)
+    if found is None:
+        path = Path(text)
+        if not path.exists():
+            raise PerceptionError(f"{path}: no such file or folder")
+        raise PerceptionError(f"{path}: not an input carma reads ({described_inputs()})")
+    kind, traits = found
+    if options and not traits.raw:
+        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(options))
+        raise ConfigError(f"{text}: {flags} only for raw input (a video, images, a bag), not {traits.about}")
+    entry = SOURCES.entry(kind)
+    unknown = sorted(k for k in options if k not in entry.option_names())
+    if unknown:
+        takes = ", ".join(entry.option_names()) or "none"
+        raise ConfigError(f"{text}: {', '.join(unknown)}: not an option of {traits.about}; its options: {takes}")
+    return Input(text, kind, traits, options)
+
+
 def source_kind(spec: str | Path) -> str:
     """Which kind of source ``spec`` is (the table in this module's docstring)."""
-    text = str(spec)
-    path = Path(spec)
-    from carma.perception.rosbag import is_rosbag
-    from carma.perception.rosbridge_source import is_rosbridge
-
-    if is_rosbridge(text):
-        return "rosbridge"
-    if text.startswith("camera:"):
-        return "camera"
-    if is_rosbag(path):
-        return "rosbag"
-    if path.suffix.lower() in VIDEO_SUFFIXES:
-        return "video"
-    if not path.exists():
-        raise PerceptionError(f"{path}: no such file or folder")
-    if path.is_dir():
-        if (path / "color").is_dir() and (path / "depth").is_dir():
-            return "rgbd"
-        if is_dataset_scene(path):
-            return "dataset"
-        return "images"
-    raise PerceptionError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}) nor a folder")
+    return resolve_input(spec).kind
 
 
-def open_source(spec: str | Path, **options: Any) -> FrameSource:
+def open_source(spec: str | Path | Input, **options: Any) -> FrameSource:
     """The frame source for ``spec`` (see the table in this module's docstring).
 
     ``options`` are the source's (``fps=``, ``start_time=``, ``topic=``, ``max_frames=``…;
     the fields of its options dataclass); those given as ``None`` are left out, and one the
     source does not take is a one-line :class:`ConfigError` naming the spec.
     """
-    kind, options = source_options_of(spec, **options)
-    return SOURCES.create(kind, str(spec), **options)
-
-
-def source_options_of(spec: str | Path, **options: Any) -> tuple[str, dict[str, Any]]:
-    """The kind of source ``spec`` is and the ``options`` it takes (``None`` values left out,
-    ``start_time`` parsed), without opening it; an option it does not take is one line."""
-    options = {k: v for k, v in options.items() if v is not None}
-    if "start_time" in options:
-        options["start_time"] = parse_start_time(options["start_time"])
-    kind = source_kind(spec)
-    entry = SOURCES.entry(kind)
-    unknown = sorted(k for k in options if k not in entry.option_names())
-    if unknown:
-        takes = ", ".join(entry.option_names()) or "none"
-        raise ConfigError(f"{spec}: {', '.join(unknown)}: not an option of {_KIND_NAMES[kind]}; its options: {takes}")
-    return kind, options
+    return resolve_input(spec, **options).open()
 
 
 def write_rgbd_recording(

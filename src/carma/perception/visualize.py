@@ -21,7 +21,7 @@ from carma.types import Frame
 
 logger = logging.getLogger(__name__)
 
-VIDEO_SUFFIXES = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "mp4v"}
+VIDEO_CODECS = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "mp4v"}
 
 _PALETTE = [(230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66), (0, 114, 178), (213, 94, 0), (204, 121, 167)]
 
@@ -141,7 +141,7 @@ def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: float = 15.
 
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in VIDEO_SUFFIXES:
+    if suffix not in VIDEO_CODECS:
         path.mkdir(parents=True, exist_ok=True)
         count = 0
         for i, img in enumerate(frames):
@@ -158,9 +158,9 @@ def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: float = 15.
         for img in frames:
             if writer is None:
                 size = (img.shape[1], img.shape[0])
-                writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*VIDEO_SUFFIXES[suffix]), fps, size)
+                writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*VIDEO_CODECS[suffix]), fps, size)
                 if not writer.isOpened():
-                    raise PerceptionError(f"{path}: cannot open a video writer (codec {VIDEO_SUFFIXES[suffix]})")
+                    raise PerceptionError(f"{path}: cannot open a video writer (codec {VIDEO_CODECS[suffix]})")
             if size is not None and (img.shape[1], img.shape[0]) != size:
                 img = cv2.resize(img, size)
             writer.write(np.ascontiguousarray(img))

@@ -11,23 +11,9 @@ does not answer) are one line before anything runs.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
 
 from carma.config import RunConfig
 from carma.errors import ConfigError
-
-#: Inputs that are streams, not files: opened only when the frames are wanted.
-LIVE_INPUTS = ("camera:", "rosbridge:/")
-
-
-def source_options(config: RunConfig) -> dict[str, Any]:
-    """The frame source's options a run was given, ``start_time`` parsed (an error is one line)."""
-    from carma.perception.sources import parse_start_time
-
-    options = dict(config.source_options)
-    if "start_time" in options:
-        options["start_time"] = parse_start_time(options["start_time"])
-    return options
 
 
 def resolve_detector(config: RunConfig, raw: bool) -> RunConfig:
@@ -53,8 +39,8 @@ def check_extras(config: RunConfig, raw: bool, builds_reasoner: bool = True, bui
         needs.append("the person tracker")
     if builds_detector and config.detector == "pose":
         needs.append("the pose action detector")
-    if builds_reasoner and config.reasoner.name == "local":
-        needs.append("the local reasoner")
+    if builds_reasoner and config.reasoner.parsed.traits.needs_mediapipe:
+        needs.append(f"the {config.reasoner.name} reasoner")
     if not needs:
         return
     import importlib.util
@@ -70,29 +56,13 @@ def check_extras(config: RunConfig, raw: bool, builds_reasoner: bool = True, bui
         )
 
 
-def check_input(config: RunConfig, raw: bool, builds_reasoner: bool = True, builds_detector: bool = True) -> RunConfig:
-    """All of the module docstring's checks; returns the config with its detector resolved."""
-    config = resolve_detector(config, raw)
-    given = source_options(config)  # also checks --start-time
-    if given and not raw:
-        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(given))
-        raise ConfigError(f"{config.scene}: {flags} only for raw input (a video, images, a bag), not a dataset scene")
-    check_extras(config, raw, builds_reasoner, builds_detector)
-    if raw:
-        check_source(str(config.scene), given)
+def check_input(config: RunConfig, builds_reasoner: bool = True, builds_detector: bool = True) -> RunConfig:
+    """All of the module docstring's checks; returns the config with its detector resolved.
+    The input is resolved once (:attr:`RunConfig.input`, whose errors are one line) and, for raw
+    input, checked (:meth:`~carma.perception.sources.Input.check`) before anything runs."""
+    source = config.input
+    config = resolve_detector(replace(config, scene=source), source.raw)  # resolved, carried on
+    check_extras(config, source.raw, builds_reasoner, builds_detector)
+    if source.raw:
+        source.check()
     return config
-
-
-def check_source(spec: str, options: dict[str, Any]) -> None:
-    """Open the input once, so that a dead one is one line before anything runs: a file input
-    (its errors: a bag without the topic, a bad ``timestamps.txt``), a camera that does not
-    open, a rosbridge that does not answer (within a few seconds)."""
-    from carma.perception.sources import open_source, source_options_of
-
-    kind, given = source_options_of(spec, **options)
-    if kind == "rosbridge":  # opened, it would subscribe: only asked whether it answers
-        from carma.perception.rosbridge_source import check_bridge
-
-        check_bridge(spec, given.get("topic"))
-        return
-    open_source(spec, **options).close()

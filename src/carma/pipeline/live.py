@@ -26,20 +26,17 @@ the latency from each trigger to its written triplet (median, p95). Example::
 from __future__ import annotations
 
 import asyncio
-import json
 import statistics
 import time
 from collections import deque
 from collections.abc import AsyncIterable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 from carma.config import RunConfig
 from carma.errors import ConfigError
 from carma.memory.worldstate import ROBOT_HAND
-from carma.pipeline.outdir import RUN_FILE
 from carma.pipeline.run import Pipeline, RunResult, _PersonState
 from carma.reasoner.prompt import Prompt
 from carma.types import Frame, PersonView, TimedTriplet
@@ -259,11 +256,7 @@ class LivePipeline:
             "per_prompt_overhead_ms": round(1000 * max(0.0, total - reasoner_time) / max(1, len(result.prompts)), 3),
         }
         self._store.finish_run(p.run_id, counts=result.counts, timings=result.timings)
-        p._write_run_file(result, self._started_at)
-        path = Path(self.config.out) / RUN_FILE
-        data = json.loads(path.read_text(encoding="utf-8"))
-        data["live"] = {"max_pending": self.max_pending, **self.latency_summary()}
-        p.out.write(RUN_FILE, json.dumps(data, indent=2))
+        p._write_run_file(result, self._started_at, live={"max_pending": self.max_pending, **self.latency_summary()})
         return result
 
     def latency_summary(self) -> dict[str, Any]:

@@ -38,56 +38,33 @@ import numpy as np
 from carma import __version__
 from carma.config import RunConfig
 from carma.datasets.carma import CarmaScene
-from carma.datasets.paths import OBJECT_IMAGES, is_dataset_scene
+from carma.datasets.paths import OBJECT_IMAGES
 from carma.errors import CarmaError, ConfigError, ReasonerError, VLMResponseError
 from carma.memory.grounding import GROUNDED, EventLog
 from carma.memory.worldstate import ROBOT_HAND
 from carma.perception.action import ActionDetector, get_detector
 from carma.pipeline.dispatch import Answered, Ask, Dispatcher
-from carma.pipeline.inputs import check_input, source_options
-from carma.pipeline.outdir import GROUNDING_FILE, RUN_FILE, OutputFolder, triplet_tables
+from carma.pipeline.inputs import check_input
 from carma.reasoner.base import Reasoner, ReasonerAnswer
 from carma.reasoner.prompt import ObjectGallery, Prompt, PromptImage, build_prompt, encode_image
 from carma.reasoner.transport import EndpointUnavailable
+from carma.runfolder import (
+    CACHE_DIR,
+    GROUNDING_FILE,
+    PROMPTS_DIR,
+    RUN_FILE,
+    OutputFolder,
+    PromptRecord,
+    RunRecord,
+    triplet_tables,
+)
 from carma.types import Frame, PersonView, TimedTriplet, Triplet
-from carma.untrusted import finite
 
 logger = logging.getLogger(__name__)
 
 #: Prompt mosaics a run writes to ``OUT/prompts/`` at most (about 5000 prompts of a 5-object
 #: scene at 50 KB each); the run goes on without images beyond it.
 MOSAIC_BUDGET_BYTES = 256 * 2**20
-
-
-@dataclass
-class PromptRecord:
-    """One reasoner call as ``run.json`` lists it."""
-
-    t: float
-    person: str
-    frame: int
-    outcome: str  # written | corrected | unchanged | idle | rejected | no-change | failed
-    latency_s: float = 0.0
-    tokens_in: int = 0
-    tokens_out: int = 0
-    images: int = 0
-    attempts: int = 0
-    cached: bool = False
-    answer: dict[str, Any] | None = None
-    error: str | None = None
-    key: str = ""
-    evidence: dict[str, Any] | None = None
-    #: The prompt's image captions, in order (what ``carma view`` shows of the question).
-    captions: list[str] | None = None
-    #: The reasoner's confidence in its answer, when it gives one (``local``).
-    confidence: float | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        data = dict(self.__dict__)
-        for optional in ("evidence", "captions", "confidence"):
-            if data[optional] is None or data[optional] in ({}, []):
-                data.pop(optional)
-        return data
 
 
 @dataclass
@@ -154,12 +131,12 @@ class Pipeline:
         reference_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.transforms = tuple(transforms)
-        self.raw = not is_dataset_scene(config.scene)
+        config = replace(config, scene=config.input)  # what the input is, decided once
+        self.input = config.input
+        self.raw = self.input.raw
         self.scene = _open_scene(config)
-        self.config = config = check_input(config, self.raw, reasoner is None, detector is None)
-        self.reasoner = reasoner or config.reasoner.build(
-            scene=Path(config.scene), cache_dir=Path(config.out) / "cache"
-        )
+        self.config = config = check_input(config, reasoner is None, detector is None)
+        self.reasoner = reasoner or config.reasoner.build(scene=self.input.path, cache_dir=Path(config.out) / CACHE_DIR)
         self.detector = detector or get_detector(config.detector or "recorded")
         self._memory = memory
         self._owns_memory = memory is None
@@ -232,18 +209,12 @@ class Pipeline:
         import_scene(store, self.scene)
 
     def frames(self) -> Iterator[Frame]:
-        """The run's one frame stream: the source :func:`~carma.perception.sources.open_source`
-        picks (a dataset scene's recorded crops included), whole images through the Person
-        Tracker, then each of ``transforms`` (e.g. :mod:`carma.testing.variants`)."""
-        from carma.perception.sources import DatasetSource, open_source
-
+        """The run's one frame stream: the input's source (:meth:`~carma.perception.sources.Input.open`;
+        a dataset scene's recorded crops included), whole images through the Person Tracker,
+        then each of ``transforms`` (e.g. :mod:`carma.testing.variants`)."""
         store = self._open_memory()
         tracker: Any = None
-        if self.raw:
-            source = open_source(str(self.config.scene), **source_options(self.config))
-        else:
-            source = DatasetSource(self.scene)
-        with source:
+        with self.input.open() as source:
             for index, frame in enumerate(source):
                 if frame.image is not None and not frame.persons:
                     if tracker is None:
@@ -262,11 +233,9 @@ class Pipeline:
         dataset scene's, a video file's, an image folder's, a bag's; ``None`` for a stream."""
         if not self.raw:
             return len(self.scene.frames) or None
-        from carma.perception.sources import open_source, source_kind
-
-        if source_kind(str(self.config.scene)) in ("camera", "rosbridge"):
+        if self.input.live:
             return None
-        with open_source(str(self.config.scene), **source_options(self.config)) as source:
+        with self.input.open() as source:
             return source.total
 
     def _objects_seen_at(self, store: Any, t: float) -> None:
@@ -310,7 +279,7 @@ class Pipeline:
             return None, self._redact(f"reasoner failed: {e}")
 
     def _redact(self, text: str) -> str:
-        from carma.reasoner.transport import redact
+        from carma.redaction import redact
 
         return redact(text, getattr(self.reasoner, "secrets", ()))
 
@@ -358,7 +327,7 @@ class Pipeline:
             )
         )
         self._import_scene(store)
-        if self.raw and not self.gallery.images and is_rgbd(Path(config.scene)):
+        if self.raw and not self.gallery.images and self.input.depth:
             self._detect_objects_at_start(store)
         # The ids the prompts offer (found by the Object Detector for RGB-D input): grounding
         # rejects an answer naming any other.
@@ -460,8 +429,8 @@ class Pipeline:
         """One prompt's outcome, written: its record (from the journal when ``done``, else from
         the reasoner's ``answer`` or ``error``), the answer applied, the journal line added."""
         if done is not None:
-            record = PromptRecord(**{k: v for k, v in done.items() if k in PromptRecord.__dataclass_fields__})
-            triplet = Triplet.from_dict(done["answer"]) if done.get("answer") else None
+            record = PromptRecord.from_json(done)
+            triplet = record.answer
         else:
             record = PromptRecord(
                 t=frame.timestamp,
@@ -469,11 +438,11 @@ class Pipeline:
                 frame=frame.index,
                 outcome="failed",
                 key=prompt.content_key(),
-                captions=[img.caption for img in (*prompt.objects, *prompt.person_images)],
+                captions=tuple(img.caption for img in (*prompt.objects, *prompt.person_images)),
             )
             triplet = None
             if answer is None:
-                record.error = error
+                record = replace(record, error=error)
                 logger.warning("prompt %s at %.3f failed: %s", view.person_id, frame.timestamp, error)
             else:
                 triplet = answer.triplet
@@ -485,12 +454,12 @@ class Pipeline:
                     images=answer.images,
                     attempts=answer.attempts,
                     cached=answer.cached,
-                    answer=answer.triplet.to_dict() if answer.triplet else None,
-                    evidence=answer.evidence or None,
+                    answer=answer.triplet,
+                    evidence=answer.evidence or {},
                     confidence=answer.confidence,
                 )
         if record.error is None:
-            record.outcome = self._apply(frame, view, state, triplet, result, record, store)
+            record = replace(record, outcome=self._apply(frame, view, state, triplet, result, record, store))
         result.prompts.append(record)
         if done is None:
             self.out.journal(record.to_json())
@@ -539,7 +508,7 @@ class Pipeline:
             "configuration": self.config.configuration.value,
             "reasoner": self.config.reasoner.spec,
             "prompt": record.key,
-            "evidence": record.evidence or {},
+            "evidence": dict(record.evidence),
             "confidence": record.confidence,
         }
         # The answer stream (the paper's write rule): a file when the answer changes and is not idle.
@@ -592,10 +561,8 @@ class Pipeline:
 
     def _detect_objects_at_start(self, store: Any) -> None:
         from carma.perception.objects3d import ObjectDetector
-        from carma.perception.sources import RGBDSource
 
-        options = source_options(self.config)
-        source = RGBDSource(Path(self.config.scene), fps=options.get("fps"), start_time=options.get("start_time"))
+        source: Any = self.input.open()
         intrinsics = source.intrinsics
         with source:
             first = next(iter(source), None)
@@ -633,25 +600,26 @@ class Pipeline:
         if self._mosaic_bytes >= MOSAIC_BUDGET_BYTES:
             logger.warning(
                 "%s: prompt images reached %d MiB; later prompts are not saved as images (the run goes on)",
-                self.out.path / "prompts",
+                self.out.path / PROMPTS_DIR,
                 MOSAIC_BUDGET_BYTES >> 20,
             )
 
-    def _write_run_file(self, result: RunResult, started: float) -> None:
-        data = {
-            "carma_version": __version__,
-            "run_id": result.run_id,
-            "scene": self.scene.name,
-            "config": self.config.to_json(),
-            "backend": self.config.reasoner.spec,
-            "detector": self.config.detector,
-            "started": started,
-            "finished": time.time(),
-            "counts": result.counts,
-            "timings": result.timings,
-            "prompts": [p.to_json() for p in result.prompts],
-        }
-        self.out.write(RUN_FILE, json.dumps(finite(data), indent=2))  # NaN would not read back
+    def _write_run_file(self, result: RunResult, started: float, live: Mapping[str, Any] | None = None) -> None:
+        record = RunRecord(
+            carma_version=__version__,
+            run_id=result.run_id,
+            scene=self.scene.name,
+            config=self.config.to_json(),
+            backend=self.config.reasoner.spec,
+            detector=self.config.detector,
+            started=started,
+            finished=time.time(),
+            counts=result.counts,
+            timings=result.timings,
+            prompts=tuple(result.prompts),
+            live=live,
+        )
+        self.out.write(RUN_FILE, record.dumps())
         for name, text in triplet_tables(result.triplets).items():
             self.out.write(name, text)
         if self.config.write_rule == GROUNDED:
@@ -659,19 +627,16 @@ class Pipeline:
             self.out.write(GROUNDING_FILE, "".join(lines))
 
 
-def is_rgbd(path: Path) -> bool:
-    return (path / "color").is_dir() and (path / "depth").is_dir()
-
-
 def _open_scene(config: RunConfig) -> CarmaScene:
     """A dataset scene, or for raw input (video, image folder, RGB-D recording, camera) a
     scene shell holding the known objects: ``object_images/`` beside the input or the folder
     given as ``config.objects``."""
-    scene = Path(config.scene)
-    if is_dataset_scene(scene):
+    source = config.input
+    scene = source.path
+    if not source.raw:
         return CarmaScene.open(scene)
     objects_dir = Path(config.objects or (scene if scene.is_dir() else scene.parent) / OBJECT_IMAGES)
-    if not objects_dir.is_dir() and is_rgbd(scene):
+    if not objects_dir.is_dir() and source.depth:
         return CarmaScene(root=scene, frames=[], objects=[])  # the Object Detector finds them
     if not objects_dir.is_dir():
         raise ConfigError(
@@ -698,4 +663,4 @@ def run_pipeline(config: RunConfig, **components: Any) -> RunResult:
         pipeline.close()
 
 
-__all__ = ["CarmaError", "Pipeline", "PromptRecord", "RunResult", "run_pipeline"]
+__all__ = ["CarmaError", "Pipeline", "RunResult", "run_pipeline"]

@@ -82,7 +82,7 @@ class Reasoner(ABC):
 
     def redact(self, text: str) -> str:
         """``text`` without this backend's secrets (and anything shaped like a key)."""
-        from carma.reasoner.transport import redact
+        from carma.redaction import redact
 
         return redact(text, self.secrets)
 
@@ -170,24 +170,65 @@ class TextReasoner(Reasoner):
         )
 
 
+@dataclass(frozen=True)
+class ReasonerTraits:
+    """What a reasoner backend's name means, declared where it registers (:func:`register_backend`).
+
+    Attributes:
+        remote: it asks a model server (a batch's cells then share one request budget).
+        arg: what the part after ``:`` is (``"model name"``, ``"folder"``); ``None``: it takes none.
+        arg_required: a spec without it is refused (``openai`` alone names no model).
+        needs_mediapipe: it measures crops with MediaPipe (the ``perception`` extra).
+        example: a spec to show in messages.
+    """
+
+    remote: bool = False
+    arg: str | None = None
+    arg_required: bool = False
+    needs_mediapipe: bool = False
+    example: str = ""
+
+
+@dataclass(frozen=True)
+class ReasonerSpec:
+    """A ``--reasoner`` spec parsed once (:func:`parse_spec`): the backend's name, its argument
+    (the model, a folder) and the backend's :class:`ReasonerTraits`."""
+
+    text: str
+    name: str
+    arg: str
+    traits: ReasonerTraits = field(compare=False, repr=False)
+
+    def __str__(self) -> str:
+        return self.text
+
+
 #: Every reasoner backend by name (the part of a spec before ``:``); built-ins imported on demand
 #: so that an unused backend's dependencies are never imported.
 REASONERS: Registry[Reasoner] = Registry(
     "reasoner",
     builtin={
         "openai": "carma.reasoner.openai_backend",
+        "azure": "carma.reasoner.azure",
         "gemini": "carma.reasoner.gemini",
         "replay": "carma.reasoner.replay",
         "local": "carma.reasoner.local",
         "test": "carma.testing.reasoner",
     },
-    usage={"openai": "openai:MODEL", "gemini": "gemini:MODEL", "replay": "replay:DIR", "test": "test[:FILE]"},
+    usage={
+        "openai": "openai:MODEL",
+        "azure": "azure:DEPLOYMENT",
+        "gemini": "gemini:MODEL",
+        "replay": "replay:DIR",
+        "test": "test[:FILE]",
+    },
 )
 
 
-def register_backend(name: str, options: type = NoOptions) -> Callable[[F], F]:
-    """Register a factory ``(arg, options) -> Reasoner`` for ``name``, taking dataclass ``options``."""
-    return REASONERS.register(name, options)
+def register_backend(name: str, options: type = NoOptions, traits: ReasonerTraits | None = None) -> Callable[[F], F]:
+    """Register a factory ``(arg, options) -> Reasoner`` for ``name``, taking dataclass
+    ``options``, with its :class:`ReasonerTraits`."""
+    return REASONERS.register(name, options, traits or ReasonerTraits())
 
 
 def backend_names() -> tuple[str, ...]:
@@ -195,9 +236,20 @@ def backend_names() -> tuple[str, ...]:
     return REASONERS.names()
 
 
-def spec_name(spec: str) -> str:
-    """The backend a spec names: ``openai`` of ``openai:gpt-4o``."""
-    return spec.partition(":")[0].strip().lower()
+def parse_spec(spec: str | ReasonerSpec) -> ReasonerSpec:
+    """``openai:gpt-4o`` as a :class:`ReasonerSpec`; an unknown backend (the message lists the
+    registered ones) or a missing model or folder is a one-line :class:`ConfigError`."""
+    if isinstance(spec, ReasonerSpec):
+        return spec
+    head, sep, arg = spec.partition(":")
+    name, arg = head.strip().lower(), arg.strip()
+    traits = REASONERS.entry(name).traits or ReasonerTraits()
+    if traits.arg_required and not arg:
+        example = f", e.g. {traits.example}" if traits.example else ""
+        raise ConfigError(f"reasoner {spec!r} needs a {traits.arg or 'argument'}{example}")
+    if sep and not arg and traits.arg is not None:
+        raise ConfigError(f"reasoner {spec!r} needs a {traits.arg} after ':' (or plain {name!r})")
+    return ReasonerSpec(spec, name, arg, traits)
 
 
 def get_reasoner(spec: str, context: Mapping[str, Any] | None = None, **options: Any) -> Reasoner:
@@ -207,8 +259,7 @@ def get_reasoner(spec: str, context: Mapping[str, Any] | None = None, **options:
     its options dataclass): an unknown one is a :class:`ConfigError`. ``context`` (``scene``,
     ``cache_dir``) is what the caller knows of the run; a backend takes what its options declare.
     """
-    name = spec_name(spec)
-    _, _, arg = spec.partition(":")
-    reasoner = REASONERS.create(name, arg, context=context, **options)
-    reasoner.spec = spec
+    parsed = parse_spec(spec)
+    reasoner = REASONERS.create(parsed.name, parsed.arg, context=context, **options)
+    reasoner.spec = parsed.text
     return reasoner

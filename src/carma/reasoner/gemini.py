@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from carma.reasoner.base import register_backend
+from carma.reasoner.base import ReasonerTraits, register_backend
 from carma.reasoner.openai_backend import OpenAIBackend, OpenAIOptions
 from carma.registry import as_kwargs
 
@@ -34,6 +34,10 @@ class GeminiBackend(OpenAIBackend):
         return "gemini-2.5-flash"
 
 
-@register_backend("gemini", options=OpenAIOptions)
+@register_backend(
+    "gemini",
+    options=OpenAIOptions,
+    traits=ReasonerTraits(remote=True, arg="model name", arg_required=True, example="gemini:gemini-2.5-flash"),
+)
 def _factory(arg: str, options: OpenAIOptions) -> GeminiBackend:
     return GeminiBackend(arg, **as_kwargs(options))

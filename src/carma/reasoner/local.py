@@ -100,7 +100,7 @@ from carma.perception.crops import (
     CropMeasurer,
     HandContent,
 )
-from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.base import Reasoner, ReasonerAnswer, ReasonerTraits, register_backend
 from carma.reasoner.prompt import Prompt
 from carma.types import ROBOT_HAND, Action, Triplet, eval_action
 
@@ -855,6 +855,6 @@ class LocalReasoner(Reasoner):
         return keep, 0.4, evidence
 
 
-@register_backend("local")
+@register_backend("local", traits=ReasonerTraits(needs_mediapipe=True))
 def _factory(arg: str, options: object) -> Reasoner:
     return LocalReasoner()

@@ -38,9 +38,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
     from typing_extensions import Self  # typing.Self is 3.11+
-from carma.config import redact_url, url_secrets
 from carma.errors import ConfigError, ReasonerError
-from carma.reasoner.base import Completion, ReasonerAnswer, TextReasoner, register_backend
+from carma.reasoner.base import Completion, ReasonerAnswer, ReasonerTraits, TextReasoner, register_backend
 from carma.reasoner.cache import ResponseCache
 from carma.reasoner.limits import Budget, current_budget
 from carma.reasoner.prompt import ANSWER_SCHEMA, Prompt
@@ -54,8 +53,8 @@ from carma.reasoner.transport import (
     bounded_http_client,
     check_request_allowed,
     classify_openai_error,
-    redact,
 )
+from carma.redaction import redact, redact_url, url_secrets
 from carma.registry import as_kwargs
 
 logger = logging.getLogger(__name__)
@@ -209,16 +208,20 @@ class OpenAIBackend(TextReasoner):
         return "gpt-4o"
 
     def _make_client(self, key: str) -> Any:
-        import openai
-
         # Redirects: followed within the server's origin only (bounded_http_client).
         http = bounded_http_client(self.timeout_s, self.max_response_bytes, timeout=self.timeout_s)
-        client = openai.OpenAI(
-            api_key=key, base_url=self.base_url, timeout=self.timeout_s, max_retries=0, http_client=http
-        )
+        client = self._new_client(key, http)
         # Touch the lazily built resources once here, so threads never race to build them.
         _ = client.chat.completions
         return client
+
+    def _new_client(self, key: str, http: Any) -> Any:
+        """The SDK's client for this server (a preset with its own URL scheme overrides it)."""
+        import openai
+
+        return openai.OpenAI(
+            api_key=key, base_url=self.base_url, timeout=self.timeout_s, max_retries=0, http_client=http
+        )
 
     def __enter__(self) -> Self:  # narrows the base class's return type for ``with`` users
         return self
@@ -251,7 +254,8 @@ class OpenAIBackend(TextReasoner):
     def preflight(self) -> None:
         """One ``GET /models`` with a short deadline, no retries: an unreachable server, a
         refused key or a failing server stops the run here, before the first frame. A server
-        without that route (404, 405) answered, which is all this asks."""
+        without that route (404, 405, or 501 as Python's ``http.server`` answers a method it
+        lacks) answered, which is all this asks."""
         check_request_allowed(self.base_url)
         failure: Any = None
         try:
@@ -260,7 +264,7 @@ class OpenAIBackend(TextReasoner):
             failure = classify_openai_error(exc)
             if failure is None:
                 raise
-        if failure is None or failure.status in (404, 405):
+        if failure is None or failure.status in (404, 405, 501):
             return
         code = f"HTTP {failure.status}: " if failure.status is not None else ""
         what = (
@@ -419,6 +423,10 @@ class OpenAIOptions:
     clock: Callable[[], float] | None = field(default=None, metadata=_INTERNAL)
 
 
-@register_backend("openai", options=OpenAIOptions)
+@register_backend(
+    "openai",
+    options=OpenAIOptions,
+    traits=ReasonerTraits(remote=True, arg="model name", arg_required=True, example="openai:gpt-4o"),
+)
 def _factory(arg: str, options: OpenAIOptions) -> OpenAIBackend:
     return OpenAIBackend(arg, **as_kwargs(options))

@@ -19,9 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from carma.config import Configuration
 from carma.errors import CarmaError
-from carma.types import ROBOT_HAND, Action, Triplet
+from carma.types import ROBOT_HAND, Action, Configuration, Triplet
 
 INTRODUCTION = (
     "You are the action reasoner of a robot that observes people working at a table. "

@@ -21,7 +21,7 @@ from pathlib import Path
 from carma.datasets.carma import read_result_folder
 from carma.datasets.paths import data_root
 from carma.errors import CarmaError, ConfigError, DatasetError, VLMResponseError
-from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.base import Reasoner, ReasonerAnswer, ReasonerTraits, register_backend
 from carma.reasoner.cache import CacheEntry
 from carma.reasoner.parse import parse_answer
 from carma.reasoner.prompt import Prompt
@@ -116,7 +116,7 @@ class ReplayOptions:
     scene: Path | None = None
 
 
-@register_backend("replay", options=ReplayOptions)
+@register_backend("replay", options=ReplayOptions, traits=ReasonerTraits(arg="folder"))
 def _factory(arg: str, options: ReplayOptions) -> Reasoner:
     if not arg:
         raise ConfigError("replay needs a folder: replay:DIR")

@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import contextlib
 import email.utils
-import functools
 import ipaddress
 import logging
 import math
 import random
-import re
 import threading
 import time
 import zlib
@@ -40,6 +38,7 @@ from urllib.parse import urlsplit
 
 from carma.errors import ConfigError, ReasonerError
 from carma.reasoner.limits import Budget
+from carma.redaction import redact
 
 logger = logging.getLogger(__name__)
 
@@ -211,61 +210,6 @@ def parse_retry_after(headers: Mapping[str, str] | None, *, now: float | None = 
         return None
     reference = time.time() if now is None else now
     return max(0.0, when.timestamp() - reference)
-
-
-_SECRET_PATTERNS = (
-    re.compile(r"(?i)(bearer\s+)[^\s\"',;]+"),
-    re.compile(r"\bsk-[A-Za-z0-9_\-*]{6,}"),
-    re.compile(r"\bAIza[0-9A-Za-z_\-]{10,}"),  # Google API keys
-    re.compile(r"(?i)([?&](?:key|api_key|api-key|access_token|token)=)[^&\s\"']+"),
-    re.compile(r"(?i)(\b[a-z][a-z0-9+.\-]*://)[^\s/@\"']+(?=@)"),  # URL credentials: user:password@
-    re.compile(r"(?i)(authorization:\s*basic\s+)[A-Za-z0-9+/=]+"),
-)
-
-#: A run of base64 long enough to hold a secret (``Basic dXNlcjpodW50ZXIy``, an echoed key).
-_BASE64 = re.compile(r"[A-Za-z0-9+/_\-]{8,}={0,2}")
-
-
-@functools.lru_cache(maxsize=64)
-def _spellings(secret: str) -> re.Pattern[str]:
-    """``secret`` in every spelling a server can echo it in: as is, JSON-escaped (``\\u0073``,
-    ``\\/``) and URL-encoded (``%73``), character by character, in any mix."""
-    parts = []
-    for c in secret:
-        alternatives = [re.escape(c), re.escape(f"\\u{ord(c):04x}"), re.escape(f"\\u{ord(c):04X}")]
-        if ord(c) < 128:
-            alternatives += [f"%{ord(c):02x}", f"%{ord(c):02X}"]
-        if c == "/":
-            alternatives.append(re.escape("\\/"))
-        parts.append("(?:" + "|".join(dict.fromkeys(alternatives)) + ")")
-    return re.compile("".join(parts))
-
-
-def _decoded_base64(token: str) -> str:
-    import base64
-    import binascii
-
-    padded = token.rstrip("=") + "=" * (-len(token.rstrip("=")) % 4)
-    try:
-        raw = base64.b64decode(padded.replace("-", "+").replace("_", "/"), validate=True)
-    except (binascii.Error, ValueError):
-        return ""
-    return raw.decode("latin-1")
-
-
-def redact(text: str, secrets: Iterable[str] = ()) -> str:
-    """``text`` with every given secret, in any spelling (plain, JSON-escaped, URL-encoded,
-    base64 as in ``Basic`` auth), and anything shaped like a key replaced by ``***``."""
-    secrets = tuple(s for s in secrets if s and len(s) >= 4)
-    for secret in secrets:
-        text = _spellings(secret).sub("***", text)
-    if secrets:
-        text = _BASE64.sub(
-            lambda m: "***" if any(s in _decoded_base64(m.group()) for s in secrets) else m.group(), text
-        )
-    for pattern in _SECRET_PATTERNS:
-        text = pattern.sub(lambda m: (m.group(1) if m.groups() else "") + "***", text)
-    return text
 
 
 def one_line(text: str, limit: int = 300) -> str:

@@ -29,7 +29,7 @@ from typing import Any
 
 from carma.datasets.carma import read_json
 from carma.errors import ConfigError
-from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
+from carma.reasoner.base import Reasoner, ReasonerAnswer, ReasonerTraits, register_backend
 from carma.reasoner.prompt import Prompt
 from carma.types import Triplet
 
@@ -85,7 +85,7 @@ class ScriptedReasoner(Reasoner):
         return ReasonerAnswer(triplet=triplet, raw=raw, images=len(prompt.objects) + len(prompt.person_images))
 
 
-@register_backend("test")
+@register_backend("test", traits=ReasonerTraits(arg="file"))
 def _factory(arg: str, options: object) -> Reasoner:
     if not arg:
         return ScriptedReasoner()

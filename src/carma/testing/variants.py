@@ -497,7 +497,7 @@ VARIANTS: dict[str, Variant] = _variants(
 def variant_pipeline(config: RunConfig, variant: Variant | None = None, **components: Any) -> Pipeline:
     """The real pipeline over a scene whose crops (and optionally references) ``variant``
     changes: its transform is one more stage of the frame stream, nothing else differs."""
-    variant = (variant or Variant("original")).for_scene(Path(config.scene))
+    variant = (variant or Variant("original")).for_scene(config.input.path)
     return Pipeline(
         config,
         transforms=[variant.transform_frame] if variant.crops is not None else [],

@@ -14,9 +14,10 @@ Example::
 is the same from the shell.
 """
 
+from carma.runfolder import PromptRecord
 from carma.view.recording import write_rerun
 from carma.view.report import REPORT_FILE, build_report, render, write_report
-from carma.view.run import MarkedEvent, MemoryEnd, ObjectEnd, PromptEntry, RunView, load_run
+from carma.view.run import MarkedEvent, MemoryEnd, ObjectEnd, RunView, load_run
 from carma.view.timeline import timeline_png
 from carma.view.video import write_video
 
@@ -25,7 +26,7 @@ __all__ = [
     "MarkedEvent",
     "MemoryEnd",
     "ObjectEnd",
-    "PromptEntry",
+    "PromptRecord",
     "RunView",
     "build_report",
     "load_run",

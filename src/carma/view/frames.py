@@ -19,8 +19,9 @@ import numpy as np
 
 from carma.errors import CarmaError
 from carma.memory.worldstate import replay_world
+from carma.runfolder import PromptRecord
 from carma.types import Frame, PersonView, TimedTriplet
-from carma.view.run import PromptEntry, RunView
+from carma.view.run import RunView
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ class PersonLook:
     visible: np.ndarray | None  # (33,) bool
     held: dict[str, tuple[float, float, float, float] | None]  # object -> box in the crop, if found
     current: TimedTriplet | None
-    prompt: PromptEntry | None
+    prompt: PromptRecord | None
 
 
 @dataclass(frozen=True)

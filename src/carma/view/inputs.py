@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import CarmaError
+from carma.perception.sources import is_live_input
+from carma.runfolder import RUN_FILE
 from carma.types import Frame
 from carma.view.run import RunView
 
@@ -73,7 +75,7 @@ def run_input(view: RunView) -> str | None:
     spec = config.get("scene") if isinstance(config, dict) else None
     if not isinstance(spec, str) or not spec:
         return None
-    if not spec.startswith(("camera:", "rosbridge:")) and Path(spec).is_dir() and is_dataset_scene(Path(spec)):
+    if not is_live_input(spec) and Path(spec).is_dir() and is_dataset_scene(Path(spec)):
         return None
     return spec
 
@@ -86,12 +88,12 @@ def with_input_frames(view: RunView, input: str | Path | None = None) -> RunView
     named = run_input(view)
     if named is None:
         return view
-    if named.startswith(("camera:", "rosbridge:")):
+    if is_live_input(named):
         raise CarmaError(f"{view.out}: the run read {named}, a live stream: there are no frames to read again")
     spec = str(input) if input is not None else named
     if not Path(spec).exists():
         raise CarmaError(
-            f"{named}: the run's input (named in {view.out / 'run.json'}) is not there any more; "
+            f"{named}: the run's input (named in {view.out / RUN_FILE}) is not there any more; "
             "pass --input PATH to read it from where it is now"
         )
     config = view.info.get("config") or {}

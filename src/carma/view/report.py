@@ -25,8 +25,9 @@ import numpy as np
 
 from carma.errors import CarmaError
 from carma.files import write_private
+from carma.runfolder import PromptRecord
 from carma.untrusted import decode_image, read_untrusted
-from carma.view.run import MarkedEvent, PromptEntry, RunView, load_run, section
+from carma.view.run import MarkedEvent, RunView, load_run, section
 
 logger = logging.getLogger(__name__)
 
@@ -118,7 +119,7 @@ def write_report(view: RunView, path: str | Path) -> Path:
 def render(view: RunView) -> str:
     """The report as one HTML string."""
     cutter = _MosaicCutter()
-    images = {p.index: cutter.cut(p) for p in view.prompts}
+    images = {p.index: cutter.cut(p, view.mosaic(p)) for p in view.prompts}
     thumbs = _object_thumbs(view)
     parts = [
         "<!doctype html><html lang=en><head><meta charset=utf-8>",
@@ -235,7 +236,7 @@ def _timelines(view: RunView, images: Mapping[int, _Images]) -> str:
 
 def _svg(
     view: RunView,
-    prompts: list[PromptEntry],
+    prompts: list[PromptRecord],
     trips: list[tuple[int, MarkedEvent]],
     gts: list[tuple[int, MarkedEvent]],
     t0: float,
@@ -380,7 +381,7 @@ def _tick_step(span: float) -> float:
     return span / 10
 
 
-def _prompt_list(view: RunView, prompts: list[PromptEntry], images: Mapping[int, _Images]) -> str:
+def _prompt_list(view: RunView, prompts: list[PromptRecord], images: Mapping[int, _Images]) -> str:
     t0 = view.time_range[0]
     rows = []
     for p in prompts:
@@ -430,18 +431,18 @@ class _MosaicCutter:
             for _, sid, uri in self.strips
         ]
 
-    def cut(self, p: PromptEntry) -> _Images:
+    def cut(self, p: PromptRecord, path: Path | None) -> _Images:
         import cv2
 
-        if p.mosaic is None:
+        if path is None:
             return _Images()
         try:  # a mosaic of 30000² must not decode to 2.7 GB: pixels checked from its header first
-            raw = read_untrusted(p.mosaic)
-            image = decode_image(raw, p.mosaic)
+            raw = read_untrusted(path)
+            image = decode_image(raw, path)
         except CarmaError as e:
             return _Images(problem=f"prompt image unreadable: {e}")
         if image is None:
-            return _Images(problem=f"prompt image does not decode: {p.mosaic}")
+            return _Images(problem=f"prompt image does not decode: {path}")
         h, w = image.shape[:2]
         laid_out = p.images > 0 and w == p.images * (_TILE + _GAP) and h > _CAPTION
         thumb = image
@@ -482,7 +483,7 @@ def _rows(pairs: Iterable[tuple[str, Any]]) -> str:
     return "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in pairs)
 
 
-def _prompt_template(view: RunView, p: PromptEntry, images: _Images) -> str:
+def _prompt_template(view: RunView, p: PromptRecord, images: _Images) -> str:
     t0 = view.time_range[0]
     if images.person is not None:
         total = sum(images.widths)
@@ -511,7 +512,7 @@ def _prompt_template(view: RunView, p: PromptEntry, images: _Images) -> str:
         ("answer", f'<span class="answer">{_e(p.answer.describe()) if p.answer else "-"}</span>'),
         ("confidence", _e(confidence)),
         ("reason", _e(p.evidence.get("reason", "-"))),
-        ("grounding", _e(p.grounding or ("accepted" if p.outcome == "written" else "-"))),
+        ("grounding", _e(view.grounding(p) or ("accepted" if p.outcome == "written" else "-"))),
         (
             "written",
             ", ".join(f"{_e(m.event.triplet.describe())} {_tag(m.status, _STATUS_COLOURS[m.status])}" for m in written)

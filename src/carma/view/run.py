@@ -17,54 +17,32 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
-from carma.datasets import CarmaScene, parse_result_name, read_json, read_result_folder, resolve_scene, result_name
+from carma.datasets import CarmaScene, read_result_folder, resolve_scene
 from carma.errors import CarmaError, DatasetError
 from carma.evaluation.events import EventResult, events_only, flatten_timeline, score_events
 from carma.evaluation.sequence import sequence_accuracy
-from carma.types import TimedTriplet, Triplet
+from carma.perception.sources import is_live_input
+from carma.runfolder import (
+    GROUNDING_FILE,
+    JOURNAL,
+    MEMORY_DB,
+    PROMPTS_DIR,
+    RUN_FILE,
+    PromptRecord,
+    default_memory_url,
+    is_result_name,
+    mosaic_path,
+    read_journal,
+    read_run_record,
+)
+from carma.types import TimedTriplet
 from carma.untrusted import check_record, json_lines
 
 logger = logging.getLogger(__name__)
 
-RUN_FILE = "run.json"
-JOURNAL = "prompts.jsonl"
-PROMPTS_DIR = "prompts"
-GROUNDING_FILE = "grounding.jsonl"
 TOLERANCE_S = 5.0
 
 Status = Literal["matched", "missed", "false", "unscored"]
-
-
-@dataclass(frozen=True)
-class PromptEntry:
-    """One reasoner call of the run (a ``run.json`` ``prompts`` row)."""
-
-    index: int
-    t: float
-    person: str
-    frame: int
-    outcome: str
-    latency_s: float = 0.0
-    tokens_in: int = 0
-    tokens_out: int = 0
-    images: int = 0
-    attempts: int = 0
-    cached: bool = False
-    answer: Triplet | None = None
-    error: str | None = None
-    key: str = ""
-    evidence: Mapping[str, Any] = field(default_factory=dict)
-    captions: tuple[str, ...] = ()
-    #: ``OUT/prompts/<ts>_id_<person>.jpg`` when it exists.
-    mosaic: Path | None = None
-    #: Why Memory's world state did not make the answer an event (``grounding.jsonl``).
-    grounding: str | None = None
-
-    @property
-    def confidence(self) -> float | None:
-        """The local reasoner's share of the object in the hand, where it gave one."""
-        value = self.evidence.get("share")
-        return float(value) if isinstance(value, int | float) else None
 
 
 @dataclass(frozen=True)
@@ -108,7 +86,7 @@ class RunView:
     out: Path
     info: Mapping[str, Any]
     source: str  # "run.json" or "prompts.jsonl" (an unfinished run)
-    prompts: tuple[PromptEntry, ...]
+    prompts: tuple[PromptRecord, ...]
     triplets: tuple[MarkedEvent, ...]
     ground_truth: tuple[MarkedEvent, ...]
     events: EventResult | None
@@ -116,6 +94,16 @@ class RunView:
     memory: MemoryEnd | None
     scene: CarmaScene | None
     problems: tuple[str, ...]
+    #: ``OUT/prompts/<ts>_id_<person>.jpg`` of each prompt (by index) that has one.
+    mosaics: Mapping[int, Path] = field(default_factory=dict)
+    #: Why Memory's world state did not make a prompt's answer an event (``grounding.jsonl``), by index.
+    reasons: Mapping[int, str] = field(default_factory=dict)
+
+    def mosaic(self, prompt: PromptRecord) -> Path | None:
+        return self.mosaics.get(prompt.index)
+
+    def grounding(self, prompt: PromptRecord) -> str | None:
+        return self.reasons.get(prompt.index)
 
     # Cached: the report asks for both once per prompt (was quadratic in the prompts).
     @cached_property
@@ -158,17 +146,17 @@ def load_run(
     if not out.is_dir():
         raise DatasetError(f"{out}: not a folder (give the --out folder of a carma run)")
     problems: list[str] = []
-    info, rows, source = _read_records(out, problems)
+    info, prompts, source = _read_records(out, problems)
     reasons = _grounding(out / GROUNDING_FILE, problems)
-    prompts = tuple(_prompt(i, row, out, reasons) for i, row in enumerate(rows))
+    mosaics = {p.index: path for p in prompts if (path := _mosaic(out, p)) is not None}
     if prompts and not (out / PROMPTS_DIR).is_dir():
         problems.append(
             f"no prompt images: {out / PROMPTS_DIR} does not exist (the run was made with --no-save-prompts)"
         )
     elif prompts:
-        missing = [p for p in prompts if p.mosaic is None]
+        missing = [p for p in prompts if p.index not in mosaics]
         if missing:
-            first = result_name(missing[0].t, missing[0].person, "jpg")
+            first = mosaic_path(out, missing[0].t, missing[0].person).name
             problems.append(
                 f"{len(missing)} of {len(prompts)} prompt images missing from {out / PROMPTS_DIR} (first: {first})"
             )
@@ -192,53 +180,46 @@ def load_run(
         memory=memory_end,
         scene=scene_obj,
         problems=tuple(problems),
+        mosaics=mosaics,
+        reasons={p.index: r for p in prompts if (r := reasons.get((round(p.t, 6), p.person))) is not None},
     )
 
 
-def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], list[Mapping[str, Any]], str]:
-    run_file, journal = out / RUN_FILE, out / JOURNAL
-    if run_file.exists():
-        info = read_json(run_file)
-        if not isinstance(info, dict) or not isinstance(info.get("prompts", []), list):
-            raise DatasetError(f"{run_file}: not a carma run.json (expected an object with a 'prompts' list)")
-        rows = [r for r in info.get("prompts", []) if isinstance(r, Mapping)]
-        return info, rows, RUN_FILE
-    if not journal.exists():
-        if any(_is_result(p) for p in out.iterdir()):
+def _mosaic(out: Path, prompt: PromptRecord) -> Path | None:
+    try:
+        path = mosaic_path(out, prompt.t, prompt.person)
+    except CarmaError:  # a person id that cannot be a file name: no mosaic was written
+        return None
+    return path if path.is_file() else None
+
+
+def _read_records(out: Path, problems: list[str]) -> tuple[dict[str, Any], tuple[PromptRecord, ...], str]:
+    record = read_run_record(out)
+    if record is not None:
+        info = record.to_json()
+        info.pop("prompts")
+        return info, record.prompts, RUN_FILE
+    if not (out / JOURNAL).exists():
+        if any(is_result_name(p.name) for p in out.iterdir()):
             # A published run (SCENE/runs/NAME) or another tool's output: triplets, nothing else.
             problems.append(f"no {RUN_FILE} or {JOURNAL}: only the triplet files are shown, no prompts")
-            return {"run_id": out.name}, [], "triplet files"
+            return {"run_id": out.name}, (), "triplet files"
         raise DatasetError(f"{out}: not a carma run folder (no {RUN_FILE}, no {JOURNAL}, no triplet files)")
     # An interrupted run has its journal but no run.json yet: show what it did so far.
-    problems.append(f"{run_file} missing: the run did not finish; prompts are read from its journal {JOURNAL}")
-    rows = []
-    try:
-        for n, row in json_lines(journal):
-            if row is None:
-                problems.append(f"{journal}: line {n} is not JSON (a write cut short?); skipped")
-            elif isinstance(row, Mapping):
-                rows.append(row)
-    except DatasetError as e:  # a hostile line: what came before it is shown
-        problems.append(f"{e}; the journal is read up to there")
-    return _info_from_memory(out, problems), rows, JOURNAL
-
-
-def _is_result(path: Path) -> bool:
-    try:
-        parse_result_name(path.name)
-    except CarmaError:
-        return False
-    return path.suffix == ".json"
+    problems.append(f"{out / RUN_FILE} missing: the run did not finish; prompts are read from its journal {JOURNAL}")
+    prompts, unread = read_journal(out)
+    problems += unread
+    return _info_from_memory(out, problems), tuple(prompts), JOURNAL
 
 
 def _info_from_memory(out: Path, problems: list[str]) -> dict[str, Any]:
     """What Memory recorded when the run started (its scene, configuration, backend)."""
     from carma.memory import open_memory
 
-    local = out / "memory.db"
+    local = out / MEMORY_DB
     if not local.exists():
         return {"run_id": out.name}
-    url = f"sqlite:///{local}"
+    url = default_memory_url(out)
     try:
         with open_memory(url, create=False) as store:
             runs = store.runs()
@@ -256,13 +237,6 @@ def _info_from_memory(out: Path, problems: list[str]) -> dict[str, Any]:
         "detector": run.meta.get("detector"),
         "config": {"configuration": run.configuration, "reasoner": run.backend, "memory": url},
     }
-
-
-def _num(value: Any, kind: type, default: Any) -> Any:
-    try:
-        return kind(value) if value is not None else default
-    except (TypeError, ValueError):
-        return default
 
 
 def _grounding(path: Path, problems: list[str]) -> dict[tuple[float, str], str]:
@@ -292,45 +266,6 @@ _GROUNDING_FIELDS: dict[str, tuple[type | None, ...]] = {
 }
 
 
-def _prompt(index: int, row: Mapping[str, Any], out: Path, reasons: Mapping[tuple[float, str], str]) -> PromptEntry:
-    t = _num(row.get("t"), float, 0.0)
-    person = str(row.get("person", ""))
-    answer = None
-    if isinstance(row.get("answer"), Mapping):
-        try:
-            answer = Triplet.from_dict(row["answer"])
-        except ValueError:
-            answer = None
-    mosaic = None
-    try:
-        path = out / PROMPTS_DIR / result_name(t, person, "jpg")
-        mosaic = path if path.is_file() else None
-    except CarmaError:
-        mosaic = None
-    evidence = row.get("evidence")
-    captions = row.get("captions")
-    return PromptEntry(
-        index=index,
-        t=t,
-        person=person,
-        frame=_num(row.get("frame"), int, 0),
-        outcome=str(row.get("outcome", "")),
-        latency_s=_num(row.get("latency_s"), float, 0.0),
-        tokens_in=_num(row.get("tokens_in"), int, 0),
-        tokens_out=_num(row.get("tokens_out"), int, 0),
-        images=_num(row.get("images"), int, 0),
-        attempts=_num(row.get("attempts"), int, 0),
-        cached=bool(row.get("cached", False)),
-        answer=answer,
-        error=str(row["error"]) if row.get("error") else None,
-        key=str(row.get("key", "")),
-        evidence=evidence if isinstance(evidence, Mapping) else {},
-        captions=tuple(str(c) for c in captions) if isinstance(captions, list) else (),
-        mosaic=mosaic,
-        grounding=reasons.get((round(t, 6), person)),
-    )
-
-
 def _open_scene(
     out: Path, info: Mapping[str, Any], scene: str | Path | None, data: str | Path | None, problems: list[str]
 ) -> CarmaScene | None:
@@ -354,7 +289,7 @@ def _open_scene(
             if scene is not None:
                 raise  # the user named it: a wrong --scene is their mistake to hear about
             logger.debug("scene %s not usable: %s", candidate, e)
-    raw = next((c for c in candidates if Path(c).exists() or str(c).startswith(("camera:", "rosbridge:"))), None)
+    raw = next((c for c in candidates if Path(c).exists() or is_live_input(c)), None)
     if raw is not None:
         problems.append(
             f"the run's input {raw} is not a dataset scene: no ground truth shown (score it with carma eval events "
@@ -369,7 +304,7 @@ def _open_scene(
 
 def _match(
     written: Sequence[TimedTriplet],
-    prompts: Sequence[PromptEntry],
+    prompts: Sequence[PromptRecord],
     scene: CarmaScene | None,
     problems: list[str],
 ) -> tuple[tuple[MarkedEvent, ...], tuple[MarkedEvent, ...], EventResult | None, float | None]:
@@ -410,17 +345,17 @@ def _match(
 
 
 def _memory_end(out: Path, info: Mapping[str, Any], problems: list[str], given: str | None) -> MemoryEnd | None:
-    from carma.config import redact_url
     from carma.memory import open_memory
+    from carma.redaction import redact_url
 
     config = section(info, "config")
     named = str(config.get("memory") or "")
-    local = out / "memory.db"
-    own = config.get("out") and named == f"sqlite:///{Path(str(config['out'])) / 'memory.db'}"
+    local = out / MEMORY_DB
+    own = config.get("out") and named == default_memory_url(str(config["out"]))
     if given:
         url = given
     elif own or local.exists():
-        url = f"sqlite:///{local}"  # the run's own default Memory, wherever the folder is now
+        url = default_memory_url(out)  # the run's own default Memory, wherever the folder is now
         if named and not own:
             problems.append(
                 f"run.json names Memory {redact_url(named)}; shown: {local} (pass --memory to read another)"

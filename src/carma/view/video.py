@@ -18,7 +18,7 @@ import numpy as np
 
 from carma.errors import CarmaError
 from carma.files import PRIVATE_MODE, create_private
-from carma.perception.visualize import VIDEO_SUFFIXES, color_for
+from carma.perception.visualize import VIDEO_CODECS, color_for
 from carma.perception.visualize import write_video as _write_frames
 from carma.view.frames import PersonLook, looks, need_frames
 from carma.view.run import RunView
@@ -55,7 +55,7 @@ def write_video(
     if fps is None:
         fps = max(1.0, (len(scene.frames) - 1) / scene.duration) if scene.duration > 0 else 4.0
     path = Path(path)
-    if path.suffix.lower() in VIDEO_SUFFIXES:
+    if path.suffix.lower() in VIDEO_CODECS:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             create_private(path)  # person images: 0600 as every such file carma writes

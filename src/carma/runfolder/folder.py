@@ -1,29 +1,4 @@
-"""A run's output folder: locked while a run uses it, and carma deletes only its own files.
-
-Layout of ``OUT/``::
-
-    run.json                  configuration, counts, timings, every reasoner call (at the end)
-    prompts.jsonl             the journal: one line per answered prompt, a resumed run's input
-    grounding.jsonl           answers the world state changed, corrected or rejected, and why
-    <ts>_id_<person>.json     the events (what Memory holds), in the dataset's format
-    triplets.jsonl, .csv      the same events as one table, in time order
-    answers/<ts>_id_<person>.json  the answer stream as the paper's system wrote it (a file
-                              when a person's answer changes and is not idle): what TSR scores
-    prompts/<ts>_id_<person>.jpg   prompt mosaics (``--save-prompts``)
-    cache/                    the VLM response cache
-    memory.db                 the default Memory
-    .carma/lock               held (``flock``) by the run using the folder; says who that is
-    .carma/files              every file the runs of this folder wrote, listed *before* it is
-                              written, so ``--overwrite`` removes those and nothing else
-
-The lock is an advisory ``flock`` on ``.carma/lock``: the kernel drops it when the holder
-dies (SIGKILL, power cut), so ``--resume`` after a crash never finds a stale lock.
-
-A folder may come from anyone (``--resume`` of a folder you were sent): carma opens nothing
-in it through a symlink (``O_NOFOLLOW``; a planted ``.carma/lock -> ~/.bashrc`` is refused,
-never truncated), reads its journal, manifest and ``run.json`` with the discipline of
-:mod:`carma.untrusted`, and ``--overwrite`` empties ``cache/`` of cache entries only.
-"""
+"""The writer of a run folder: :class:`OutputFolder` (the layout is in :mod:`carma.runfolder`)."""
 
 from __future__ import annotations
 
@@ -40,61 +15,28 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
-from carma.datasets.carma import check_person_id, check_timestamp, result_name
 from carma.errors import ConfigError, DatasetError
 from carma.files import open_private_append, write_private
+from carma.runfolder.layout import (
+    ANSWERS_DIR,
+    CACHE_DIR,
+    CACHE_ENTRY,
+    FIXED_NAMES,
+    JOURNAL,
+    LOCK_FILE,
+    MANIFEST,
+    OWN_FILES,
+    PROMPTS_DIR,
+    RUN_FILE,
+    STATE_DIR,
+    check_person_id,
+    check_timestamp,
+    result_name,
+)
+from carma.runfolder.records import JOURNAL_FIELDS
 from carma.untrusted import check_record, finite, json_lines, load_json_file, read_text
 
 logger = logging.getLogger(__name__)
-
-JOURNAL = "prompts.jsonl"
-RUN_FILE = "run.json"
-GROUNDING_FILE = "grounding.jsonl"
-TRIPLETS_JSONL = "triplets.jsonl"
-TRIPLETS_CSV = "triplets.csv"
-ANSWERS_DIR = "answers"
-CACHE_DIR = "cache"
-PROMPTS_DIR = "prompts"
-STATE_DIR = ".carma"
-LOCK_FILE = f"{STATE_DIR}/lock"
-MANIFEST = f"{STATE_DIR}/files"
-
-#: Files with fixed names that only carma writes into an output folder.
-_OWN_NAMES = (JOURNAL, RUN_FILE, GROUNDING_FILE, TRIPLETS_JSONL, TRIPLETS_CSV)
-
-#: Everything carma opens by a fixed name inside ``OUT``: none of them may be a symlink.
-_FIXED_NAMES = (
-    *_OWN_NAMES,
-    *(f"memory.db{suffix}" for suffix in ("", "-wal", "-shm", "-journal")),  # SQLite opens all four
-    ANSWERS_DIR,
-    CACHE_DIR,
-    PROMPTS_DIR,
-    STATE_DIR,
-    LOCK_FILE,
-    MANIFEST,
-)
-
-#: A response cache entry (``cache/<key[:2]>/<key>.json``): all ``--overwrite`` removes there.
-_CACHE_ENTRY = re.compile(r"[0-9a-f]{64}\.json")
-
-#: The fields of a journal line (the others pass unchanged): types, ``float`` finite.
-_JOURNAL_FIELDS: dict[str, tuple[type | None, ...]] = {
-    "t": (float,),
-    "person": (str,),
-    "frame": (int,),
-    "outcome": (str,),
-    "latency_s": (float,),
-    "tokens_in": (int,),
-    "tokens_out": (int,),
-    "images": (int,),
-    "attempts": (int,),
-    "cached": (bool,),
-    "answer": (dict, None),
-    "error": (str, None),
-    "key": (str,),
-    "evidence": (dict, None),
-    "captions": (list, None),
-}
 
 
 class OutputFolder:
@@ -260,7 +202,7 @@ class OutputFolder:
     def _refuse_links(self) -> None:
         """A planted symlink among carma's fixed names would have it write where the link
         points (outside ``OUT``): refused, as a ``.carma`` or ``cache`` that is not a folder."""
-        for name in _FIXED_NAMES:
+        for name in FIXED_NAMES:
             path = self.path / name
             try:
                 mode = path.lstat().st_mode
@@ -333,7 +275,7 @@ class OutputFolder:
                 continue
             where = f"{path} line {n}"
             try:
-                check_record(entry, _JOURNAL_FIELDS, {"t", "person"}, where)
+                check_record(entry, JOURNAL_FIELDS, {"t", "person"}, where)
                 check_timestamp(entry["t"], where)
                 check_person_id(entry["person"], where)
             except DatasetError as e:
@@ -360,7 +302,7 @@ class OutputFolder:
         before carma kept one, the fixed names and the files its journal names."""
         names = self._read_manifest()
         if not (self.path / MANIFEST).is_file():
-            names = list(_OWN_NAMES)
+            names = list(OWN_FILES)
             for entry in self._read_journal():
                 with contextlib.suppress(TypeError, ValueError):
                     names += [self.result_file(float(entry["t"]), str(entry["person"]), s) for s in ("json", "jpg")]
@@ -395,7 +337,7 @@ class OutputFolder:
             if shard.is_symlink() or not shard.is_dir() or not re.fullmatch(r"[0-9a-f]{2}", shard.name):
                 continue
             for entry in shard.iterdir():
-                if _CACHE_ENTRY.fullmatch(entry.name) and entry.name.startswith(shard.name) and not entry.is_dir():
+                if CACHE_ENTRY.fullmatch(entry.name) and entry.name.startswith(shard.name) and not entry.is_dir():
                     entry.unlink(missing_ok=True)
                     removed += 1
             with contextlib.suppress(OSError):
@@ -405,69 +347,4 @@ class OutputFolder:
         return removed
 
 
-# -- the run's triplet table ------------------------------------------------------------
-
-#: The columns of ``triplets.jsonl`` / ``triplets.csv`` (docs/output-folder.md).
-TRIPLET_COLUMNS = (
-    "t",
-    "actor",
-    "action",
-    "object",
-    "on",
-    "relation",
-    "receiver",
-    "robot",
-    "confidence",
-    "prompt",
-    "grounding",
-)
-
-
-def triplet_rows(events: Iterable[Any]) -> list[dict[str, Any]]:
-    """One row per event (a ``TimedTriplet``), in time order: the run's one table."""
-    rows = []
-    for e in sorted(events, key=lambda e: (e.t, e.actor)):  # stable: a file's order is kept
-        tr = e.triplet
-        rows.append(
-            {
-                "t": e.t,
-                "actor": e.actor,
-                "action": tr.action,
-                "object": tr.object,
-                "on": tr.on,
-                "relation": tr.relation,
-                "receiver": tr.receiver,
-                "robot": tr.robot_interaction,
-                "confidence": e.meta.get("confidence"),
-                "prompt": e.meta.get("prompt") or None,
-                "grounding": e.meta.get("grounding"),
-            }
-        )
-    return rows
-
-
-def triplet_tables(events: Iterable[Any]) -> dict[str, str]:
-    """``{TRIPLETS_JSONL: text, TRIPLETS_CSV: text}`` of the events."""
-    import csv
-    import io
-
-    rows = triplet_rows(events)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=TRIPLET_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
-    return {TRIPLETS_JSONL: "".join(json.dumps(row) + "\n" for row in rows), TRIPLETS_CSV: buf.getvalue()}
-
-
-__all__ = [
-    "ANSWERS_DIR",
-    "GROUNDING_FILE",
-    "JOURNAL",
-    "RUN_FILE",
-    "TRIPLETS_CSV",
-    "TRIPLETS_JSONL",
-    "TRIPLET_COLUMNS",
-    "OutputFolder",
-    "triplet_rows",
-    "triplet_tables",
-]
+__all__ = ["OutputFolder"]
