@@ -691,11 +691,6 @@ def resolve_input(spec: str | Path | Input, **options: Any) -> Input:
     return Input(text, kind, traits, options)
 
 
-def source_kind(spec: str | Path) -> str:
-    """Which kind of source ``spec`` is (the table in this module's docstring)."""
-    return resolve_input(spec).kind
-
-
 def open_source(spec: str | Path | Input, **options: Any) -> FrameSource:
     """The frame source for ``spec`` (see the table in this module's docstring).
 

@@ -284,7 +284,7 @@ class Pipeline:
         return redact(text, getattr(self.reasoner, "secrets", ()))
 
     def open_out(self) -> None:
-        """Lock and prepare the output folder (:class:`~carma.pipeline.outdir.OutputFolder`):
+        """Lock and prepare the output folder (:class:`~carma.runfolder.OutputFolder`):
         a second process on it gets a one-line error naming this one. :meth:`run` does it
         when not done yet; the CLI does it first, so a refused folder is refused before any
         progress is shown."""
