@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,12 @@ def test_a_spec_is_what_its_recogniser_says(spec: str, kind: str, live: bool) ->
     found = resolve_input(spec)
     assert (found.kind, found.live, found.raw, found.spec) == (kind, live, True, spec)
     assert is_live_input(spec) is live
+
+
+def test_an_input_goes_to_another_process_by_what_it_names() -> None:
+    found = resolve_input("clip.mp4", fps=12.5)
+    again = pickle.loads(pickle.dumps(found))
+    assert again == found and again.traits == found.traits and again.options == {"fps": 12.5}
 
 
 def test_folders_are_told_apart_by_their_layout(tmp_path: Path) -> None:

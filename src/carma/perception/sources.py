@@ -645,6 +645,15 @@ class Input:
     def __str__(self) -> str:
         return self.spec
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickled by what it names (to a worker process): the traits hold functions, and the
+        # process on the other side has the same registry.
+        return (_restore_input, (self.spec, self.kind, dict(self.options)))
+
+
+def _restore_input(spec: str, kind: str, options: dict[str, Any]) -> Input:
+    return Input(spec, kind, SOURCES.entry(kind).traits, options)
+
 
 def recognise(spec: str | Path) -> tuple[str, SourceTraits] | None:
     """The kind of source ``spec`` is and its traits, by the registered recognisers; ``None``
