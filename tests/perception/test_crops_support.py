@@ -79,9 +79,9 @@ def test_support_is_told_by_the_lit_pixels_around_the_object(plate: bool, shadow
 )
 def test_what_is_larger(refs_keep_size: bool, ref_ratio: float, scene_ratio: float | None, expected: bool) -> None:
     m = _measurer()
-    m._refs_keep_size = refs_keep_size
-    _, area, table_l = m._ref_colours["fruit"]
-    m._ref_colours["plate"] = (m._ref_colours["plate"][0], area * ref_ratio, table_l)
+    m.scale.refs_keep_size = refs_keep_size
+    _, area, table_l = m.ref_colours["fruit"]
+    m.ref_colours["plate"] = (m.ref_colours["plate"][0], area * ref_ratio, table_l)
     if scene_ratio is not None:
-        m._calibration = {"fruit": (0.03, 0.44, 120.0), "plate": (0.03 * scene_ratio, 0.44, 120.0)}
+        m.scale.calibration = {"fruit": (0.03, 0.44, 120.0), "plate": (0.03 * scene_ratio, 0.44, 120.0)}
     assert m.larger("plate", "fruit") is expected

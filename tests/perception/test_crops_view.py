@@ -10,7 +10,8 @@ import numpy as np
 
 from carma.datasets import CarmaScene
 from carma.datasets.carma import read_image
-from carma.perception.crops import CropMeasurer, _upright_view
+from carma.perception.crops import CropMeasurer
+from carma.perception.crops_view import upright_view
 from carma.perception.handmarks import HandLandmarker
 from carma.perception.hands import L_SHOULDER, R_SHOULDER, HandDetector
 from carma.testing.variants import arm_from_scene
@@ -27,13 +28,13 @@ def test_a_crop_on_its_side_is_measured_upright(scene_crops: list[np.ndarray]) -
         upright = detector.detect(crop)
         assert upright.keypoints is not None
         # Upright already: nothing turned, the very same image.
-        same, obs = _upright_view(crop, upright)
+        same, obs = upright_view(crop, upright)
         assert same is crop and obs is upright
         for k in (1, 3):  # turned 90 degrees either way
             turned = np.ascontiguousarray(np.rot90(crop, k))
             seen = detector.detect(turned)
             assert seen.found
-            back, obs = _upright_view(turned, seen)
+            back, obs = upright_view(turned, seen)
             assert np.array_equal(back, crop)
             assert obs.keypoints is not None
             # The pose found on the turned crop, turned back, lies on the upright pose.

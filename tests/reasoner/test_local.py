@@ -259,7 +259,7 @@ def test_a_crop_whose_pose_has_another_size_is_measured_as_showing_nothing() -> 
     odd pose is a failed detection, not the person shrinking."""
     from carma.perception.crops import CropMeasurement, HandContent
     from carma.perception.hands import HandObservation
-    from carma.reasoner.local import _consistent_poses
+    from carma.reasoner.local_state import consistent_poses
 
     def measured(person_px: float) -> CropMeasurement:
         resample = 120.0 / person_px
@@ -269,6 +269,6 @@ def test_a_crop_whose_pose_has_another_size_is_measured_as_showing_nothing() -> 
         return CropMeasurement(hands, (content,), {}, empty, empty, resample=resample)
 
     window = [measured(v) for v in (110.0, 108.0, 28.0, 112.0)]
-    kept = _consistent_poses(window)
+    kept = consistent_poses(window)
     assert [bool(a.contents) for a in kept] == [True, True, False, True]
-    assert _consistent_poses(window[:2]) == window[:2]  # too few crops to judge
+    assert consistent_poses(window[:2]) == window[:2]  # too few crops to judge

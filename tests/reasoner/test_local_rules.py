@@ -7,7 +7,7 @@ import pytest
 
 from carma.perception.crops import CropMeasurement, HandContent
 from carma.perception.hands import HandObservation
-from carma.reasoner.local import BODY_SCALE_CHANGE, CARRY_DISTANCE, REACH_SPAN, _body_scale_change
+from carma.reasoner.local_state import BODY_SCALE_CHANGE, CARRY_DISTANCE, REACH_SPAN, body_scale_change
 
 
 def _measured(person_px: float | None) -> CropMeasurement:
@@ -38,7 +38,7 @@ def test_the_bound_keeps_a_lying_object_within_a_carry() -> None:
     ],
 )
 def test_body_scale_change(sizes: list[float | None], low: float, high: float) -> None:
-    change = _body_scale_change([_measured(v) for v in sizes])
+    change = body_scale_change([_measured(v) for v in sizes])
     assert low <= change <= high, change
 
 
@@ -86,14 +86,18 @@ def test_carry(
 ) -> None:
     from types import SimpleNamespace
 
-    from carma.reasoner.local import LocalReasoner, _PersonState
+    from carma.reasoner.local import LocalReasoner
+    from carma.reasoner.local_free import while_free
+    from carma.reasoner.local_state import PersonState
 
     sizes = sizes or [110.0] * len(path)
     analyses = [_crop_with_hand(p, h, s) for (p, h), s in zip(path, sizes, strict=True)]
-    state = _PersonState(rest={"fruit": rest} if rest else {})
+    state = PersonState(rest={"fruit": rest} if rest else {})
     reasoner = LocalReasoner()
     try:
-        triplet, confidence, evidence = reasoner._while_free(
+        triplet, confidence, evidence = while_free(
+            reasoner.measurer,
+            {},
             SimpleNamespace(person_id="p"),  # type: ignore[arg-type]
             analyses,
             ["fruit"],

@@ -1,0 +1,140 @@
+"""How a person crop is brought to one view before it is measured.
+
+* **upright** (:func:`upright_view`): turned by quarter turns so that the person's body is
+  below the shoulders, whatever the camera's roll or the side the table fills;
+* **canonical scale** (:func:`canonical_view`): resampled so that the shoulders are
+  :data:`CANONICAL_SCALE` pixels wide, so every pixel count means the same at any camera
+  resolution or distance;
+* **padding** (:func:`content_mask`): rows and columns at the border that copy their
+  neighbour (edge replication, a flat fill: a crop cut at the camera frame's border) are
+  marked as no scene.
+
+Assumed: the pose model finds the person's shoulders and nose. Without a pose the crop is
+returned as it is (factor 1.0, ``found = False``); without a visible nose, or for a person
+seen from the side, it is not turned.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carma.perception.crops_types import HAND_VISIBILITY
+from carma.perception.hands import (
+    L_SHOULDER,
+    NOSE,
+    R_SHOULDER,
+    HandDetector,
+    HandObservation,
+    observation_from_keypoints,
+)
+
+#: Shoulder width (pixels) every crop is resampled to before it is measured (enough pixels
+#: for a fruit in a hand, about 25 px across, to keep its colour and shape), and the most it
+#: is enlarged or shrunk for that (beyond, the interpolation invents or loses the detail).
+CANONICAL_SCALE = 120.0
+MAX_RESAMPLE = 4.0
+#: A crop already within this factor of the canonical scale is measured as it is: the
+#: shoulder width itself is only this exact (pose jitter), and resampling blurs.
+RESAMPLE_TOLERANCE = 1.2
+
+#: Shoulders narrower than this share of the body scale (which the head's height also
+#: bounds, see :func:`~carma.perception.hands.observation_from_keypoints`) are a person
+#: seen from the side: the shoulder line's normal then says nothing about "down".
+FRONTAL_SHOULDERS = 0.6
+
+#: Consecutive rows (columns) differing by less than this (mean absolute, grey levels) are
+#: copies: padding, not scene (a real surface has sensor noise).
+PADDING_DIFF = 1.0
+
+
+def upright_view(crop: np.ndarray, obs: HandObservation) -> tuple[np.ndarray, HandObservation]:
+    """``crop`` turned by the multiple of 90 degrees that puts the person's body below the
+    shoulders, with its pose turned alike.
+
+    The camera's roll is learnt from the person, not assumed: "down" is the normal of the
+    shoulder line pointing away from the face (the torso's direction; a person at a table
+    has the table on that side). A camera turned on its side, or a crop in which the table
+    fills one side, is measured as if upright. Within 45 degrees of upright the crop is
+    left as it is (a person leaning or reaching tilts the shoulders, the table stays
+    below); without a visible nose, or seen from the side (:data:`FRONTAL_SHOULDERS`), the
+    direction is unknown and nothing is turned.
+    """
+    kp = obs.keypoints
+    assert kp is not None
+    ls, rs, nose = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2], kp[NOSE, :2]
+    if kp[NOSE, 2] < HAND_VISIBILITY or float(np.hypot(*(rs - ls))) < FRONTAL_SHOULDERS * obs.scale:
+        return crop, obs
+    mid = (ls + rs) / 2.0
+    normal = np.array([-(rs - ls)[1], (rs - ls)[0]])
+    if float(np.dot(normal, nose - mid)) > 0:
+        normal = -normal
+    # np.rot90 (counter-clockwise) maps a vector (dx, dy) to (dy, -dx): pick the number of
+    # quarter turns after which "down" points most nearly along +y.
+    best, vec = 0, normal.copy()
+    best_y = vec[1]
+    for k in (1, 2, 3):
+        vec = np.array([vec[1], -vec[0]])
+        if vec[1] > best_y + 1e-9:
+            best, best_y = k, vec[1]
+    if best == 0:
+        return crop, obs
+    pts = np.array(kp, dtype=np.float64, copy=True)
+    h, w = crop.shape[:2]
+    for _ in range(best):
+        # A pixel (x, y) of an image w wide goes to (y, w - 1 - x); width and height swap.
+        pts[:, 0], pts[:, 1] = pts[:, 1].copy(), (w - 1) - pts[:, 0]
+        h, w = w, h
+    turned = np.ascontiguousarray(np.rot90(crop, best))
+    return turned, observation_from_keypoints(pts, (turned.shape[1], turned.shape[0]))
+
+
+def canonical_view(crop: np.ndarray, hands: HandDetector) -> tuple[np.ndarray, HandObservation, float]:
+    """The crop turned upright and resampled so that the person's shoulders are
+    :data:`CANONICAL_SCALE` pixels wide, with its pose and the resampling factor: every pixel
+    count then means the same whatever the camera's resolution or distance."""
+    import cv2
+
+    obs = hands.detect(crop)
+    if not obs.found or obs.keypoints is None:
+        return crop, obs, 1.0
+    crop, obs = upright_view(crop, obs)
+    assert obs.keypoints is not None  # upright_view keeps the pose
+    f = float(np.clip(CANONICAL_SCALE / obs.scale, 1.0 / MAX_RESAMPLE, MAX_RESAMPLE))
+    if abs(np.log(f)) < np.log(RESAMPLE_TOLERANCE):
+        return crop, obs, 1.0
+    h, w = crop.shape[:2]
+    size = (max(8, round(w * f)), max(8, round(h * f)))
+    resized = cv2.resize(crop, size, interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
+    kp = np.array(obs.keypoints, dtype=np.float64, copy=True)
+    kp[:, 0] *= size[0] / w
+    kp[:, 1] *= size[1] / h
+    return resized, observation_from_keypoints(kp, size), f
+
+
+def _scene_span(same: np.ndarray) -> tuple[int, int]:
+    """First and last index of the scene along one axis, given ``same[i]`` (line ``i + 1``
+    copies line ``i``); runs of more than two copied lines at either end are padding (one or
+    two are a crop's resampled last line)."""
+    n = len(same) + 1
+    first = 0
+    while first < n - 1 and same[first]:
+        first += 1
+    last = n - 1
+    while last > first and same[last - 1]:
+        last -= 1
+    return (first if first > 2 else 0), (last if last < n - 3 else n - 1)
+
+
+def content_mask(image: np.ndarray) -> np.ndarray:
+    """HxW bool: false on the rows and columns at the border that are padding (each a copy of
+    its inner neighbour, as edge replication or a flat fill gives), true elsewhere."""
+    h, w = image.shape[:2]
+    img = image.astype(np.int16)
+    top, bottom = _scene_span(np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF)
+    left, right = _scene_span(np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF)
+    mask = np.zeros((h, w), bool)
+    mask[top : bottom + 1, left : right + 1] = True
+    return mask
+
+
+__all__ = ["CANONICAL_SCALE", "canonical_view", "content_mask", "upright_view"]
