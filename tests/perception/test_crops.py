@@ -101,3 +101,28 @@ def test_lighting_is_normalised_from_the_scene_not_the_padding(scene_dir: Path) 
     assert float(np.abs(unmasked.astype(int) - plain.astype(int)).mean()) > float(
         np.abs(inner.astype(int) - plain.astype(int)).mean()
     )
+
+
+@pytest.mark.slow
+def test_object_sizes_are_learnt_per_person(scene_dir: Path) -> None:
+    """An object on the table measures differently in the shoulder widths of a person near
+    the camera and of one across the table: one person's crops teach nothing about the
+    other's, and each learns its own from its own crops (here the same person at 0.8 of the
+    resolution, who must learn the same sizes in shoulder widths)."""
+    scene = CarmaScene.open(scene_dir)
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    times = [float(t) for t in np.linspace(1742756700.0, 1742756716.0, 12)]
+    for t in times:
+        m.measure(_crop(scene_dir, t), "near")
+    near = m.scale_of("near").calibration
+    assert near, "the scene's objects are calibrated from one person's crops"
+    assert m.scale_of("far").calibration == {}
+    smaller = resolution(0.8)
+    for t in times:
+        m.measure(smaller(_crop(scene_dir, t)), "far")
+    far = m.scale_of("far").calibration
+    shared = sorted(set(near) & set(far))
+    assert shared, (near, far)
+    for obj in shared:
+        assert abs(np.log(far[obj][0] / near[obj][0])) <= 2 * np.log(1.25), (obj, near[obj], far[obj])

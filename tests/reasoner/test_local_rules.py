@@ -62,6 +62,8 @@ def _crop_with_hand(rel: tuple[float, float], holds: bool, person_px: float = 11
 #: The hand's path over the window: at the fruit's resting place (0, 1.5) empty, then with
 #: the fruit, slowly (0.27 shoulder widths within the window, 0.36 from the resting place).
 SLOW = [((0.0, 1.5), False), ((0.1, 1.5), True), ((0.2, 1.45), True), ((0.35, 1.4), True)]
+#: The fruit's colour in a hand held still above the table (in front of the chest).
+STILL_UP = [((0.3, 0.7), True)] * 4
 #: A quick carry, lifting the fruit off the table.
 QUICK = [((0.0, 1.5), False), ((0.1, 1.4), True), ((0.4, 1.1), True), ((0.7, 0.8), True)]
 
@@ -74,6 +76,10 @@ QUICK = [((0.0, 1.5), False), ((0.1, 1.4), True), ((0.4, 1.1), True), ((0.7, 0.8
         # The same colour in a hand that never came near where the fruit lies: not the fruit.
         ([((0.1 + 2.0, 1.5), h) for (_, _), h in SLOW], (0.0, 1.5), None, "idle"),
         (QUICK, (0.0, 1.5), None, "grasp"),
+        # Held still above the table, in front of the body: its colour may be the clothes'.
+        (STILL_UP, None, None, "idle"),
+        # ... unless a hand was seen where the fruit lay: then it was lifted from there.
+        (STILL_UP, (0.3, 1.0), None, "grasp"),
         # The person's size changes 1.5x in the window (standing up): no carry judged.
         (QUICK, (0.0, 1.5), [110.0, 125.0, 145.0, 165.0], "idle"),
     ],
@@ -112,3 +118,52 @@ def test_carry(
     assert triplet.action == action, evidence
     assert triplet.object == ("fruit" if action == "grasp" else "")
     assert 0.0 <= confidence <= (1.0 if action == "grasp" else 0.5)
+
+
+#: A hand away from where the fruit was put, for one crop before the window.
+AWAY = [((1.0, 0.9), False)]
+
+
+@pytest.mark.parametrize(
+    ("before", "path", "action"),
+    [
+        (AWAY, QUICK, "grasp"),  # the hand left the place, came back and carries the fruit off
+        ([], QUICK, "idle"),  # the hand never left the place since putting the fruit there
+        # The fruit's colour carried by a hand that never came back to where it was put.
+        (AWAY, [((x + 2.0, y), h) for (x, y), h in QUICK], "idle"),
+    ],
+)
+def test_what_was_put_down_is_taken_only_by_a_hand_that_came_back(
+    before: list[tuple[tuple[float, float], bool]], path: list[tuple[tuple[float, float], bool]], action: str
+) -> None:
+    from types import SimpleNamespace
+
+    from carma.reasoner.local import LocalReasoner
+    from carma.reasoner.local_free import while_free
+    from carma.reasoner.local_state import PersonState, track_reach
+
+    state = PersonState(put={"fruit": (0.0, 1.5, 10.0)})
+    earlier = [_crop_with_hand(p, h) for p, h in before]
+    track_reach(state, earlier, [10.5 + i for i in range(len(earlier))])
+    analyses = [_crop_with_hand(p, h) for p, h in path]
+    times = [12.0 + 0.25 * i for i in range(len(path))]
+    track_reach(state, analyses, times)
+    reasoner = LocalReasoner()
+    try:
+        triplet, _, evidence = while_free(
+            reasoner.measurer,
+            {},
+            SimpleNamespace(person_id="p"),  # type: ignore[arg-type]
+            analyses,
+            ["fruit"],
+            evidence={},
+            world=None,
+            times=times,
+            released={},
+            state=state,
+        )
+    finally:
+        reasoner.close()
+    assert triplet.action == action, evidence
+    if action == "idle":
+        assert "not reached since" in evidence["not_taken"]["fruit"]

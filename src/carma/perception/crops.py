@@ -12,7 +12,8 @@ measurement is put together from these pieces, each its own module:
   and gamma (statistics from the scene pixels only), for the crop and the reference crops
   alike;
 * **object scale** (:mod:`carma.perception.crops_scale`): each object's size relative to
-  the person, learnt from confident localisations on the table;
+  the person, learnt from confident localisations on the table, per person (the
+  ``person`` given to :meth:`CropMeasurer.measure`);
 * **object locations**: where each coloured object (and the robot's hand) is, at its
   learnt scale, the face left out (skin and hair have the colours of fruit);
 * **hand contents** (:mod:`carma.perception.crops_hands`): per hand, which object it holds,
@@ -56,7 +57,7 @@ from carma.perception.crops_types import (
     grasp_point,
 )
 from carma.perception.crops_view import CANONICAL_SCALE, canonical_view, content_mask, upright_view
-from carma.perception.hands import NOSE, HandDetector, HandObservation
+from carma.perception.hands import NOSE, HandDetector
 from carma.perception.imagecache import ImageCache
 from carma.perception.localize import WIDE_SCALES, ObjectLocalizer, ObjectLocation
 from carma.perception.segmentation import PersonSegmenter
@@ -87,7 +88,11 @@ class CropMeasurer:
         #: Per reference: median colour, silhouette area, its table's lightness.
         self.ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
         self._cache: ImageCache[CropMeasurement] = ImageCache(64)
-        self.scale = SceneScale()
+        #: Per person (the ``person`` given to :meth:`measure`), the objects' learnt sizes:
+        #: an object on the table measures differently in shoulder widths of a person near
+        #: the camera and of one across the table.
+        self.scales: dict[str, SceneScale] = {}
+        self._refs_keep_size = True
         self._lock = threading.RLock()
 
     @property
@@ -111,19 +116,30 @@ class CropMeasurer:
             self._localizer = ObjectLocalizer([(i, balance(a)) for i, a in references], scales=WIDE_SCALES)
             self._localizer_key = key
             self._cache.clear()
-            self.scale = SceneScale(refs_keep_size=len({a.shape[:2] for _, a in references}) > 1)
+            self._refs_keep_size = len({a.shape[:2] for _, a in references}) > 1
+            self.scales = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
-    def expected_area(self, obj: str, obs: HandObservation) -> float | None:
-        """The object's silhouette area in pixels of a crop with person scale ``obs.scale``."""
-        return self.scale.expected_area(obj, obs, self._localizer)
+    def scale_of(self, person: str = "") -> SceneScale:
+        """What is learnt about the objects' sizes relative to ``person``."""
+        with self._lock:
+            return self.scales.setdefault(person, SceneScale(refs_keep_size=self._refs_keep_size))
 
-    def object_scale(self, obj: str) -> float | None:
+    @property
+    def scale(self) -> SceneScale:
+        """The sizes learnt for the unnamed person (crops measured without ``person``)."""
+        return self.scale_of("")
+
+    def expected_area(self, obj: str, analysis: CropMeasurement) -> float | None:
+        """The object's silhouette area in pixels of ``analysis``'s crop."""
+        return self.scale_of(analysis.person).expected_area(obj, analysis.hands, self._localizer)
+
+    def object_scale(self, obj: str, person: str = "") -> float | None:
         """The object's scale relative to its reference crop in this scene (or the typical one)."""
-        return self.scale.object_scale(obj)
+        return self.scale_of(person).object_scale(obj)
 
-    def measure(self, crop: np.ndarray) -> CropMeasurement:
+    def measure(self, crop: np.ndarray, person: str = "") -> CropMeasurement:
         """Hands, hand contents and object locations in one person crop (cached by pixel
         content: a crop is in up to four prompts).
 
@@ -132,9 +148,9 @@ class CropMeasurer:
         112 px on the live test clip), and every length here is in shoulder widths."""
         if self._localizer is None:
             raise PerceptionError("set_references() before measure()")
-        return self._cache.get(crop, self._measure)
+        return self._cache.get(crop, lambda c: self._measure(c, person))
 
-    def _measure(self, crop: np.ndarray) -> CropMeasurement:
+    def _measure(self, crop: np.ndarray, person: str) -> CropMeasurement:
         import cv2
 
         localizer = self._localizer
@@ -149,17 +165,18 @@ class CropMeasurer:
         if obs.found and obs.keypoints is not None:
             nx, ny = obs.keypoints[NOSE, :2]
             cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
+        scale = self.scale_of(person)
         with self._lock:
-            self.scale.calibrate(crop, obs, localizer, face)
+            scale.calibrate(crop, obs, localizer, face)
         # Localise every fruit-like (chromatic) object at its known scale; one never seen
         # clearly enough to calibrate is searched at the scene's typical scale once the
         # calibration attempts are used up.
         locations: dict[str, ObjectLocation] = {}
         for t in localizer.templates:
             obj = t.object_id
-            if not t.chromatic or obj == ROBOT_HAND or not self.scale.given_up(obj):
+            if not t.chromatic or obj == ROBOT_HAND or not scale.given_up(obj):
                 continue
-            sc = self.object_scale(obj)
+            sc = scale.object_scale(obj)
             if sc is None:
                 continue
             locations.update(localizer.locate(crop, object_ids=[obj], scales=probe_scales(sc), suppress=face))
@@ -167,8 +184,8 @@ class CropMeasurer:
         if robot is not None:
             scales = SceneScale.plausible_scales(robot, obs)
             locations.update(localizer.locate(crop, object_ids=[ROBOT_HAND], suppress=face, scales=scales))
-        contents = hand_contents(localizer, self.scale, crop, hsv, content, obs, locations)
-        return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor)
+        contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations)
+        return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person)
 
     def colour_at(
         self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
@@ -182,10 +199,10 @@ class CropMeasurer:
         :meth:`~carma.perception.crops_bodies.BodyMap.covered`)."""
         return self.bodies.covered(analysis, point, radius_sw)
 
-    def larger(self, support: str, obj: str) -> bool:
+    def larger(self, support: str, obj: str, person: str = "") -> bool:
         """Is ``support`` large enough to carry ``obj``? (see
         :func:`~carma.perception.crops_support.larger`)."""
-        return larger(self.ref_colours, self.scale, support, obj)
+        return larger(self.ref_colours, self.scale_of(person), support, obj)
 
     def support(
         self, analysis: CropMeasurement, centre: tuple[float, float], obj: str, object_ids: Sequence[str], radius: float
@@ -194,7 +211,7 @@ class CropMeasurer:
         :func:`~carma.perception.crops_support.support`)."""
         if self._localizer is None:
             return "", 0.0, {}
-        return support(self.ref_colours, self.scale, analysis, centre, obj, object_ids, radius)
+        return support(self.ref_colours, self.scale_of(analysis.person), analysis, centre, obj, object_ids, radius)
 
     def locate_near(
         self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius: float
@@ -203,7 +220,7 @@ class CropMeasurer:
         ``point`` (shoulder-relative, as :meth:`CropMeasurement.rel` gives): where it was
         last seen, a small neighbourhood, so a weaker match means more than one anywhere in
         the crop. ``None`` when the object's scale is unknown or the window is empty."""
-        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj, analysis.person)
         if localizer is None or image is None or known is None:
             return None
         cx, cy = analysis.pixel(point)
@@ -240,7 +257,7 @@ class CropMeasurer:
         loc = analysis.locations.get(obj)
         if loc is not None:
             return loc
-        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj)
+        localizer, image, known = self._localizer, analysis.image, self.object_scale(obj, analysis.person)
         if localizer is None or image is None or known is None:
             return None
         return localizer.locate(image, object_ids=[obj], scales=probe_scales(known)).get(obj)
@@ -258,7 +275,7 @@ class CropMeasurer:
 
     def object_radius(self, obj: str, analysis: CropMeasurement) -> float:
         """The object's expected radius in this crop's pixels (silhouette as a disc)."""
-        area = self.expected_area(obj, analysis.hands)
+        area = self.expected_area(obj, analysis)
         if not area:
             return DEFAULT_OBJECT_RADIUS * analysis.hands.scale
         return float(np.sqrt(area / np.pi))

@@ -93,6 +93,8 @@ class CropMeasurement:
     #: Factor the crop was resampled by to bring the shoulders to CANONICAL_SCALE; the
     #: person's shoulder width in the crop as given is ``hands.scale / resample``.
     resample: float = 1.0
+    #: Whose crop it is (as given to the measurer; object sizes are learnt per person).
+    person: str = ""
 
     @property
     def person_px(self) -> float | None:

@@ -10,7 +10,10 @@ physical rules, per person:
 * **grasp**: an object that stays in one hand while the hand travels (relative to the
   shoulders; within the window, or from where the object was last seen lying, so a slow
   carry spread over more crops than one window counts) or lifts it off the table, and
-  that is no longer seen lying where it lay; or an object seen lying at its resting place,
+  that is no longer seen lying where it lay; a hand held still above the table (in front
+  of the body, where the colour may be the clothes') counts only once a hand was seen where
+  the object lay, and an object this person put down only once a hand of theirs left it
+  and came back to it (an object does not jump into a hand); or an object seen lying at its resting place,
   gone from there once a hand reached it and left again, and seen nowhere else; gone means
   emptied: no body (this person's or another's arm, found by the person segmentation and
   the hand landmarker) covers the place, and it no longer shows the object's colour;
@@ -47,7 +50,10 @@ What it assumes about a scene, and what happens when an assumption fails:
   otherwise colours are corrected by whatever is brightest, within bounded gains;
 * reference crops of the objects from the same camera: their relative sizes tell which
   object can carry which (when all references have one size, as prompt tiles do, only the
-  sizes measured in the scene count), and one scene scale serves every object;
+  sizes measured in the scene count); the objects' sizes are learnt per person, in that
+  person's shoulder widths (an object on the table looks larger next to a person across
+  the table than next to one near the camera); until a person's crops have shown them,
+  that person's hand contents are judged by colour alone;
 * the objects differ in colour or shape from each other and from skin; two objects of the
   same colour and size cannot be told apart;
 * one object per hand; a person's grasp is judged from that person's crops only;
@@ -96,7 +102,14 @@ from carma.perception.crops import ROBOT_NEAR, CropMeasurement, CropMeasurer
 from carma.reasoner.base import Reasoner, ReasonerAnswer, register_backend
 from carma.reasoner.local_free import while_free
 from carma.reasoner.local_holding import while_holding
-from carma.reasoner.local_state import Decision, PersonState, consistent_poses, record_sightings, update_rest
+from carma.reasoner.local_state import (
+    Decision,
+    PersonState,
+    consistent_poses,
+    record_sightings,
+    track_reach,
+    update_rest,
+)
 from carma.reasoner.prompt import Prompt
 from carma.types import Action, Triplet, eval_action
 
@@ -126,7 +139,7 @@ class LocalReasoner(Reasoner):
         ids = prompt.object_ids
         crops = [img.array for img in prompt.person_images]
         self.measurer.set_references([(img.caption, img.array) for img in prompt.objects])
-        analyses = consistent_poses([self.measurer.measure(c) for c in crops])
+        analyses = consistent_poses([self.measurer.measure(c, prompt.person_id) for c in crops])
         views = prompt.context.get("views") or ()
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())
@@ -142,7 +155,13 @@ class LocalReasoner(Reasoner):
                 state.held = triplet.object
                 state.last_place = None
                 state.rest.pop(triplet.object, None)  # it rests there no more
+                state.put.pop(triplet.object, None)
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
+                placed_at = evidence.get("placed_at_sw") if triplet.action == Action.PLACE_DOWN.value else None
+                if placed_at is not None:  # a new placement, not the last one repeated
+                    state.put[triplet.object] = (placed_at[0], placed_at[1], prompt.timestamp)
+                    state.left_put.discard(triplet.object)
+                    state.reached_put.discard(triplet.object)
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
                 state.last_place = triplet if triplet.action == Action.PLACE_DOWN.value else None
@@ -209,8 +228,10 @@ class LocalReasoner(Reasoner):
             if state.held != held:
                 state.seen_held = prompt.timestamp  # a hold we learn of now starts the clock
             return while_holding(self.measurer, self._state, prompt, analyses, held, ids, evidence, state, times)
-        # Resting places are learnt before deciding (the window's first crops show them).
+        # Resting places are learnt before deciding (the window's first crops show them), and
+        # whether a hand came back to where this person put things.
         update_rest(state, analyses[:-1])
+        track_reach(state, analyses, times)
         released: dict[str, float] = dict(state.released)
         for row in history:
             if row.actor == actor and row.triplet.action in RELEASING:

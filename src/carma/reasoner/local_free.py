@@ -6,7 +6,9 @@
    person's hand now; idle while the giver's hand is still on it, a grasp once it is not;
 2. **carry**: an object in one hand now and earlier in the window that travels with the hand
    (:data:`~carma.reasoner.local_state.CARRY_DISTANCE`, relative to the shoulders), or from
-   where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`), and that is
+   where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`; held still
+   above the table only once a hand was seen where it lay: in front of the body the colour
+   may be the clothes'), that was reached again if this person put it down, and that is
    not still seen lying where it was;
 3. **left its resting place** (:func:`left_rest`): seen lying there earlier in the window,
    gone from there in the last two crops once a hand reached it and left again, seen
@@ -130,8 +132,16 @@ def _carry(
     depth = p1[1]
     lifted = depth <= LIFTED_DEPTH
     share = float(np.mean([c.shares[obj] for _, c in track]))
-    if max(travel, from_rest) < CARRY_DISTANCE and not lifted:
+    carried = max(travel, from_rest) >= CARRY_DISTANCE
+    if not carried and not lifted:
         return f"in the {side} hand, not carried ({travel:.2f} sw, {from_rest:.2f} from its rest, depth {depth:.2f})"
+    if not carried and (reach is None or reach > REACH_DISTANCE):
+        # A hand above the table height is in front of the person's body: its colour there
+        # may be the clothes'. Held still there, the object counts only when a hand was
+        # seen where it lay.
+        return f"in the {side} hand above the table, not carried, and not reached where it lay: clothing of its colour?"
+    if obj in state.put and obj not in state.reached_put:
+        return "put down by this person and not reached since: another thing of its colour"
     if resting(analyses, obj, usable) is not None:
         return "localised where it was: the hand only passes by"
     if still_at_rest(state, analyses[-1], obj) is not None:
