@@ -126,3 +126,35 @@ def test_object_sizes_are_learnt_per_person(scene_dir: Path) -> None:
     assert shared, (near, far)
     for obj in shared:
         assert abs(np.log(far[obj][0] / near[obj][0])) <= 2 * np.log(1.25), (obj, near[obj], far[obj])
+
+
+@pytest.mark.slow
+def test_a_colour_all_around_the_hand_is_no_held_object(scene_dir: Path) -> None:
+    """The right hand on the yellow apple, then the same crop with a ring of the apple's colour
+    painted around the hand, beyond the apple (clothes of that colour behind the hand): the
+    colour that fills the surroundings is no evidence of a held object (the appearance match
+    at the hand counts the object's colour around it against it)."""
+    import cv2
+
+    from carma.testing.variants import object_colour
+
+    scene = CarmaScene.open(scene_dir)
+    crop = _crop(scene_dir, 1742756709.35)
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    for t in np.linspace(1742756700.0, 1742756709.0, 10):  # let it learn the scene's scale
+        m.measure(_crop(scene_dir, float(t)))
+    plain = m.measure(crop)
+    right = next(c for c in plain.contents if c.side == "right")
+    assert right.shares["object_2"] >= 0.3
+    sw = plain.hands.scale / plain.resample
+    gx, gy = (v / plain.resample for v in right.grasp)
+    lab = np.uint8([[object_colour(next(o.image for o in scene.objects if o.id == "object_2"))]])
+    bgr = tuple(int(v) for v in cv2.cvtColor(lab, cv2.COLOR_LAB2BGR)[0, 0])
+    painted = crop.copy()
+    yy, xx = np.mgrid[0 : crop.shape[0], 0 : crop.shape[1]]
+    d = np.hypot(xx - gx, yy - gy)
+    painted[(d > 0.3 * sw) & (d < 0.6 * sw)] = bgr
+    after = m.measure(painted)
+    right = next(c for c in after.contents if c.side == "right")
+    assert right.shares.get("object_2", 0.0) == 0.0, right.shares

@@ -9,7 +9,9 @@ that every rule shares.
   positions relative to the shoulders measure a carry only while that stays within
   :data:`BODY_SCALE_CHANGE`;
 * resting places (:func:`update_rest`, :func:`still_at_rest`): where each object lies when
-  clearly seen away from every hand.
+  clearly seen away from every hand;
+* what this person put down (:func:`track_reach`): whether a hand of theirs has left the
+  place and come back to it since (only then can the object be taken again).
 
 Lengths are in shoulder widths relative to the shoulders' mid-point (y grows downwards),
 times in seconds of crop time.
