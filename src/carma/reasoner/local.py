@@ -12,8 +12,7 @@ physical rules, per person:
   carry spread over more crops than one window counts) or lifts it off the table, and
   that is no longer seen lying where it lay; a hand held still above the table (in front
   of the body, where the colour may be the clothes') counts only once a hand was seen where
-  the object lay, and an object this person put down only once a hand of theirs left it
-  and came back to it (an object does not jump into a hand); or an object seen lying at its resting place,
+  the object lay; or an object seen lying at its resting place,
   gone from there once a hand reached it and left again, and seen nowhere else; gone means
   emptied: no body (this person's or another's arm, found by the person segmentation and
   the hand landmarker) covers the place, and it no longer shows the object's colour;
@@ -107,7 +106,6 @@ from carma.reasoner.local_state import (
     PersonState,
     consistent_poses,
     record_sightings,
-    track_reach,
     update_rest,
 )
 from carma.reasoner.prompt import Prompt
@@ -155,13 +153,7 @@ class LocalReasoner(Reasoner):
                 state.held = triplet.object
                 state.last_place = None
                 state.rest.pop(triplet.object, None)  # it rests there no more
-                state.put.pop(triplet.object, None)
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
-                placed_at = evidence.get("placed_at_sw") if triplet.action == Action.PLACE_DOWN.value else None
-                if placed_at is not None:  # a new placement, not the last one repeated
-                    state.put[triplet.object] = (placed_at[0], placed_at[1], prompt.timestamp)
-                    state.left_put.discard(triplet.object)
-                    state.reached_put.discard(triplet.object)
                 state.held = ""
                 state.released[triplet.object] = prompt.timestamp
                 state.last_place = triplet if triplet.action == Action.PLACE_DOWN.value else None
@@ -228,10 +220,8 @@ class LocalReasoner(Reasoner):
             if state.held != held:
                 state.seen_held = prompt.timestamp  # a hold we learn of now starts the clock
             return while_holding(self.measurer, self._state, prompt, analyses, held, ids, evidence, state, times)
-        # Resting places are learnt before deciding (the window's first crops show them), and
-        # whether a hand came back to where this person put things.
+        # Resting places are learnt before deciding (the window's first crops show them).
         update_rest(state, analyses[:-1])
-        track_reach(state, analyses, times)
         released: dict[str, float] = dict(state.released)
         for row in history:
             if row.actor == actor and row.triplet.action in RELEASING:

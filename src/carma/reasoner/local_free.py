@@ -8,8 +8,7 @@
    (:data:`~carma.reasoner.local_state.CARRY_DISTANCE`, relative to the shoulders), or from
    where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`; held still
    above the table only once a hand was seen where it lay: in front of the body the colour
-   may be the clothes'), that was reached again if this person put it down, and that is
-   not still seen lying where it was;
+   may be the clothes'), and that is not still seen lying where it was;
 3. **left its resting place** (:func:`left_rest`): seen lying there earlier in the window,
    gone from there in the last two crops once a hand reached it and left again, seen
    nowhere else, and the place emptied, not hidden (:data:`HIDDEN_SHARE`) nor still showing
@@ -140,8 +139,6 @@ def _carry(
         # may be the clothes'. Held still there, the object counts only when a hand was
         # seen where it lay.
         return f"in the {side} hand above the table, not carried, and not reached where it lay: clothing of its colour?"
-    if obj in state.put and obj not in state.reached_put:
-        return "put down by this person and not reached since: another thing of its colour"
     if resting(analyses, obj, usable) is not None:
         return "localised where it was: the hand only passes by"
     if still_at_rest(state, analyses[-1], obj) is not None:

@@ -88,7 +88,6 @@ def place(
 ) -> Decision | None:
     """``held`` placed on the larger object around ``centre``; ``None`` when none is seen."""
     support, share, shares = measurer.support(a, centre, held, ids, measurer.object_radius(held, a))
-    evidence["placed_at_sw"] = [round(v, 3) for v in a.rel(centre)]
     evidence["support_shares"] = {k: round(v, 3) for k, v in shares.items()}
     if support:
         evidence["reason"] = f"{held} {why} on {support}"
@@ -195,7 +194,6 @@ def _released(
         placed = place(measurer, last, loc.centre, held, ids, evidence, "left lying away from the hand")
         if placed is not None:
             return placed
-        evidence["placed_at_sw"] = [round(v, 3) for v in last.rel(loc.centre)]
         evidence["reason"] = f"{held} left lying on the table"
         return Triplet(action=Action.PLACE_DOWN.value, object=held), TABLE_PLACE_CONFIDENCE, evidence
     return None
@@ -269,7 +267,6 @@ def while_holding(
         placed = place(measurer, a, centre, held, ids, evidence, "down at table height")
         if placed is not None:
             return placed
-        evidence.pop("placed_at_sw", None)  # not placed
         evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
         return keep, LOW_HOLD_CONFIDENCE, evidence
     unseen = prompt.timestamp - state.seen_held

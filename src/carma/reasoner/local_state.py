@@ -9,9 +9,7 @@ that every rule shares.
   positions relative to the shoulders measure a carry only while that stays within
   :data:`BODY_SCALE_CHANGE`;
 * resting places (:func:`update_rest`, :func:`still_at_rest`): where each object lies when
-  clearly seen away from every hand;
-* what this person put down (:func:`track_reach`): whether a hand of theirs has left the
-  place and come back to it since (only then can the object be taken again).
+  clearly seen away from every hand.
 
 Lengths are in shoulder widths relative to the shoulders' mid-point (y grows downwards),
 times in seconds of crop time.
@@ -104,12 +102,6 @@ class PersonState:
     #: What this person's hands held, per crop: [crop time, time of the prompt that measured
     #: it, objects in a hand]; other people's prompts read it (handover).
     sightings: list[tuple[float, float, list[str]]] = field(default_factory=list)
-    #: Per object this person put down: where (shoulder-relative) and when (prompt time).
-    put: dict[str, tuple[float, float, float]] = field(default_factory=dict)
-    #: Objects put down that a hand of this person has since left, and then reached again
-    #: (only those can be taken again: an object does not jump into a hand).
-    left_put: set[str] = field(default_factory=set)
-    reached_put: set[str] = field(default_factory=set)
 
 
 def consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
@@ -189,23 +181,6 @@ def others_seen(people: Mapping[str, PersonState], actor: str, obj: str, around:
         if near:
             out[person] = any(near)
     return out
-
-
-def track_reach(state: PersonState, analyses: Sequence[CropMeasurement], times: Sequence[float]) -> None:
-    """For each object this person put down, whether a hand of theirs has left the place
-    since (farther than :data:`REACH_DISTANCE`) and then come back to it (crops after the
-    placement only; without crop times nothing is learnt)."""
-    if len(times) != len(analyses):
-        return
-    for obj, (x, y, when) in state.put.items():
-        for t, a in zip(times, analyses, strict=True):
-            if t <= when + SAME_TIME or not a.contents:
-                continue
-            near = nearest_reach(a, (x, y)) <= REACH_DISTANCE
-            if not near:
-                state.left_put.add(obj)
-            elif obj in state.left_put:
-                state.reached_put.add(obj)
 
 
 def update_rest(state: PersonState, analyses: Sequence[CropMeasurement]) -> None:
