@@ -21,6 +21,16 @@ def _crop(scene_dir: Path, t: float) -> np.ndarray:
     return ref.load().persons[0].crop
 
 
+def _learnt_measurer(scene_dir: Path, scene: CarmaScene) -> CropMeasurer:
+    """A measurer with the scene's references that has learnt the objects' sizes from ten
+    crops before the right hand takes the yellow apple."""
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    for t in np.linspace(1742756700.0, 1742756709.0, 10):
+        m.measure(_crop(scene_dir, float(t)))
+    return m
+
+
 def test_measure_needs_references() -> None:
     with pytest.raises(PerceptionError, match="set_references"):
         CropMeasurer().measure(np.zeros((50, 50, 3), np.uint8))
@@ -49,10 +59,7 @@ def test_a_warmer_camera_finds_the_same_hand_contents(scene_dir: Path) -> None:
 
     scene = CarmaScene.open(scene_dir)
     crop = _crop(scene_dir, 1742756709.35)
-    m = CropMeasurer()
-    m.set_references([(o.id, o.image) for o in scene.objects])
-    for t in np.linspace(1742756700.0, 1742756709.0, 10):  # let it learn the scene's scale
-        m.measure(_crop(scene_dir, float(t)))
+    m = _learnt_measurer(scene_dir, scene)
     plain = m.measure(crop)
     warm = m.measure(white_balance(0.8, 1.0, 1.15)(crop))
 
@@ -140,10 +147,7 @@ def test_a_colour_all_around_the_hand_is_no_held_object(scene_dir: Path) -> None
 
     scene = CarmaScene.open(scene_dir)
     crop = _crop(scene_dir, 1742756709.35)
-    m = CropMeasurer()
-    m.set_references([(o.id, o.image) for o in scene.objects])
-    for t in np.linspace(1742756700.0, 1742756709.0, 10):  # let it learn the scene's scale
-        m.measure(_crop(scene_dir, float(t)))
+    m = _learnt_measurer(scene_dir, scene)
     plain = m.measure(crop)
     right = next(c for c in plain.contents if c.side == "right")
     assert right.shares["object_2"] >= 0.3
