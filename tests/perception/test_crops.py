@@ -21,6 +21,16 @@ def _crop(scene_dir: Path, t: float) -> np.ndarray:
     return ref.load().persons[0].crop
 
 
+def _learnt_measurer(scene_dir: Path, scene: CarmaScene) -> CropMeasurer:
+    """A measurer with the scene's references that has learnt the objects' sizes from ten
+    crops before the right hand takes the yellow apple."""
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    for t in np.linspace(1742756700.0, 1742756709.0, 10):
+        m.measure(_crop(scene_dir, float(t)))
+    return m
+
+
 def test_measure_needs_references() -> None:
     with pytest.raises(PerceptionError, match="set_references"):
         CropMeasurer().measure(np.zeros((50, 50, 3), np.uint8))
@@ -49,10 +59,7 @@ def test_a_warmer_camera_finds_the_same_hand_contents(scene_dir: Path) -> None:
 
     scene = CarmaScene.open(scene_dir)
     crop = _crop(scene_dir, 1742756709.35)
-    m = CropMeasurer()
-    m.set_references([(o.id, o.image) for o in scene.objects])
-    for t in np.linspace(1742756700.0, 1742756709.0, 10):  # let it learn the scene's scale
-        m.measure(_crop(scene_dir, float(t)))
+    m = _learnt_measurer(scene_dir, scene)
     plain = m.measure(crop)
     warm = m.measure(white_balance(0.8, 1.0, 1.15)(crop))
 
@@ -101,3 +108,57 @@ def test_lighting_is_normalised_from_the_scene_not_the_padding(scene_dir: Path) 
     assert float(np.abs(unmasked.astype(int) - plain.astype(int)).mean()) > float(
         np.abs(inner.astype(int) - plain.astype(int)).mean()
     )
+
+
+@pytest.mark.slow
+def test_object_sizes_are_learnt_per_person(scene_dir: Path) -> None:
+    """An object on the table measures differently in the shoulder widths of a person near
+    the camera and of one across the table: one person's crops teach nothing about the
+    other's, and each learns its own from its own crops (here the same person at 0.8 of the
+    resolution, who must learn the same sizes in shoulder widths)."""
+    scene = CarmaScene.open(scene_dir)
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+    times = [float(t) for t in np.linspace(1742756700.0, 1742756716.0, 12)]
+    for t in times:
+        m.measure(_crop(scene_dir, t), "near")
+    near = m.scale_of("near").calibration
+    assert near, "the scene's objects are calibrated from one person's crops"
+    assert m.scale_of("far").calibration == {}
+    smaller = resolution(0.8)
+    for t in times:
+        m.measure(smaller(_crop(scene_dir, t)), "far")
+    far = m.scale_of("far").calibration
+    shared = sorted(set(near) & set(far))
+    assert shared, (near, far)
+    for obj in shared:
+        assert abs(np.log(far[obj][0] / near[obj][0])) <= 2 * np.log(1.25), (obj, near[obj], far[obj])
+
+
+@pytest.mark.slow
+def test_a_colour_all_around_the_hand_is_no_held_object(scene_dir: Path) -> None:
+    """The right hand on the yellow apple, then the same crop with a ring of the apple's colour
+    painted around the hand, beyond the apple (clothes of that colour behind the hand): the
+    colour that fills the surroundings is no evidence of a held object (the appearance match
+    at the hand counts the object's colour around it against it)."""
+    import cv2
+
+    from carma.testing.variants import object_colour
+
+    scene = CarmaScene.open(scene_dir)
+    crop = _crop(scene_dir, 1742756709.35)
+    m = _learnt_measurer(scene_dir, scene)
+    plain = m.measure(crop)
+    right = next(c for c in plain.contents if c.side == "right")
+    assert right.shares["object_2"] >= 0.3
+    sw = plain.hands.scale / plain.resample
+    gx, gy = (v / plain.resample for v in right.grasp)
+    lab = np.uint8([[object_colour(next(o.image for o in scene.objects if o.id == "object_2"))]])
+    bgr = tuple(int(v) for v in cv2.cvtColor(lab, cv2.COLOR_LAB2BGR)[0, 0])
+    painted = crop.copy()
+    yy, xx = np.mgrid[0 : crop.shape[0], 0 : crop.shape[1]]
+    d = np.hypot(xx - gx, yy - gy)
+    painted[(d > 0.3 * sw) & (d < 0.6 * sw)] = bgr
+    after = m.measure(painted)
+    right = next(c for c in after.contents if c.side == "right")
+    assert right.shares.get("object_2", 0.0) == 0.0, right.shares

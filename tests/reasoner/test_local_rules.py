@@ -7,7 +7,7 @@ import pytest
 
 from carma.perception.crops import CropMeasurement, HandContent
 from carma.perception.hands import HandObservation
-from carma.reasoner.local import BODY_SCALE_CHANGE, CARRY_DISTANCE, REACH_SPAN, _body_scale_change
+from carma.reasoner.local_state import BODY_SCALE_CHANGE, CARRY_DISTANCE, REACH_SPAN, body_scale_change
 
 
 def _measured(person_px: float | None) -> CropMeasurement:
@@ -38,7 +38,7 @@ def test_the_bound_keeps_a_lying_object_within_a_carry() -> None:
     ],
 )
 def test_body_scale_change(sizes: list[float | None], low: float, high: float) -> None:
-    change = _body_scale_change([_measured(v) for v in sizes])
+    change = body_scale_change([_measured(v) for v in sizes])
     assert low <= change <= high, change
 
 
@@ -62,6 +62,8 @@ def _crop_with_hand(rel: tuple[float, float], holds: bool, person_px: float = 11
 #: The hand's path over the window: at the fruit's resting place (0, 1.5) empty, then with
 #: the fruit, slowly (0.27 shoulder widths within the window, 0.36 from the resting place).
 SLOW = [((0.0, 1.5), False), ((0.1, 1.5), True), ((0.2, 1.45), True), ((0.35, 1.4), True)]
+#: The fruit's colour in a hand held still above the table (in front of the chest).
+STILL_UP = [((0.3, 0.7), True)] * 4
 #: A quick carry, lifting the fruit off the table.
 QUICK = [((0.0, 1.5), False), ((0.1, 1.4), True), ((0.4, 1.1), True), ((0.7, 0.8), True)]
 
@@ -74,6 +76,10 @@ QUICK = [((0.0, 1.5), False), ((0.1, 1.4), True), ((0.4, 1.1), True), ((0.7, 0.8
         # The same colour in a hand that never came near where the fruit lies: not the fruit.
         ([((0.1 + 2.0, 1.5), h) for (_, _), h in SLOW], (0.0, 1.5), None, "idle"),
         (QUICK, (0.0, 1.5), None, "grasp"),
+        # Held still above the table, in front of the body: its colour may be the clothes'.
+        (STILL_UP, None, None, "idle"),
+        # ... unless a hand was seen where the fruit lay: then it was lifted from there.
+        (STILL_UP, (0.3, 1.0), None, "grasp"),
         # The person's size changes 1.5x in the window (standing up): no carry judged.
         (QUICK, (0.0, 1.5), [110.0, 125.0, 145.0, 165.0], "idle"),
     ],
@@ -86,14 +92,18 @@ def test_carry(
 ) -> None:
     from types import SimpleNamespace
 
-    from carma.reasoner.local import LocalReasoner, _PersonState
+    from carma.reasoner.local import LocalReasoner
+    from carma.reasoner.local_free import while_free
+    from carma.reasoner.local_state import PersonState
 
     sizes = sizes or [110.0] * len(path)
     analyses = [_crop_with_hand(p, h, s) for (p, h), s in zip(path, sizes, strict=True)]
-    state = _PersonState(rest={"fruit": rest} if rest else {})
+    state = PersonState(rest={"fruit": rest} if rest else {})
     reasoner = LocalReasoner()
     try:
-        triplet, confidence, evidence = reasoner._while_free(
+        triplet, confidence, evidence = while_free(
+            reasoner.measurer,
+            {},
             SimpleNamespace(person_id="p"),  # type: ignore[arg-type]
             analyses,
             ["fruit"],
