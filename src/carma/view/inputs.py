@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from carma.errors import CarmaError
-from carma.perception.sources import is_live_input
+from carma.perception.sources import is_live_input, recognise
 from carma.runfolder import RUN_FILE
 from carma.types import Frame
 from carma.view.run import RunView
@@ -69,15 +69,12 @@ class InputScene:
 
 def run_input(view: RunView) -> str | None:
     """The raw input ``run.json`` names (``None`` for a dataset scene or an unknown run)."""
-    from carma.datasets.paths import is_dataset_scene
-
     config = view.info.get("config")
     spec = config.get("scene") if isinstance(config, dict) else None
     if not isinstance(spec, str) or not spec:
         return None
-    if not is_live_input(spec) and Path(spec).is_dir() and is_dataset_scene(Path(spec)):
-        return None
-    return spec
+    found = recognise(spec)  # an input that is gone now is still named: its frames may be elsewhere
+    return None if found is not None and not found[1].raw else spec
 
 
 def with_input_frames(view: RunView, input: str | Path | None = None) -> RunView:
