@@ -14,6 +14,27 @@ every ``discover_every`` frames (and on every frame where a region lost its pers
 already being tracked are kept by the cheap region pass in between, and a newcomer waits at
 most ``discover_every`` frames to be found.
 
+Two modes (``MediaPipePose(mode=...)``, chosen by the person tracker's
+:class:`~carma.perception.tracker.TrackerOptions`):
+
+* ``"static"`` (:data:`STATIC`): MediaPipe's ``static_image_mode``, every call on its own, so
+  person detection runs on every cut-out and a pose depends only on the pixels it was found
+  in. Recordings (``carma run clip.mp4``, folders, bags) use it: a run gives bit-identical
+  poses, ids and triggers every time, whatever the machine's load or the thread order.
+* ``"video"`` (:data:`VIDEO`): each tracked person has a MediaPipe graph of its own in video
+  mode, fed the same window of every frame (the static pass's cut-out of their region when
+  they were last detected); the graph takes the person's region from the previous frame's
+  landmarks and skips person detection (28 against 45 ms a call, measured
+  on scene_009's crops). Detection runs again when the person is lost, when their pose nears
+  the window's edge, and every :data:`REDETECT_EVERY` frames. A pose then depends on the
+  frames before it, which is what a camera needs and a recording must not: the live loop
+  (``--live``, ``camera:N``, ``rosbridge://``) uses it.
+
+``workers`` > 1 runs the model calls that do not depend on each other (the discovery windows;
+in video mode also the tracked persons) on that many threads: MediaPipe releases the GIL while
+its graph runs. Static results do not change with ``workers`` (each call is a pure function of
+its image).
+
 Landmarks are in frame pixels: :class:`KeyPoints` ``xy (n, 33, 2)``, ``visibility (n, 33)``,
 in MediaPipe's landmark order (:data:`LANDMARK_NAMES`).
 """
@@ -22,7 +43,8 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +56,17 @@ from carma.errors import PerceptionError
 logger = logging.getLogger(__name__)
 
 EXTRA_HINT = "pip install 'carma-hri[perception]'"
+
+#: The pose modes (see the module docstring).
+STATIC, VIDEO = "static", "video"
+MODES = (STATIC, VIDEO)
+
+#: Video mode: a tracked person's region is re-detected (person detector on a fresh window)
+#: at least this often, even while the landmarks keep them: the region follows the landmarks
+#: only, so a person half-hidden by a neighbour can slowly drift onto them; 30 frames are
+#: 2 s at 15 frames/s and cost one detection per person in 30 frames.
+REDETECT_EVERY = 30
+
 
 #: MediaPipe Pose's 33 landmarks, in its order.
 LANDMARK_NAMES: tuple[str, ...] = (
@@ -183,6 +216,9 @@ def workspace_box(
     return box
 
 
+#: What :meth:`PoseModel.forget` shows a video-mode graph (RGB, nobody in it).
+_GREY = np.full((64, 64, 3), 127, np.uint8)
+
 #: The landmark model files of ``model_complexity`` 0, 1, 2; only ``full`` is in the wheel.
 _MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 2: "pose_landmark_heavy.tflite"}
 
@@ -201,19 +237,26 @@ class PoseModel:
     :class:`~carma.perception.hands.HandDetector` of the local reasoner and the ``pose``
     action detector).
 
-    ``static_image_mode``: every image on its own, so a result depends only on its pixels
-    (deterministic, cacheable, independent of call order). A model file that is not in the
-    wheel is refused rather than downloaded. The graph is built on first use (and again after
+    ``static_image_mode`` (default): every image on its own, so a result depends only on its
+    pixels (deterministic, cacheable, independent of call order); ``False`` is MediaPipe's
+    video mode (one person tracked from call to call, see :meth:`forget`). A model file that
+    is not in the wheel is refused rather than downloaded. The graph is built on first use (and again after
     :meth:`close`); calls are serialised by a lock (the graph is not re-entrant). ``calls``
-    counts model runs.
+    counts model runs, ``detections`` those that ran the person detector (all of them in
+    static mode; in video mode those where the graph was not following anyone).
     """
 
-    def __init__(self, *, model_complexity: int = 1, min_detection_confidence: float = 0.5) -> None:
+    def __init__(
+        self, *, model_complexity: int = 1, min_detection_confidence: float = 0.5, static_image_mode: bool = True
+    ) -> None:
         self.model_complexity = model_complexity
         self.min_detection_confidence = min_detection_confidence
+        self.static_image_mode = static_image_mode
         self._graph: Any = None
+        self._tracking = False  # video mode: the graph follows someone
         self._lock = threading.Lock()
         self.calls = 0
+        self.detections = 0
 
     def _build(self) -> Any:
         model = _pose_model_path(self.model_complexity)
@@ -223,7 +266,7 @@ class PoseModel:
         import mediapipe as mp
 
         return mp.solutions.pose.Pose(
-            static_image_mode=True,
+            static_image_mode=self.static_image_mode,
             model_complexity=self.model_complexity,
             smooth_landmarks=False,
             enable_segmentation=False,
@@ -247,10 +290,25 @@ class PoseModel:
             if self._graph is None:
                 self._graph = self._build()
             self.calls += 1
+            self.detections += self.static_image_mode or not self._tracking
             result = self._graph.process(rgb)
+            self._tracking = bool(result.pose_landmarks)
         if not result.pose_landmarks:
             return None
         return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in result.pose_landmarks.landmark], np.float64)
+
+    def forget(self) -> None:
+        """Video mode: drop the tracked person, so the next call detects again (exactly as a
+        fresh graph would: measured equal to the static result). One grey image makes the
+        graph lose the track: 21 ms, where rebuilding the graph (``reset``) took 80 ms."""
+        if self.static_image_mode or not self._tracking:
+            return
+        with self._lock:
+            if self._graph is None:
+                return  # a fresh graph has nobody to forget
+            self.calls += 1
+            self._graph.process(_GREY)
+            self._tracking = False
 
     def close(self) -> None:
         """Release the graph (a later call builds it again)."""
@@ -258,6 +316,19 @@ class PoseModel:
             if self._graph is not None:
                 self._graph.close()
                 self._graph = None
+
+
+@dataclass
+class _Slot:
+    """Video mode: one tracked person's graph, the window of the frame it sees, and where
+    the person was last (``box``: the workspace box the tracker passes back as a region)."""
+
+    model: PoseModel
+    window: tuple[int, int, int, int] = (0, 0, 0, 0)
+    box: np.ndarray = field(default_factory=lambda: np.zeros(4, np.float32))
+    extent: np.ndarray | None = None
+    age: int = 0  # calls since the last detection
+    fresh: bool = True  # the next call must detect (new window, lost, or the period)
 
 
 class MediaPipePose:
@@ -278,6 +349,9 @@ class MediaPipePose:
             found in is dropped (fragments: an arm, a chair back).
         min_region_iou: a pose found in a region must overlap the region's box this much.
         tiles: in discovery, also look in square windows of an elongated frame (see ``_windows``).
+        mode: :data:`STATIC` or :data:`VIDEO` (see the module docstring).
+        workers: threads for the model calls that do not depend on each other.
+        redetect_every: video mode: re-detect a tracked person at least this often (frames).
     """
 
     def __init__(
@@ -292,11 +366,18 @@ class MediaPipePose:
         tiles: bool = True,
         min_shoulder: float = 0.08,
         min_region_iou: float = 0.3,
+        mode: str = STATIC,
+        workers: int = 1,
+        redetect_every: int = REDETECT_EVERY,
     ) -> None:
         if max_persons < 1:
             raise ValueError(f"max_persons must be >= 1, got {max_persons}")
         if discover_every < 1:
             raise ValueError(f"discover_every must be >= 1, got {discover_every}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if workers < 1 or redetect_every < 1:
+            raise ValueError(f"workers and redetect_every must be >= 1, got {workers}, {redetect_every}")
         self.max_persons = max_persons
         self.min_score = min_score
         self.discover_every = discover_every
@@ -305,16 +386,38 @@ class MediaPipePose:
         self.tiles = tiles
         self.min_shoulder = min_shoulder
         self.min_region_iou = min_region_iou
+        self.mode = mode
+        self.workers = workers
+        self.redetect_every = redetect_every
+        self._confidence = min_detection_confidence
         self.model = PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence).check()
+        # one static graph per worker (a graph runs one image at a time)
+        self._models = [self.model] + [
+            PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence) for _ in range(workers - 1)
+        ]
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="carma-pose") if workers > 1 else None
+        self._slots: list[_Slot] = []
+        self._spare: list[PoseModel] = []
         self._frames = 0
 
     @property
     def calls(self) -> int:
         """Model invocations, for benchmarks."""
-        return self.model.calls
+        return sum(m.calls for m in self._all_models())
+
+    @property
+    def detections(self) -> int:
+        """Model invocations that ran the person detector."""
+        return sum(m.detections for m in self._all_models())
+
+    def _all_models(self) -> list[PoseModel]:
+        return [*self._models, *(s.model for s in self._slots), *self._spare]
 
     def close(self) -> None:
-        self.model.close()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+        for model in self._all_models():
+            model.close()
 
     def __enter__(self) -> MediaPipePose:
         return self
@@ -324,8 +427,17 @@ class MediaPipePose:
 
     def reset(self) -> None:
         self._frames = 0
+        for slot in self._slots:
+            self._release(slot)
+        self._slots = []
 
-    def _run(self, image: np.ndarray) -> KeyPoints:
+    def _map(self, fn: Callable[..., Any], jobs: Sequence[Any]) -> list[Any]:
+        """``[fn(job) for job in jobs]``, on the worker threads when there are several."""
+        if self._pool is None or len(jobs) < 2:
+            return [fn(job) for job in jobs]
+        return list(self._pool.map(fn, jobs))
+
+    def _run(self, image: np.ndarray, model: PoseModel | None = None) -> KeyPoints:
         """One model call on a BGR image: zero or one pose, in that image's pixels."""
         import cv2
 
@@ -334,42 +446,61 @@ class MediaPipePose:
         if min(h, w) < self.min_size:
             scale = self.min_size / min(h, w)
             image = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_LINEAR)
-        kp = self.model.landmarks(image, size=(w, h))
+        kp = (model or self.model).landmarks(image, size=(w, h))
         if kp is None:
             return KeyPoints.empty()
         return KeyPoints(xy=kp[None, :, :2].astype(np.float32), visibility=kp[None, :, 2].astype(np.float32))
+
+    def _cut(self, region: Any, margin: float, w: int, h: int) -> tuple[int, int, int, int]:
+        x0, y0, x1, y1 = (float(v) for v in region)
+        mx, my = (x1 - x0) * margin, (y1 - y0) * margin
+        return max(0, int(x0 - mx)), max(0, int(y0 - my)), min(w, int(np.ceil(x1 + mx))), min(h, int(np.ceil(y1 + my)))
 
     def detect(self, image: np.ndarray, regions: Sequence[Sequence[float]] | Sequence[np.ndarray] = ()) -> KeyPoints:
         """Poses of everyone in a BGR frame; ``regions`` are xyxy boxes to look in first."""
         if image is None or getattr(image, "ndim", 0) != 3 or image.shape[2] != 3:
             raise PerceptionError(f"pose needs a BGR HxWx3 image, got shape {getattr(image, 'shape', None)}")
         h, w = image.shape[:2]
+        boxes: list[Any] = list(regions[: self.max_persons])
         found: list[KeyPoints] = []
-        for region in regions[: self.max_persons]:
-            x0, y0, x1, y1 = (float(v) for v in region)
-            mx, my = (x1 - x0) * self.region_margin, (y1 - y0) * self.region_margin
-            ix0, iy0 = max(0, int(x0 - mx)), max(0, int(y0 - my))
-            ix1, iy1 = min(w, int(np.ceil(x1 + mx))), min(h, int(np.ceil(y1 + my)))
-            if ix1 - ix0 < 16 or iy1 - iy0 < 16:
-                continue
-            cut = image[iy0:iy1, ix0:ix1]
-            if found:  # paint out people already found, so one region does not yield them twice
-                offset = np.array([ix0, iy0, ix0, iy0], np.float32)
-                cut = _paint_out(cut.copy(), [self._extent(k) - offset for k in found])
-            kp = self._run(cut).translate(ix0, iy0)
-            # the person moves little between frames: a pose far from the region's box is a
-            # part of someone (or something) else; discovery below gets another chance
-            if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
-                self._accept(kp, found, (ix1 - ix0, iy1 - iy0))
-        lost_one = len(found) < min(len(regions), self.max_persons)
-        discover = lost_one or not regions or self._frames % self.discover_every == 0
+        if self.mode == VIDEO:
+            self._track(image, boxes, found)
+        else:
+            for region in boxes:
+                ix0, iy0, ix1, iy1 = self._cut(region, self.region_margin, w, h)
+                if ix1 - ix0 < 16 or iy1 - iy0 < 16:
+                    continue
+                cut = image[iy0:iy1, ix0:ix1]
+                if found:  # paint out people already found, so one region does not yield them twice
+                    offset = np.array([ix0, iy0, ix0, iy0], np.float32)
+                    cut = _paint_out(cut.copy(), [self._extent(k) - offset for k in found])
+                kp = self._run(cut).translate(ix0, iy0)
+                # the person moves little between frames: a pose far from the region's box is a
+                # part of someone (or something) else; discovery below gets another chance
+                if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
+                    self._accept(kp, found, (ix1 - ix0, iy1 - iy0))
+        lost_one = len(found) < len(boxes)
+        discover = lost_one or not boxes or self._frames % self.discover_every == 0
         self._frames += 1
         if discover and len(found) < self.max_persons:
             # one call per window, best first: painting people out and asking again would
-            # make the model find fragments of them (an arm on the table, a chair)
+            # make the model find fragments of them (an arm on the table, a chair); the
+            # windows are independent, so they run on the workers (each on its own graph)
+            windows = self._windows(w, h)
+            chunks = [windows[i :: len(self._models)] for i in range(len(self._models))]
+
+            def run_chunk(job: tuple[PoseModel, list[tuple[int, int, int, int]]]) -> list[KeyPoints]:
+                model, chunk = job
+                return [self._run(image[y0:y1, x0:x1], model).translate(x0, y0) for x0, y0, x1, y1 in chunk]
+
+            results: dict[tuple[int, int, int, int], KeyPoints] = {}
+            for chunk, kps in zip(
+                chunks, self._map(run_chunk, list(zip(self._models, chunks, strict=True))), strict=True
+            ):
+                results.update(zip(chunk, kps, strict=True))
             candidates = []
-            for x0, y0, x1, y1 in self._windows(w, h):
-                kp = self._run(image[y0:y1, x0:x1]).translate(x0, y0)
+            for x0, y0, x1, y1 in windows:  # in the windows' order, as one thread would
+                kp = results[(x0, y0, x1, y1)]
                 if len(kp):
                     candidates.append((float(np.asarray(kp.scores)[0]), kp, (x1 - x0, y1 - y0)))
             for _, kp, size in sorted(candidates, key=lambda c: -c[0]):
@@ -377,6 +508,66 @@ class MediaPipePose:
                     break
                 self._accept(kp, found, size)
         return KeyPoints.merge(found)
+
+    # -- video mode -------------------------------------------------------------------------
+    def _release(self, slot: _Slot) -> None:
+        slot.model.forget()
+        self._spare.append(slot.model)
+
+    def _track(self, image: np.ndarray, regions: list[Any], found: list[KeyPoints]) -> None:
+        """Video mode: each region's person from a graph of their own, on the workers."""
+        h, w = image.shape[:2]
+        slots: list[_Slot] = []
+        free = list(self._slots)
+        for region in regions:
+            box = np.asarray(region, np.float32)
+            best = max(free, key=lambda s: box_iou(s.box, box), default=None)
+            if best is not None and box_iou(best.box, box) >= 0.5:
+                free.remove(best)
+                slot = best
+            else:  # a person found anew (by discovery): a graph of their own
+                model = self._spare.pop() if self._spare else None
+                slot = _Slot(model or PoseModel(min_detection_confidence=self._confidence, static_image_mode=False))
+            slot.box = box
+            slots.append(slot)
+        for slot in free:  # persons the tracker no longer passes
+            self._release(slot)
+        self._slots = slots
+        extents = [s.extent for s in slots]
+
+        def follow(k: int) -> KeyPoints:
+            slot, region = slots[k], regions[k]
+            # the landmarks' region first; if it lost the person, a detection in the region's
+            # cut-out; if that finds someone else, one with the other persons painted out
+            detect = slot.fresh or slot.age >= self.redetect_every
+            for step in ("track", "detect", "paint")[1 if detect else 0 :]:
+                if step != "track":
+                    slot.model.forget()
+                    slot.window = self._cut(region, self.region_margin, w, h)
+                    slot.age = 0
+                x0, y0, x1, y1 = slot.window
+                if x1 - x0 < 16 or y1 - y0 < 16:
+                    break
+                cut = image[y0:y1, x0:x1]
+                if step == "paint":
+                    others = [e for j, e in enumerate(extents) if j != k and e is not None]
+                    if not others:
+                        break
+                    offset = np.array([x0, y0, x0, y0], np.float32)
+                    cut = _paint_out(cut.copy(), [e - offset for e in others])
+                kp = self._run(cut, slot.model).translate(x0, y0)
+                slot.age += 1
+                if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
+                    slot.extent = self._extent(kp)
+                    slot.fresh = _near_edge(slot.extent, slot.window, w, h)  # re-centre the window
+                    return kp
+            slot.fresh = True  # lost here: discovery looks again
+            return KeyPoints.empty()
+
+        for slot, kp in zip(slots, self._map(follow, list(range(len(slots)))), strict=True):
+            if len(kp):
+                x0, y0, x1, y1 = slot.window
+                self._accept(kp, found, (x1 - x0, y1 - y0))
 
     def _windows(self, w: int, h: int) -> list[tuple[int, int, int, int]]:
         """The whole frame, then square windows (side = the shorter side, half overlap) when
@@ -424,6 +615,19 @@ class MediaPipePose:
     def _extent(kp: KeyPoints, reach: float = 0.2) -> np.ndarray:
         """The area a found person covers: their workspace box (arms and hands included)."""
         return np.array(workspace_box(kp.xy[0], kp.visibility[0], reach=reach), np.float32)
+
+
+def _near_edge(extent: np.ndarray, window: tuple[int, int, int, int], w: int, h: int, pad: float = 0.05) -> bool:
+    """Whether a pose's extent comes within ``pad`` (of the window's size) of one of the
+    window's edges that is not the frame's: the person is moving out of the window."""
+    x0, y0, x1, y1 = window
+    px, py = pad * (x1 - x0), pad * (y1 - y0)
+    return bool(
+        (x0 > 0 and extent[0] < x0 + px)
+        or (y0 > 0 and extent[1] < y0 + py)
+        or (x1 < w and extent[2] > x1 - px)
+        or (y1 < h and extent[3] > y1 - py)
+    )
 
 
 def _paint_out(image: np.ndarray, boxes: Sequence[np.ndarray], pad: float = 0.05) -> np.ndarray:

@@ -17,6 +17,16 @@ Two layers, each ``update(...)`` + ``reset()``:
   projected pose (upper body plus the hands' workspace, :func:`carma.perception.pose.workspace_box`),
   returned as :class:`carma.types.PersonView` s in the frame. Ids and observations go to
   Memory when a store is given.
+
+:class:`TrackerOptions` is the one object that says how poses are found: ``mode`` is
+:data:`~carma.perception.pose.STATIC` for recordings (every pose from its own pixels, so a
+run is bit-identical each time) and :data:`~carma.perception.pose.VIDEO` for the live loop
+(a tracked person's pose from the previous frame's region, person detection only when they
+are lost or every :data:`~carma.perception.pose.REDETECT_EVERY` frames); see
+:mod:`carma.perception.pose`. ``PersonTracker.update`` is :meth:`PersonTracker.poses`
+followed by :meth:`PersonTracker.track`: the first needs only the frames before (it looks
+where its own last poses were), so :mod:`carma.perception.stages` runs the two on
+different threads.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ import numpy as np
 from carma.errors import PerceptionError
 from carma.memory.identity import INFEASIBLE, InstanceIds, Sighting, assign
 from carma.perception.appearance import EMBEDDING_SIZE, hsv_embedding
-from carma.perception.pose import LANDMARK, KeyPoints, MediaPipePose, iou_matrix, workspace_box
+from carma.perception.pose import LANDMARK, MODES, STATIC, VIDEO, KeyPoints, MediaPipePose, iou_matrix, workspace_box
 from carma.types import Frame, PersonView
 
 logger = logging.getLogger(__name__)
@@ -259,13 +269,46 @@ class PoseTracker:
         self.ids.record(frame.timestamp, sightings)
 
 
+#: Frames between two discovery passes (the search for newcomers over the whole frame) by
+#: mode: a recording keeps the 5 it was tuned with; on a camera at 15 frames/s, 15 frames
+#: (a newcomer found within 1 s) keep discovery's 1-7 model calls off most frames.
+DISCOVER_EVERY = {STATIC: 5, VIDEO: 15}
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """How :class:`PersonTracker` finds poses (see the module docstring).
+
+    Args:
+        mode: ``"static"`` (recordings: deterministic) or ``"video"`` (live: faster).
+        max_persons: at most this many people per frame.
+        discover_every: frames between discovery passes; ``None``: :data:`DISCOVER_EVERY` of the mode.
+        workers: threads for the pose model calls that can run at once (1: all in the caller's).
+        min_crop: a person crop smaller than this (px) on a side is not passed on.
+    """
+
+    mode: str = STATIC
+    max_persons: int = 4
+    discover_every: int | None = None
+    workers: int = 1
+    min_crop: int = 16
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"tracker mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+
+    def pose_model(self) -> MediaPipePose:
+        every = self.discover_every if self.discover_every is not None else DISCOVER_EVERY[self.mode]
+        return MediaPipePose(max_persons=self.max_persons, discover_every=every, mode=self.mode, workers=self.workers)
+
+
 class PersonTracker:
     """Pipeline component: full frame in, the same frame with one :class:`PersonView` per person out.
 
-    ``pose`` is any object with ``detect(image, regions) -> KeyPoints`` (default
-    :class:`MediaPipePose`); ``tracker`` a :class:`PoseTracker` (built with ``memory`` if not
-    given). A frame without an image (dataset frames that carry crops already) passes through
-    unchanged. A frame with nobody in it comes back with no persons.
+    ``pose`` is any object with ``detect(image, regions) -> KeyPoints`` (default: the
+    :class:`MediaPipePose` that ``options`` describe); ``tracker`` a :class:`PoseTracker`
+    (built with ``memory`` if not given). A frame without an image (dataset frames that carry
+    crops already) passes through unchanged. A frame with nobody in it comes back with no persons.
 
     Each view's ``keypoints`` is a one-person :class:`KeyPoints` in crop pixels; ``box`` is the
     crop's box in the frame.
@@ -277,19 +320,20 @@ class PersonTracker:
         *,
         tracker: PoseTracker | None = None,
         memory: Any = None,
-        max_persons: int = 4,
-        discover_every: int = 5,
-        min_crop: int = 16,
+        options: TrackerOptions | None = None,
     ) -> None:
-        self.pose = pose if pose is not None else MediaPipePose(max_persons=max_persons, discover_every=discover_every)
+        self.options = options or TrackerOptions()
+        self.pose = pose if pose is not None else self.options.pose_model()
         self.tracker = tracker if tracker is not None else PoseTracker(memory=memory)
-        self.min_crop = min_crop
+        self.min_crop = self.options.min_crop
         self.last: TrackedPersons = TrackedPersons.empty()
+        self._regions: list[np.ndarray] = []
         self._warned_no_image = False
 
     def reset(self) -> None:
         self.tracker.reset()
         self.last = TrackedPersons.empty()
+        self._regions = []
         reset = getattr(self.pose, "reset", None)
         if callable(reset):
             reset()
@@ -306,14 +350,34 @@ class PersonTracker:
         self.close()
 
     def update(self, frame: Frame) -> Frame:
+        """The frame with its persons (a frame without an image passes unchanged)."""
+        return self.track(frame, self.poses(frame))
+
+    def poses(self, frame: Frame) -> KeyPoints | None:
+        """The pose stage: the frame's poses, looked for first where the last frame's were
+        (their workspace boxes, the regions the tracker would pass); ``None`` without an image.
+        Uses no state of :meth:`track`, so the two can run on different threads."""
         image = frame.image
         if image is None:
+            return None
+        poses = self.pose.detect(image, self._regions)
+        h, w = image.shape[:2]
+        # the same boxes PoseTracker.update makes of these poses (float32, clipped)
+        boxes = np.array(
+            [workspace_box(poses.xy[i], poses.visibility[i], (w, h)) for i in range(len(poses))], np.float32
+        )
+        self._regions = list(boxes.reshape(-1, 4))
+        return poses
+
+    def track(self, frame: Frame, poses: KeyPoints | None) -> Frame:
+        """The tracking stage: ids for ``poses`` (from :meth:`poses` of this frame) and the
+        frame with one :class:`PersonView` per person (Memory written here)."""
+        image = frame.image
+        if image is None or poses is None:
             if not self._warned_no_image:
                 logger.info("frames without a full image (e.g. dataset crops) pass the person tracker unchanged")
                 self._warned_no_image = True
             return frame
-        regions = list(self.last.boxes)
-        poses = self.pose.detect(image, regions)
         tracked = self.tracker.update(poses, frame)
         self.last = tracked
         views: list[PersonView] = []
