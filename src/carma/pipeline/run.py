@@ -28,7 +28,7 @@ import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -244,14 +244,16 @@ class Pipeline:
         else:
             source = DatasetSource(self.scene)
         with source:
-            for index, frame in enumerate(source):
-                if frame.image is not None and not frame.persons:
-                    if tracker is None:
-                        from carma.perception.tracker import PersonTracker
+            frames: Iterable[Frame] = source
+            if self.raw:  # decoding, pose and tracking as stages on the cores, in frame order
+                from carma.perception.stages import needs_tracking, perceive
+                from carma.perception.tracker import PersonTracker
 
-                        tracker = PersonTracker(memory=store)
-                        self._objects_seen_at(store, frame.timestamp)
-                    frame = replace(tracker.update(frame), index=index)
+                tracker = PersonTracker(memory=store)
+                frames = perceive(source, tracker, on_first=lambda f: self._objects_seen_at(store, f.timestamp))
+            for index, frame in enumerate(frames):
+                if tracker is not None and needs_tracking(frame):
+                    frame = replace(frame, index=index)
                 for transform in self.transforms:
                     frame = transform(frame)
                 self._frames_seen += 1  # a run that got a frame this far is kept when it fails
