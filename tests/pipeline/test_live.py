@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -196,3 +197,52 @@ def test_ctrl_c_on_a_topic_run_writes_and_publishes_what_is_still_out(scene_dir:
             proc.kill()
     assert summary["counts"]["frames"] >= 1 and summary["triplets"]
     assert [(m["t"], m["action"]) for m in received] == [(t["t"], t["action"]) for t in summary["triplets"]]
+
+
+@pytest.mark.slow
+def test_local_answers_from_its_own_process_in_order_as_in_a_thread(scene_dir: Path, tmp_path: Path) -> None:
+    """`local` in the live loop answers in a process of its own, one prompt after the other
+    in the order they were made: the same answers as the in-thread reasoner, prompt by prompt."""
+    frames = list(CarmaScene.open(scene_dir).iter_frames())[:60]
+    runs = {}
+    for in_process in (True, False):
+        live = LivePipeline(_config(scene_dir, tmp_path / str(in_process), "local"), reasoner_process=in_process)
+        with live:
+            if in_process:
+                assert live._worker is not None and live._worker.pid != os.getpid()
+            else:
+                assert live._worker is None
+            for frame in frames:
+                live.step(frame)
+                # each answer in before the next frame: the prompts (their history) do not
+                # depend on when answers came, so the two runs ask exactly the same
+                live._collect(wait=True)
+        runs[in_process] = live.result
+    process, thread = runs[True], runs[False]
+    assert len(process.prompts) >= 5 and process.dropped == 0
+    assert [(p.t, p.outcome, p.answer) for p in process.prompts] == [(p.t, p.outcome, p.answer) for p in thread.prompts]
+    assert [(t.t, t.triplet) for t in process.triplets] == [(t.t, t.triplet) for t in thread.triplets]
+
+
+def test_reasoner_process_raises_the_backends_error(tmp_path: Path) -> None:
+    from carma.config import ReasonerConfig
+    from carma.errors import CarmaError
+    from carma.pipeline.live import ReasonerProcess
+
+    with pytest.raises(CarmaError, match="nowhere"):
+        ReasonerProcess(ReasonerConfig(spec=f"replay:{tmp_path / 'nowhere'}"))
+
+
+def test_live_loop_tracks_raw_frames_in_video_mode(clip: Path, scene_dir: Path, tmp_path: Path) -> None:
+    from carma.perception.pose import STATIC, VIDEO
+    from carma.perception.tracker import TrackerOptions
+
+    config = RunConfig(scene=clip, configuration=Configuration.TRIGGER, reasoner=_replay(scene_dir),
+                       out=tmp_path / "o", objects=scene_dir / "object_images")  # fmt: skip
+    live = LivePipeline(config)
+    assert live.tracker_options.mode == VIDEO and live.tracker_options.workers == (os.cpu_count() or 1)
+    assert not live.reasoner_process  # replay is no local reasoner
+    live.close()
+    live = LivePipeline(config, tracker=TrackerOptions(mode=STATIC))
+    assert live.tracker_options.mode == STATIC
+    live.close()

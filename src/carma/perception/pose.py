@@ -216,6 +216,9 @@ def workspace_box(
     return box
 
 
+#: Video mode: discovery skips a tile when the tracked persons' extents cover this much of it.
+MAX_COVERED = 0.5
+
 #: What :meth:`PoseModel.forget` shows a video-mode graph (RGB, nobody in it).
 _GREY = np.full((64, 64, 3), 127, np.uint8)
 
@@ -487,6 +490,13 @@ class MediaPipePose:
             # make the model find fragments of them (an arm on the table, a chair); the
             # windows are independent, so they run on the workers (each on its own graph)
             windows = self._windows(w, h)
+            if self.mode == VIDEO and found:
+                # a newcomer is where nobody is tracked: skip the tiles the tracked persons
+                # fill (they would only find those again); the whole frame is always asked
+                extents = [self._extent(k) for k in found]
+                windows = windows[:1] + [
+                    win for win in windows[1:] if sum(box_overlap(win, e) for e in extents) < MAX_COVERED
+                ]
             chunks = [windows[i :: len(self._models)] for i in range(len(self._models))]
 
             def run_chunk(job: tuple[PoseModel, list[tuple[int, int, int, int]]]) -> list[KeyPoints]:

@@ -13,7 +13,24 @@ not yet sent (the newest state of a person matters most to a robot), else it is 
 both are counted as ``prompts_dropped`` in ``run.json``. An answer that arrives after a
 newer prompt of the same person was made is ``late`` (that prompt's "previous triplet"
 could not include it): it is still applied, and counted. ``run.json``'s ``live`` block has
-the latency from each trigger to its written triplet (median, p95). Example::
+the latency from each trigger to its written triplet (median, p95).
+
+The ``local`` reasoner computes on the pixels in Python (pose, hands, colours, rules), which
+would hold the GIL the perception thread needs; in the live loop it answers in a process of
+its own (:class:`ReasonerProcess`), one prompt at a time in the order they were made (it
+keeps per-person state), so perception keeps the camera's rate. Other backends wait on the
+network and stay on threads. Perception in the live loop uses the tracker's ``video`` pose
+mode with a worker per core (:class:`~carma.perception.tracker.TrackerOptions`).
+
+``local`` measures the pose again on each person crop rather than reusing the tracker's
+full-frame keypoints (``view.keypoints``). Measured on scene_009's recording (138 crops,
+the crop's pose from :class:`~carma.perception.hands.HandDetector`): the tracker's shoulder
+width over the crop's is 0.97 at the median in ``static`` mode (10th-90th percentile
+0.85-1.04) and 1.05 in ``video`` mode (0.86-1.12), the shoulder points 0.04 / 0.06 shoulder
+widths apart. So the full-frame pose is not 25 % narrower here, but single frames differ by
+up to 15 %, and ``local``'s thresholds (in shoulder widths, tuned on crop poses) would see
+another scale frame by frame; no one factor corrects that, and the same answers were not
+shown, so the crop pose is kept. Example::
 
     from carma.pipeline.live import LivePipeline
     with LivePipeline(config) as live:                # config.scene: the camera or a recording
@@ -26,8 +43,12 @@ the latency from each trigger to its written triplet (median, p95). Example::
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import multiprocessing
+import os
 import statistics
+import threading
 import time
 from collections import deque
 from collections.abc import AsyncIterable, Iterable
@@ -36,13 +57,98 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from carma.config import RunConfig
-from carma.errors import ConfigError
+from carma.errors import ConfigError, ReasonerError
 from carma.memory.worldstate import ROBOT_HAND
+from carma.perception.pose import VIDEO
+from carma.perception.tracker import TrackerOptions
 from carma.pipeline.outdir import RUN_FILE
 from carma.pipeline.run import Pipeline, RunResult, _PersonState
 from carma.reasoner.prompt import Prompt
 from carma.types import Frame, PersonView, TimedTriplet
+
+
+def _serve(conn: Any, reasoner_config: Any, context: dict[str, Any]) -> None:
+    """The reasoner process: build the backend, then answer prompts until ``None`` comes."""
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: the parent decides (it waits for
+    # the answers still out, which this process gives)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        reasoner = reasoner_config.build(**context)
+    except BaseException as e:  # the parent raises it: a one-line error, as in-thread
+        conn.send(("error", _picklable(e)))
+        return
+    conn.send(("ready", None))
+    try:
+        while (prompt := conn.recv()) is not None:
+            try:
+                conn.send(("ok", reasoner.answer(prompt)))
+            except Exception as e:  # handed to the run's error handling in the parent
+                conn.send(("error", _picklable(e)))
+    except EOFError:  # the parent went away
+        pass
+    finally:
+        reasoner.close()
+
+
+def _picklable(error: BaseException) -> BaseException:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(error))
+        return error
+    except Exception:
+        return ReasonerError(f"{type(error).__name__}: {error}")
+
+
+class ReasonerProcess:
+    """A reasoner built from a :class:`~carma.config.ReasonerConfig` in a process of its own.
+
+    :meth:`answer` sends a prompt and waits for the answer (the caller's thread blocks on a
+    pipe, without the GIL); one prompt at a time, so a stateful reasoner sees them in order.
+    The child is started with ``spawn`` (the parent runs MediaPipe's threads; ``fork`` would
+    copy their locks). An error the backend raises is raised here.
+    """
+
+    def __init__(self, reasoner_config: Any, **context: Any) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve, args=(child, reasoner_config, context), name="carma-reasoner", daemon=True
+        )
+        self._proc.start()
+        child.close()
+        self._lock = threading.Lock()
+        self.pid = self._proc.pid
+        self._receive()  # "ready", or the backend's start-up error
+
+    def _receive(self) -> Any:
+        try:
+            kind, value = self._conn.recv()
+        except EOFError as e:
+            raise ReasonerError(f"the reasoner process ended (exit code {self._proc.exitcode})") from e
+        if kind == "error":
+            raise value
+        return value
+
+    def answer(self, prompt: Prompt) -> Any:
+        with self._lock:
+            self._conn.send(prompt)
+            return self._receive()
+
+    def close(self) -> None:
+        with self._lock:
+            with contextlib.suppress(OSError):
+                self._conn.send(None)
+            self._proc.join(timeout=10)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+            self._conn.close()
 
 
 @dataclass
@@ -75,12 +181,28 @@ class LivePipeline:
         config: as for :class:`~carma.pipeline.run.Pipeline`; ``scene`` names the input (a
             camera ``camera:N``, a recording) and where the object crops are found.
         max_pending: prompts waiting or in flight at most (the bounded queue).
+        reasoner_process: answer in a :class:`ReasonerProcess` (``None``: for the ``local``
+            backend built from ``config``, not for a ``reasoner`` passed in).
+        tracker: how raw frames are perceived (default: ``video`` mode, a worker per core).
         reasoner, detector, memory: passed to :class:`Pipeline` (tests, notebooks).
     """
 
-    def __init__(self, config: RunConfig, *, max_pending: int = 8, **components: Any) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        *,
+        max_pending: int = 8,
+        reasoner_process: bool | None = None,
+        tracker: TrackerOptions | None = None,
+        **components: Any,
+    ) -> None:
         if max_pending < 1:
             raise ConfigError(f"max_pending must be >= 1, got {max_pending}")
+        if reasoner_process is None:
+            reasoner_process = components.get("reasoner") is None and config.reasoner.name == "local"
+        self.reasoner_process = reasoner_process
+        self.tracker_options = tracker or TrackerOptions(mode=VIDEO, workers=os.cpu_count() or 1)
+        self._worker: ReasonerProcess | None = None
         self.pipeline = Pipeline(config, **components)
         self.config = self.pipeline.config
         self.max_pending = max_pending
@@ -90,6 +212,8 @@ class LivePipeline:
         self._latest: dict[str, int] = {}  # person -> serial of their newest prompt
         self._pending: deque[_Pending] = deque()
         self._serial = 0
+        self._last_image: Any = None
+        self.repeated = 0  # frames that repeated the image before (see _repeats)
         self._started = False
         self._finished = False
 
@@ -125,8 +249,14 @@ class LivePipeline:
         if p.raw:
             from carma.perception.tracker import PersonTracker
 
-            self._tracker = PersonTracker(memory=self._store)
-        self._pool = ThreadPoolExecutor(max_workers=config.concurrency, thread_name_prefix="carma-live")
+            self._tracker = PersonTracker(memory=self._store, options=self.tracker_options)
+        if self.reasoner_process:
+            self._worker = ReasonerProcess(
+                config.reasoner, scene=Path(config.scene), cache_dir=Path(config.out) / "cache"
+            )
+        # one thread per prompt in flight; the process answers one at a time, in order
+        workers = 1 if self._worker is not None else config.concurrency
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="carma-live")
         self._t0 = time.perf_counter()
         self._started = True
         return self
@@ -145,6 +275,10 @@ class LivePipeline:
         """Stop the workers (without waiting for answers) and close reasoner and Memory."""
         if self._started:
             self._pool.shutdown(wait=False, cancel_futures=True)
+            if self._worker is not None:
+                self._worker.close()
+            if self._tracker is not None:
+                self._tracker.close()
         self.pipeline.close()
 
     # -- frames in --------------------------------------------------------------------------
@@ -165,9 +299,27 @@ class LivePipeline:
                 p._objects_seen_at(self._store, frame.timestamp)
             frame = replace(self._tracker.update(frame), index=result.frames)
         result.frames += 1
+        if self._repeats(frame):
+            return written + self._collect(wait=False)
         for view, build in p._observe(frame, self._persons, result.triplets):
             self._ask(frame, view, build(previous=self._persons[view.person_id].previous))
         return written + self._collect(wait=False)
+
+    def _repeats(self, frame: Frame) -> bool:
+        """Whether ``frame`` shows exactly the image of the frame before. A recording replayed
+        at a camera's rate (``carma run clip.mp4 --live``, a 4 Hz bag on a 15 Hz topic)
+        repeats each image: the tracker still sees it, but the action detector and the
+        prompts' crop windows are not shown it again, so a person's motion and the crops a
+        reasoner sees are the recording's, not stretched by copies. A real camera's frames
+        always differ (sensor noise), so this never skips one of them."""
+        image, last = frame.image, self._last_image
+        self._last_image = image
+        if image is None or last is None or image.shape != last.shape:
+            return False
+        if image is last or np.array_equal(image, last):
+            self.repeated += 1
+            return True
+        return False
 
     async def run_async(self, frames: AsyncIterable[Frame]) -> LiveResult:
         """``step`` every frame of an async iterator (a ROS subscription, a websocket), then
@@ -201,7 +353,7 @@ class LivePipeline:
         done = self._journal.get((round(frame.timestamp, 6), view.person_id))
         # A stateful reasoner (``local``) is shown journaled prompts again to rebuild its state.
         ask = done is None or bool(getattr(p.reasoner, "stateful", False))
-        future = self._pool.submit(p._ask, prompt) if ask else None
+        future = self._pool.submit(p._ask, prompt, self._worker) if ask else None
         self._pending.append(_Pending(frame, view, prompt, future, time.perf_counter(), self._serial, done))
 
     def crop_of(self, person_id: str) -> Any:
@@ -280,4 +432,4 @@ class LivePipeline:
         }
 
 
-__all__ = ["LivePipeline", "LiveResult"]
+__all__ = ["LivePipeline", "LiveResult", "ReasonerProcess"]

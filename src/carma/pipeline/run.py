@@ -301,9 +301,10 @@ class Pipeline:
             return view.trigger
         return frame.index % self.config.sampling_interval == 0
 
-    def _ask(self, prompt: Prompt) -> tuple[ReasonerAnswer | None, str | None]:
+    def _ask(self, prompt: Prompt, reasoner: Any = None) -> tuple[ReasonerAnswer | None, str | None]:
+        """``reasoner`` (default: the run's) answers ``prompt``; its errors as the record's."""
         try:
-            return self.reasoner.answer(prompt), None
+            return (reasoner or self.reasoner).answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
         except EndpointUnavailable as e:  # the endpoint is down: the run stops (what was asked is in the journal)
