@@ -246,3 +246,25 @@ def test_live_loop_tracks_raw_frames_in_video_mode(clip: Path, scene_dir: Path, 
     live = LivePipeline(config, tracker=TrackerOptions(mode=STATIC))
     assert live.tracker_options.mode == STATIC
     live.close()
+
+
+@pytest.mark.slow
+def test_a_repeated_image_is_tracked_but_not_shown_to_the_detector_again(clip: Path, scene_dir: Path, tmp_path: Path):
+    """A recording replayed at a camera's rate repeats each image: prompts come only from
+    the first copy, as the detector sees the recording's motion, not its copies."""
+    from raw_clips import person_frames
+
+    from carma.types import Frame
+
+    images = person_frames(scene_dir)
+    with _slow_server() as server:
+        reasoner = get_reasoner(f"openai:{MODEL}", base_url=server.base_url)
+        config = RunConfig(scene=clip, configuration=Configuration.TRIGGER, reasoner=f"openai:{MODEL}",
+                           out=tmp_path / "o", objects=scene_dir / "object_images", detector="pose")  # fmt: skip
+        with LivePipeline(config, reasoner=reasoner, max_pending=64) as live:
+            for i, image in enumerate(images):
+                for copy in range(2):  # each image twice, the copy a camera frame later
+                    live.step(Frame(timestamp=1742756700 + i / 4 + copy / 15, persons=(), index=0, image=image.copy()))
+    result = live.result
+    assert result.frames == 2 * len(images) and live.repeated == len(images)
+    assert result.prompts and all(p.frame % 2 == 0 for p in result.prompts)  # only first copies asked about
