@@ -1,14 +1,21 @@
-"""Perception benchmark: person crops per second (pose + tracking) and RGB-D object detection.
+"""Perception benchmark: person crops per second (pose + tracking + action detector) and RGB-D objects.
 
-Runs on ONE core (CPU affinity, OpenCV/OpenMP/TFLite threads 1), on the real scene_009 crops
-and on synthetic 640x480 RGB-D table scenes. Prints a table and writes
-``benchmarks/results/perception.md``.
+Three persons per frame (scene_009's real crops side by side, 960x300, JPEG-decoded as a
+camera's frames are), the same frames through, in ONE run on this machine:
+
+* today's sequential path: one thread, ``static`` pose mode (``PersonTracker()``);
+* the recorded path as it runs now: ``static`` on the stages of :mod:`carma.perception.stages`
+  with 2 pose workers (bit-identical to the sequential one);
+* the live path: ``video`` pose mode, 2 pose workers, on the stages;
+
+each as frames/s, person crops/s and the ratio to the sequential path. Then scene_009's
+recording (its 148-frame MP4, ``tests/pipeline/raw_clips.scene_as_video``) in both modes:
+whether the tracks and the ``pose`` detector's triggers equal the static path's. Then
+RGB-D object detection on synthetic 640x480 table scenes. Prints a table, writes
+``benchmarks/results/perception.md``; the load average is printed with it (the machine may
+be shared).
 
     CARMA_DATA=../shared/datasets/carma .venv/bin/python benchmarks/bench_perception.py
-
-The pose benchmark takes ``--action-detector module:factory``: a callable returning an object
-with ``update(frame) -> frame`` (the pipeline component shape); it then runs on every tracked
-frame and its time is included, so the action detector can be measured in the same loop.
 """
 
 from __future__ import annotations
@@ -20,77 +27,114 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TF_N
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import importlib  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pipeline"))
 
-def one_core() -> str:
+#: What the machine is asked: three persons at a camera's 15 frames/s.
+TARGET_CROPS_S = 45.0
+
+
+def loadavg() -> str:
+    """The 1, 5 and 15 min load averages (``/proc/loadavg``)."""
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
+
+
+def three_person_frames(crops: list[np.ndarray]) -> list[bytes]:
+    """Composites of three real crops (320x300 each, the middle one mirrored) as JPEG."""
     import cv2
 
-    cv2.setNumThreads(1)
-    if hasattr(os, "sched_setaffinity"):
-        first = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {first})
-        return f"core {first}"
-    return "all cores (no affinity on this OS)"
+    out = []
+    for i in range(len(crops)):
+        tiles = [cv2.resize(crops[(i + k * 40) % len(crops)], (320, 300)) for k in range(3)]
+        image = np.hstack([tiles[0], tiles[1][:, ::-1], tiles[2]])
+        out.append(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes())
+    return out
 
 
-def load_factory(spec: str | None) -> Callable[[], Any] | None:
-    """``module:attr`` to a callable (the action detector hook)."""
-    if not spec:
-        return None
-    module, _, attr = spec.partition(":")
-    return getattr(importlib.import_module(module), attr or "create")
+def decoded(jpegs: list[bytes]) -> Iterator[Any]:
+    """The frames as a source gives them: decoded one by one, 4 per second of clock."""
+    import cv2
 
-
-def bench_pose(
-    crops: list[np.ndarray], repeat: int = 1, action_detector: Any = None, multi: bool = False
-) -> dict[str, float]:
-    """Person crops through PersonTracker (pose + tracking), optionally + an action detector.
-
-    ``multi`` composes three crops side by side per frame (three people) instead.
-    """
-    from carma.perception.tracker import PersonTracker
     from carma.types import Frame
 
-    frames = []
-    for r in range(repeat):
-        for i, crop in enumerate(crops):
-            image = crop
-            if multi:
-                import cv2
+    for i, data in enumerate(jpegs):
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        yield Frame(timestamp=1000.0 + i / 4, persons=(), index=i, image=image)
 
-                tiles = [cv2.resize(crops[(i + k * 40) % len(crops)], (320, 300)) for k in range(3)]
-                image = np.hstack([tiles[0], tiles[1][:, ::-1], tiles[2]])
-            frames.append(Frame(timestamp=r * 1000.0 + i / 4, persons=(), index=len(frames), image=image))
-    with PersonTracker() as tracker:
-        tracker.update(frames[0])  # model load and warm-up not timed
+
+def bench_pose(jpegs: list[bytes], mode: str, workers: int, stages: bool) -> dict[str, Any]:
+    """The frames through PersonTracker + the ``pose`` action detector; per frame the ids."""
+    from carma.perception.action import pose_frame_detector
+    from carma.perception.stages import perceive
+    from carma.perception.tracker import PersonTracker, TrackerOptions
+
+    detector = pose_frame_detector()
+    with PersonTracker(options=TrackerOptions(mode=mode, workers=workers)) as tracker:
+        tracker.update(next(decoded(jpegs[:1])))  # model load and warm-up not timed
         tracker.reset()
-        persons = 0
+        persons, ids = 0, []
         t0 = time.perf_counter()
+        frames = perceive(decoded(jpegs), tracker) if stages else (tracker.update(f) for f in decoded(jpegs))
         for frame in frames:
-            out = tracker.update(frame)
-            if action_detector is not None:
-                out = action_detector.update(out)
+            out = detector.update(frame)
             persons += len(out.persons)
+            ids.append(sorted(v.person_id for v in out.persons))
         elapsed = time.perf_counter() - t0
-        calls = tracker.pose.calls
-    return {
-        "frames": len(frames),
-        "persons": persons,
-        "seconds": elapsed,
-        "frames_per_s": len(frames) / elapsed,
-        "persons_per_s": persons / elapsed,
-        "model_calls_per_frame": calls / (len(frames) + 1),
-    }
+        calls, detections = tracker.pose.calls, tracker.pose.detections
+    n = len(jpegs)
+    return {"frames": n, "persons": persons, "seconds": elapsed, "frames_per_s": n / elapsed,
+            "persons_per_s": persons / elapsed, "calls_per_frame": calls / (n + 1),
+            "detections_per_frame": detections / (n + 1), "ids": ids}  # fmt: skip
+
+
+def tracks_and_triggers(scene_dir: Path) -> dict[str, Any]:
+    """scene_009's recording in both modes (sequentially, one worker): ids and triggers."""
+    from raw_clips import scene_as_video
+
+    from carma.perception.action import get_detector
+    from carma.perception.sources import open_source
+    from carma.perception.tracker import PersonTracker, TrackerOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        video, _ = scene_as_video(scene_dir, Path(tmp) / "scene.mp4")
+        with open_source(str(video)) as source:
+            frames = list(source)
+    out: dict[str, Any] = {"frames": len(frames)}
+    for mode in ("static", "video"):
+        detector = get_detector("pose")
+        ids, triggers = [], []
+        with PersonTracker(options=TrackerOptions(mode=mode)) as tracker:
+            for i, frame in enumerate(frames):
+                views = [detector.update(v) for v in tracker.update(frame).persons]
+                ids.append(sorted(v.person_id for v in views))
+                triggers += [(i, v.person_id) for v in views if v.trigger]
+        out[mode] = {"ids": ids, "triggers": triggers}
+    return out
+
+
+def trigger_match(a: list[tuple[int, str]], b: list[tuple[int, str]], slack: int = 1) -> int:
+    """Triggers of ``a`` with one of ``b`` for the same person within ``slack`` frames (one-to-one)."""
+    left = list(b)
+    hits = 0
+    for i, pid in a:
+        near = [t for t in left if t[1] == pid and abs(t[0] - i) <= slack]
+        if near:
+            left.remove(min(near, key=lambda t: abs(t[0] - i)))
+            hits += 1
+    return hits
 
 
 def bench_objects(seeds: list[int]) -> dict[str, float]:
@@ -121,50 +165,73 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", help="CARMA data root (default: $CARMA_DATA)")
     parser.add_argument("--scene", default="scene_009_PsortO")
-    parser.add_argument("--repeat", type=int, default=1, help="passes over the scene's crops")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="pose workers of the new paths")
     parser.add_argument("--object-frames", type=int, default=20)
-    parser.add_argument("--action-detector", help="module:factory of an action detector to time with pose")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "perception.md"))
     args = parser.parse_args(argv)
 
-    where = one_core()
+    import cv2
+
+    cv2.setNumThreads(1)
     from carma.datasets import CarmaScene, resolve_scene
 
-    scene = CarmaScene.open(resolve_scene(args.scene, args.data))
-    crops = [ref.load().persons[0].crop for ref in scene.frames]
-    factory = load_factory(args.action_detector)
-    detector = factory() if factory else None
-
-    single = bench_pose(crops, args.repeat, detector)
-    multi = bench_pose(crops, 1, detector, multi=True)
+    scene_dir = resolve_scene(args.scene, args.data)
+    scene = CarmaScene.open(scene_dir)
+    load_before = loadavg()
+    jpegs = three_person_frames([ref.load().persons[0].crop for ref in scene.frames])
+    w = args.workers
+    runs = [
+        ("today's sequential path (static, 1 thread)", bench_pose(jpegs, "static", 1, stages=False)),
+        (f"recorded path: static, stages, {w} pose workers", bench_pose(jpegs, "static", w, stages=True)),
+        (f"live path: video, stages, {w} pose workers", bench_pose(jpegs, "video", w, stages=True)),
+    ]
+    base = runs[0][1]
+    modes = tracks_and_triggers(scene_dir)
     objects = bench_objects(list(range(args.object_frames)))
+    load_after = loadavg()
 
-    label = f" + {args.action_detector}" if args.action_detector else ""
-    rows = [
-        ("pose + tracking" + label + ", 1 person/frame (real crops)",
-         f"{single['persons_per_s']:.1f} person crops/s",
-         f"{single['frames']} frames, {1000 * single['seconds'] / single['frames']:.1f} ms/frame, "
-         f"{single['model_calls_per_frame']:.2f} pose calls/frame", ">= 15/s"),
-        ("pose + tracking" + label + ", 3 persons/frame (composites)",
-         f"{multi['persons_per_s']:.1f} person crops/s",
-         f"{multi['frames_per_s']:.1f} frames/s, {multi['model_calls_per_frame']:.2f} pose calls/frame", ""),
-        ("object detection, 640x480 RGB-D",
-         f"{objects['median_ms']:.0f} ms/frame (median)",
-         f"p95 {objects['p95_ms']:.0f} ms, max {objects['max_ms']:.0f} ms, "
-         f"{objects['objects_per_frame']:.1f} objects/frame, {objects['frames']} frames", "<= 200 ms"),
-    ]  # fmt: skip
+    rows = []
+    for name, r in runs:
+        same = "same ids as sequential" if r["ids"] == base["ids"] else "ids differ from sequential"
+        rows.append((f"3 persons/frame: {name}", f"{r['persons_per_s']:.1f} person crops/s",
+                     f"{r['frames_per_s']:.1f} frames/s, ×{r['persons_per_s'] / base['persons_per_s']:.2f} "
+                     f"vs sequential, {r['calls_per_frame']:.2f} pose calls/frame "
+                     f"({r['detections_per_frame']:.2f} with person detection), {same}",
+                     f">= {TARGET_CROPS_S:g}/s" if "live" in name else ""))  # fmt: skip
+    st, vi = modes["static"], modes["video"]
+    same_ids = sum(a == b for a, b in zip(st["ids"], vi["ids"], strict=True))
+    exact = len(set(st["triggers"]) & set(vi["triggers"]))
+    near = trigger_match(st["triggers"], vi["triggers"])
+    rows.append((f"{scene.name} recording ({modes['frames']} frames): tracks, video vs static",
+                 f"{same_ids}/{modes['frames']} frames same ids",
+                 f"ids {sorted({i for f in st['ids'] for i in f})} (static) / "
+                 f"{sorted({i for f in vi['ids'] for i in f})} (video)", "all"))  # fmt: skip
+    rows.append((f"{scene.name} recording: `pose` triggers, video vs static",
+                 f"{len(vi['triggers'])} vs {len(st['triggers'])}",
+                 f"{exact} at the same frame, {near} within ±1 frame; static-only frames "
+                 f"{[i for i, _ in st['triggers'] if (i, _) not in set(vi['triggers'])]}, video-only "
+                 f"{[i for i, _ in vi['triggers'] if (i, _) not in set(st['triggers'])]}", ""))  # fmt: skip
+    rows.append(("object detection, 640x480 RGB-D", f"{objects['median_ms']:.0f} ms/frame (median)",
+                 f"p95 {objects['p95_ms']:.0f} ms, max {objects['max_ms']:.0f} ms, "
+                 f"{objects['objects_per_frame']:.1f} objects/frame, {objects['frames']} frames",
+                 "<= 200 ms"))  # fmt: skip
     header = "| benchmark | result | details | target |\n| --- | --- | --- | --- |\n"
     table = header + "".join(f"| {a} | {b} | {c} | {d} |\n" for a, b, c, d in rows)
-    machine = f"{platform.processor() or platform.machine()}, Python {platform.python_version()}, {where}"
+    machine = (
+        f"{platform.processor() or platform.machine()}, Python {platform.python_version()}, {os.cpu_count()} cores"
+    )
+    note = (f"load average {load_before} before, {load_after} after (1, 5, 15 min; "
+            f"a shared machine is slower)")  # fmt: skip
     text = (
         "# Perception benchmark\n\n"
-        f"`benchmarks/bench_perception.py` on {machine}; scene {scene.name} ({len(crops)} crops).\n\n" + table
+        f"`benchmarks/bench_perception.py` on {machine}; scene {scene.name} ({len(jpegs)} composite frames "
+        f"of three persons, 960x300 JPEG); {note}.\n\n" + table
     )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
     sys.stdout.write(table)
-    sys.stdout.write(f"\nwritten to {out}\n")
+    sys.stdout.write(f"\n{note}\nwritten to {out}\n")
     return 0
 
 
