@@ -55,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pipeline"))
 from raw_clips import person_frames, scene_as_video  # noqa: E402
 
+from bench_perception import loadavg  # noqa: E402
 from carma.config import Configuration, RunConfig  # noqa: E402
 from carma.datasets import CarmaScene, resolve_scene  # noqa: E402
 from carma.pipeline import Pipeline  # noqa: E402
@@ -68,14 +69,6 @@ ANSWER_S = 0.5
 #: What the live loop is asked: no prompt dropped, p95 trigger -> triplet, F1 near the blocking run's.
 TARGET_P95_S = 1.5
 TARGET_F1_GAP = 0.05
-
-
-def loadavg() -> str:
-    """The 1, 5 and 15 min load averages (``/proc/loadavg``)."""
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "unknown"
 
 
 def local_config(scene: Path, objects: Path, out: Path) -> RunConfig:
@@ -92,14 +85,18 @@ def event_f1(scene_dir: Path, triplets: list[Any]) -> float:
     return float(score_events(gt, match_actors(gt, triplets, 5.0).apply(triplets), 5.0).counts.f1)
 
 
-def run_local_blocking(video: Path, objects: Path, out: Path, scene_dir: Path) -> dict[str, Any]:
-    pipeline = Pipeline(local_config(video, objects, out))
+def timed_run(pipeline: Pipeline) -> tuple[Any, float]:
+    """``pipeline.run()`` and its seconds; the pipeline closed after."""
     try:
         t0 = time.perf_counter()
         result = pipeline.run()
-        seconds = time.perf_counter() - t0
+        return result, time.perf_counter() - t0
     finally:
         pipeline.close()
+
+
+def run_local_blocking(video: Path, objects: Path, out: Path, scene_dir: Path) -> dict[str, Any]:
+    result, seconds = timed_run(Pipeline(local_config(video, objects, out)))
     return {"frames": result.frames, "seconds": seconds, "prompts": len(result.prompts),
             "f1": event_f1(scene_dir, result.triplets)}  # fmt: skip
 
@@ -164,13 +161,7 @@ def config(scene: Path, objects: Path, out: Path) -> RunConfig:
 
 def run_blocking(video: Path, objects: Path, out: Path, base_url: str) -> dict[str, float]:
     reasoner = get_reasoner(f"openai:{MODEL}", base_url=base_url)
-    pipeline = Pipeline(config(video, objects, out), reasoner=reasoner)
-    try:
-        t0 = time.perf_counter()
-        result = pipeline.run()
-        seconds = time.perf_counter() - t0
-    finally:
-        pipeline.close()
+    result, seconds = timed_run(Pipeline(config(video, objects, out), reasoner=reasoner))
     return {"frames": result.frames, "seconds": seconds, "prompts": len(result.prompts)}
 
 
