@@ -27,18 +27,21 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TF_N
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import importlib  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Iterator  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pipeline"))
+
+POSE_DETECTOR = "carma.perception.action:pose_frame_detector"
 
 #: What the machine is asked: three persons at a camera's 15 frames/s.
 TARGET_CROPS_S = 45.0
@@ -75,13 +78,18 @@ def decoded(jpegs: list[bytes]) -> Iterator[Any]:
         yield Frame(timestamp=1000.0 + i / 4, persons=(), index=i, image=image)
 
 
-def bench_pose(jpegs: list[bytes], mode: str, workers: int, stages: bool) -> dict[str, Any]:
-    """The frames through PersonTracker + the ``pose`` action detector; per frame the ids."""
-    from carma.perception.action import pose_frame_detector
+def load_factory(spec: str) -> Callable[[], Any]:
+    """``module:attr`` to a callable (the action detector hook)."""
+    module, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(module), attr or "create")
+
+
+def bench_pose(jpegs: list[bytes], mode: str, workers: int, stages: bool, detector_spec: str) -> dict[str, Any]:
+    """The frames through PersonTracker + the action detector; per frame the ids."""
     from carma.perception.stages import perceive
     from carma.perception.tracker import PersonTracker, TrackerOptions
 
-    detector = pose_frame_detector()
+    detector = load_factory(detector_spec)()
     with PersonTracker(options=TrackerOptions(mode=mode, workers=workers)) as tracker:
         tracker.update(next(decoded(jpegs[:1])))  # model load and warm-up not timed
         tracker.reset()
@@ -167,6 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene", default="scene_009_PsortO")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="pose workers of the new paths")
     parser.add_argument("--object-frames", type=int, default=20)
+    parser.add_argument(
+        "--action-detector",
+        default=POSE_DETECTOR,
+        help="module:factory of the action detector timed with pose: a callable returning an object with "
+        f"update(frame) -> frame (default {POSE_DETECTOR})",
+    )
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "perception.md"))
     args = parser.parse_args(argv)
 
@@ -181,9 +195,12 @@ def main(argv: list[str] | None = None) -> int:
     jpegs = three_person_frames([ref.load().persons[0].crop for ref in scene.frames])
     w = args.workers
     runs = [
-        ("today's sequential path (static, 1 thread)", bench_pose(jpegs, "static", 1, stages=False)),
-        (f"recorded path: static, stages, {w} pose workers", bench_pose(jpegs, "static", w, stages=True)),
-        (f"live path: video, stages, {w} pose workers", bench_pose(jpegs, "video", w, stages=True)),
+        ("today's sequential path (static, 1 thread)", bench_pose(jpegs, "static", 1, False, args.action_detector)),
+        (
+            f"recorded path: static, stages, {w} pose workers",
+            bench_pose(jpegs, "static", w, True, args.action_detector),
+        ),
+        (f"live path: video, stages, {w} pose workers", bench_pose(jpegs, "video", w, True, args.action_detector)),
     ]
     base = runs[0][1]
     modes = tracks_and_triggers(scene_dir)
