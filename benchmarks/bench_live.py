@@ -101,7 +101,9 @@ def run_local_blocking(video: Path, objects: Path, out: Path, scene_dir: Path) -
             "f1": event_f1(scene_dir, result.triplets)}  # fmt: skip
 
 
-def run_local_camera(video: Path, objects: Path, out: Path, scene_dir: Path, fps: float) -> dict[str, Any]:
+def run_local_camera(
+    video: Path, objects: Path, out: Path, scene_dir: Path, fps: float, pose_workers: int | None = None
+) -> dict[str, Any]:
     """The recording shown by a camera at ``fps`` in real time; the loop takes the newest frame."""
     from carma.perception.sources import open_source
 
@@ -109,7 +111,10 @@ def run_local_camera(video: Path, objects: Path, out: Path, scene_dir: Path, fps
         recorded = [(f.timestamp, f.image) for f in source]
     times = [t for t, _ in recorded]
     duration = times[-1] - times[0] + float(np.median(np.diff(times)))
-    live = LivePipeline(local_config(video, objects, out), max_pending=8)  # frames come from step()
+    from carma.perception.tracker import TrackerOptions
+
+    tracker = TrackerOptions(mode="video", workers=pose_workers) if pose_workers else None  # None: the default
+    live = LivePipeline(local_config(video, objects, out), max_pending=8, tracker=tracker)  # frames from step()
     try:
         live.start()  # the reasoner's process is up and ready before the camera starts
         t0 = time.perf_counter()
@@ -263,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene", default="scene_009_PsortO")
     parser.add_argument("--data", type=Path)
     parser.add_argument("--camera-fps", type=float, default=15.0, help="the simulated camera's rate with local (15)")
+    parser.add_argument("--pose-workers", type=int, help="the live tracker's pose workers (default: LivePipeline's)")
     parser.add_argument("--fake-vlm-fps", default="", help="also the fake-VLM runs at these camera rates (4,8)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "live.md"))
     args = parser.parse_args(argv)
@@ -275,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         video, _ = scene_as_video(scene_dir, Path(tmp) / "clip.mp4")
         blocking = run_local_blocking(video, objects, Path(tmp) / "blocking", scene_dir)
-        camera = run_local_camera(video, objects, Path(tmp) / "camera", scene_dir, args.camera_fps)
+        camera = run_local_camera(video, objects, Path(tmp) / "camera", scene_dir, args.camera_fps, args.pose_workers)
         rates = [float(r) for r in args.fake_vlm_fps.split(",") if r]
         extra = fake_vlm_rows(scene_dir, objects, rates, Path(tmp)) if rates else []
     load_after = loadavg()
