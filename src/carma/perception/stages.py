@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from typing import Any
 
 from carma.types import Frame
@@ -43,7 +43,7 @@ def needs_tracking(frame: Frame) -> bool:
     return frame.image is not None and not frame.persons
 
 
-def staged(items: Iterable[Any], *stages: Callable[[Any], Any], depth: int = DEPTH) -> Iterator[Any]:
+def staged(items: Iterable[Any], *stages: Callable[[Any], Any], depth: int = DEPTH) -> Generator[Any, None, None]:
     """``stage_n(...stage_1(item))`` for each item, in order: iterating ``items`` and each
     stage on a thread of its own, ``depth`` items between two of them."""
     stop = threading.Event()
@@ -119,7 +119,7 @@ def perceive(
     *,
     on_first: Callable[[Frame], None] | None = None,
     depth: int = DEPTH,
-) -> Iterator[Frame]:
+) -> Generator[Frame, None, None]:
     """``frames`` with their persons found by ``tracker`` (a :class:`PersonTracker`), in
     order, over three stages (see the module docstring). Frames that need no tracking
     (:func:`needs_tracking`) pass unchanged. ``on_first`` is called, in the caller's thread,

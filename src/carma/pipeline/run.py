@@ -22,6 +22,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -243,14 +244,16 @@ class Pipeline:
             source = open_source(str(self.config.scene), **source_options(self.config))
         else:
             source = DatasetSource(self.scene)
-        with source:
+        # the stages (threads reading the source) end before the source closes
+        with source, contextlib.ExitStack() as stages:
             frames: Iterable[Frame] = source
             if self.raw:  # decoding, pose and tracking as stages on the cores, in frame order
                 from carma.perception.stages import needs_tracking, perceive
                 from carma.perception.tracker import PersonTracker
 
                 tracker = PersonTracker(memory=store)
-                frames = perceive(source, tracker, on_first=lambda f: self._objects_seen_at(store, f.timestamp))
+                staged = perceive(source, tracker, on_first=lambda f: self._objects_seen_at(store, f.timestamp))
+                frames = stages.enter_context(contextlib.closing(staged))
             for index, frame in enumerate(frames):
                 if tracker is not None and needs_tracking(frame):
                     frame = replace(frame, index=index)
