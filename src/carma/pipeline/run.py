@@ -22,13 +22,14 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -214,15 +215,20 @@ class Pipeline:
         then each of ``transforms`` (e.g. :mod:`carma.testing.variants`)."""
         store = self._open_memory()
         tracker: Any = None
-        with self.input.open() as source:
-            for index, frame in enumerate(source):
-                if frame.image is not None and not frame.persons:
-                    if tracker is None:
-                        from carma.perception.tracker import PersonTracker
+        source = self.input.open()
+        # the stages (threads reading the source) end before the source closes
+        with source, contextlib.ExitStack() as stages:
+            frames: Iterable[Frame] = source
+            if self.raw:  # decoding, pose and tracking as stages on the cores, in frame order
+                from carma.perception.stages import needs_tracking, perceive
+                from carma.perception.tracker import PersonTracker
 
-                        tracker = PersonTracker(memory=store)
-                        self._objects_seen_at(store, frame.timestamp)
-                    frame = replace(tracker.update(frame), index=index)
+                tracker = PersonTracker(memory=store)
+                staged = perceive(source, tracker, on_first=lambda f: self._objects_seen_at(store, f.timestamp))
+                frames = stages.enter_context(contextlib.closing(staged))
+            for index, frame in enumerate(frames):
+                if tracker is not None and needs_tracking(frame):
+                    frame = replace(frame, index=index)
                 for transform in self.transforms:
                     frame = transform(frame)
                 self._frames_seen += 1  # a run that got a frame this far is kept when it fails
@@ -268,9 +274,10 @@ class Pipeline:
             return view.trigger
         return frame.index % self.config.sampling_interval == 0
 
-    def _ask(self, prompt: Prompt) -> tuple[ReasonerAnswer | None, str | None]:
+    def _ask(self, prompt: Prompt, reasoner: Any = None) -> tuple[ReasonerAnswer | None, str | None]:
+        """``reasoner`` (default: the run's) answers ``prompt``; its errors as the record's."""
         try:
-            return self.reasoner.answer(prompt), None
+            return (reasoner or self.reasoner).answer(prompt), None
         except VLMResponseError as e:
             return None, self._redact(f"invalid answer: {e}")
         except EndpointUnavailable as e:  # the endpoint is down: the run stops (what was asked is in the journal)
