@@ -167,3 +167,71 @@ def test_deterministic_and_box_convention() -> None:
 def test_bad_input_raises(build: object, error: type[Exception]) -> None:
     with pytest.raises(error):
         build()  # type: ignore[operator]
+
+
+def _scene_with_two_objects() -> tuple[ObjectLocalizer, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(3)
+    red = np.full((60, 60, 3), 230, np.uint8)
+    cv2.circle(red, (30, 30), 18, (30, 60, 220), -1)
+    bowl = np.full((70, 70, 3), 230, np.uint8)
+    cv2.circle(bowl, (35, 35), 25, (30, 30, 30), -1)
+    image = (rng.random((220, 260, 3)) * 60 + 150).astype(np.uint8)
+    image[100:160, 40:100] = red
+    image[20:90, 150:220] = bowl
+    face = np.zeros(image.shape[:2], np.uint8)
+    face[0:40, 0:60] = 1
+    loc = ObjectLocalizer([("red", red), ("bowl", bowl)], scales=(0.8, 0.9, 1.0, 1.1, 1.2))
+    return loc, image, face
+
+
+def test_prepared_image_locates_exactly_as_the_image() -> None:
+    """One prepared pyramid, shared by every object and scale of a crop, gives bit-identical
+    locations to preparing the image on every call (the reasoner's answers rest on it)."""
+    loc, image, face = _scene_with_two_objects()
+    prepared = loc.prepare(image, suppress=face)
+    for ids, scales in ((["red"], (0.9, 1.0, 1.1)), (["bowl"], None), (None, (1.2,)), (["red"], (0.8,))):
+        assert loc.locate(prepared, object_ids=ids, scales=scales) == loc.locate(
+            image, object_ids=ids, scales=scales, suppress=face
+        )
+    assert loc.locate(prepared)["red"].score > 0.5  # it found the object, not only agreed
+    other, _, _ = _scene_with_two_objects()
+    with pytest.raises(PerceptionError, match="prepared"):
+        other.locate(prepared)
+
+
+def test_backprojection_from_bins_is_the_table_lookup() -> None:
+    """The colour model read through flat bins equals the (hue, saturation) table look-up,
+    with hue-less pixels (low saturation, dark) at zero."""
+    loc, image, _ = _scene_with_two_objects()
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    hsv[:10, :, 1] = 5  # grey: no hue
+    hsv[10:20, :, 2] = 5  # dark: no hue
+    table = loc._prob_tables["red"]
+    hb = np.minimum((hsv[..., 0].astype(np.int32) * 30) // 180, 29)
+    sb = np.minimum((hsv[..., 1].astype(np.int32) * 16) // 256, 15)
+    want = table[hb, sb]
+    want[:20] = 0.0
+    got = loc.backproject(hsv, "red")
+    assert np.array_equal(got, want)
+    assert got[100:160, 40:100].max() > 0.5  # the red disc is typical of "red"
+
+
+def test_colour_cue_is_silhouette_minus_ring() -> None:
+    """The colour cue in one correlation equals the silhouette's mean colour probability
+    minus RING_PENALTY times the ring's (two correlations), to float precision."""
+    from carma.perception.localize import RING_PENALTY
+
+    loc, image, _ = _scene_with_two_objects()
+    red = loc.templates[0]
+    m = cv2.resize(red.mask.astype(np.float32), (30, 30), interpolation=cv2.INTER_AREA)
+    m = (m > 0.5).astype(np.float32)
+    ring = cv2.dilate(m, np.ones((11, 11), np.uint8)) - m
+    prob = loc.backproject(cv2.cvtColor(image, cv2.COLOR_BGR2HSV), "red")
+    two = (
+        cv2.matchTemplate(prob, m, cv2.TM_CCORR) / m.sum()
+        - RING_PENALTY * cv2.matchTemplate(prob, ring, cv2.TM_CCORR) / ring.sum()
+    )
+    kernel = (m / m.sum() - RING_PENALTY * ring / ring.sum()).astype(np.float32)
+    one = cv2.matchTemplate(prob, kernel, cv2.TM_CCORR)
+    assert np.abs(one - two).max() < 1e-5
+    assert two.max() > 0.3

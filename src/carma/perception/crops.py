@@ -166,8 +166,10 @@ class CropMeasurer:
             nx, ny = obs.keypoints[NOSE, :2]
             cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
         scale = self.scale_of(person)
+        # One padded pyramid of the crop serves every object and scale looked for in it.
+        prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
-            scale.calibrate(crop, obs, localizer, face)
+            scale.calibrate(prepared, obs, localizer)
         # Localise every fruit-like (chromatic) object at its known scale; one never seen
         # clearly enough to calibrate is searched at the scene's typical scale once the
         # calibration attempts are used up.
@@ -179,11 +181,11 @@ class CropMeasurer:
             sc = scale.object_scale(obj)
             if sc is None:
                 continue
-            locations.update(localizer.locate(crop, object_ids=[obj], scales=probe_scales(sc), suppress=face))
+            locations.update(localizer.locate(prepared, object_ids=[obj], scales=probe_scales(sc)))
         robot = next((t for t in localizer.templates if t.object_id == ROBOT_HAND), None)
         if robot is not None:
             scales = SceneScale.plausible_scales(robot, obs)
-            locations.update(localizer.locate(crop, object_ids=[ROBOT_HAND], suppress=face, scales=scales))
+            locations.update(localizer.locate(prepared, object_ids=[ROBOT_HAND], scales=scales))
         contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations)
         return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person)
 

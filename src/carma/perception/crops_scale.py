@@ -22,7 +22,7 @@ import numpy as np
 
 from carma.perception.crops_types import REST_BELOW_SHOULDERS
 from carma.perception.hands import HandObservation
-from carma.perception.localize import WIDE_SCALES, ObjectLocalizer
+from carma.perception.localize import WIDE_SCALES, ObjectLocalizer, PreparedImage
 from carma.types import ROBOT_HAND
 
 logger = logging.getLogger(__name__)
@@ -113,11 +113,12 @@ class SceneScale:
         lo, hi = MIN_OBJECT_SW * obs.scale / side, MAX_OBJECT_SW * obs.scale / side
         return [sc for sc in WIDE_SCALES if lo <= sc <= hi] or [min(WIDE_SCALES, key=lambda v: abs(v - lo))]
 
-    def calibrate(self, crop: np.ndarray, obs: HandObservation, localizer: ObjectLocalizer, face: np.ndarray) -> None:
+    def calibrate(self, crop: PreparedImage, obs: HandObservation, localizer: ObjectLocalizer) -> None:
         """Learn each object's size relative to the person (scenes differ in zoom and
         distance) from confident localisations on the table, below the shoulders, at a
         physically plausible size; two crops must agree on it, so one chance match (a dark
-        chair leg for a black bowl) does not decide."""
+        chair leg for a black bowl) does not decide. ``crop`` is prepared by ``localizer``
+        with the face suppressed (skin has the colours of fruit)."""
         todo = [
             t
             for t in localizer.templates
@@ -140,7 +141,7 @@ class SceneScale:
                 typical = self.typical()
                 near = [sc for sc in scales if abs(np.log(sc / typical)) <= np.log(SCALE_SPREAD)]
                 scales = near or scales
-            loc = localizer.locate(crop, object_ids=[obj], suppress=face, scales=scales).get(obj)
+            loc = localizer.locate(crop, object_ids=[obj], scales=scales).get(obj)
             if loc is None or loc.score < CALIBRATION_SCORE:
                 continue
             if (loc.centre[1] - obs.shoulders[1]) / obs.scale < REST_BELOW_SHOULDERS:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from carma.perception.imagecache import ImageCache
-from carma.perception.mpgraph import LazyGraph, bundled
+from carma.perception.mpgraph import LazyGraph, bundled, import_mediapipe
 
 #: Up to this many hands per crop: the crop owner's two and another person's two.
 MAX_HANDS = 4
@@ -39,7 +39,7 @@ class HandLandmarker(LazyGraph):
         ]
 
     def _build(self) -> Any:
-        import mediapipe as mp
+        mp = import_mediapipe()
 
         return mp.solutions.hands.Hands(
             static_image_mode=True, max_num_hands=MAX_HANDS, model_complexity=1, min_detection_confidence=MIN_HAND_SCORE

@@ -134,6 +134,18 @@ def foreground_mask(reference: np.ndarray) -> np.ndarray:
     return out
 
 
+def _finite(values: np.ndarray) -> np.ndarray:
+    """``values`` with NaN and infinities set to 0, in place (a masked correlation over a
+    flat window divides by zero)."""
+    values[~np.isfinite(values)] = 0.0
+    return values
+
+
+def _hue_is_noise(hsv: np.ndarray) -> np.ndarray:
+    """Where a pixel's hue says nothing: low saturation or dark."""
+    return (hsv[..., 1] < MIN_SATURATION) | (hsv[..., 2] < MIN_VALUE)
+
+
 def _hs_hist(hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
     import cv2
 
@@ -163,6 +175,7 @@ class ObjectLocalizer:
         import cv2
 
         self.scales = tuple(sorted(scales))
+        self._nearest: dict[float, float] = {}
         templates: list[_Template] = []
         hists: dict[str, np.ndarray] = {}
         bg_hist = np.zeros((H_BINS, S_BINS))
@@ -197,7 +210,7 @@ class ObjectLocalizer:
         # Pyramid levels (image scale factors) and, per (object, scale), the level and the
         # template/mask/ring at that level.
         self._levels: tuple[float, ...] = tuple(float(LEVEL_RATIO**-k) for k in range(12))
-        self._scaled: dict[tuple[str, float], tuple[int, np.ndarray, np.ndarray, np.ndarray, float, float]] = {}
+        self._scaled: dict[tuple[str, float], tuple[int, np.ndarray, np.ndarray]] = {}
         self._shape_masks: dict[tuple[str, float], np.ndarray] = {}
         self._half_masks: dict[tuple[str, float], list[np.ndarray]] = {}
         for t in templates:
@@ -217,7 +230,13 @@ class ObjectLocalizer:
                 # wherever the object is moved to.
                 margin = max(3, (min(tw, th) // 6) | 1)
                 shape_mask = cv2.dilate(m, np.ones((margin, margin), np.uint8))
-                self._scaled[(t.object_id, s)] = (level, gray, m, ring, float(m.sum()), float(ring.sum()))
+                # The colour cue in one correlation: the silhouette's mean object colour minus
+                # RING_PENALTY times the ring's (correlation is linear in the kernel).
+                msum, rsum = float(m.sum()), float(ring.sum())
+                kernel = m / max(msum, 1.0)
+                if rsum > 0:
+                    kernel = kernel - RING_PENALTY * ring / rsum
+                self._scaled[(t.object_id, s)] = (level, gray, kernel.astype(np.float32))
                 self._shape_masks[(t.object_id, s)] = shape_mask
                 if not t.chromatic:
                     # Achromatic objects are found by shape alone; a hand over one half of
@@ -241,7 +260,11 @@ class ObjectLocalizer:
         return tuple(t.object_id for t in self.templates)
 
     def _nearest_scale(self, wanted: float) -> float:
-        return min(self.scales, key=lambda c: abs(float(np.log(c / max(wanted, 1e-6)))))
+        # Memoised: every localisation of a crop asks for the same few scales.
+        near = self._nearest.get(wanted)
+        if near is None:
+            near = self._nearest[wanted] = min(self.scales, key=lambda c: abs(float(np.log(c / max(wanted, 1e-6)))))
+        return near
 
     def colour_probability(self, image: np.ndarray, object_id: str) -> np.ndarray:
         """Per pixel, how typical its colour is of ``object_id`` (0..1, float32)."""
@@ -252,11 +275,15 @@ class ObjectLocalizer:
         return self.backproject(cv2.cvtColor(image, cv2.COLOR_BGR2HSV), object_id)
 
     def backproject(self, hsv: np.ndarray, object_id: str) -> np.ndarray:
-        table = self._prob_tables[object_id]
-        hb = np.minimum((hsv[..., 0].astype(np.int32) * H_BINS) // 180, H_BINS - 1)
-        sb = np.minimum((hsv[..., 1].astype(np.int32) * S_BINS) // 256, S_BINS - 1)
-        prob = table[hb, sb]
-        prob[(hsv[..., 1] < MIN_SATURATION) | (hsv[..., 2] < MIN_VALUE)] = 0.0
+        """Per pixel of an HSV image, how typical its colour is of ``object_id`` (0..1,
+        float32; 0 where hue is noise: low saturation or dark)."""
+        return self.backproject_bins(self.bins(hsv), _hue_is_noise(hsv), object_id)
+
+    def backproject_bins(self, bins: np.ndarray, noise: np.ndarray, object_id: str) -> np.ndarray:
+        """:meth:`backproject` from the pixels' :meth:`bins` and where their hue is noise,
+        so an image's bins are computed once for every object."""
+        prob = self._prob_tables[object_id].reshape(-1)[bins]
+        prob[noise] = 0.0
         return prob
 
     def histogram(self, object_id: str) -> np.ndarray:
@@ -269,9 +296,15 @@ class ObjectLocalizer:
         sb = np.minimum((hsv[..., 1].astype(np.int32) * S_BINS) // 256, S_BINS - 1)
         return hb * S_BINS + sb
 
+    def prepare(self, image: np.ndarray, suppress: np.ndarray | None = None) -> PreparedImage:
+        """``image`` (and its ``suppress`` mask, see :meth:`locate`) made ready for several
+        :meth:`locate` calls: its padded pyramid levels and colour back-projections are
+        computed once, on first use, and shared by every object and scale looked for in it."""
+        return PreparedImage(self, image, suppress)
+
     def locate(
         self,
-        image: np.ndarray,
+        image: np.ndarray | PreparedImage,
         object_ids: Iterable[str] | None = None,
         scales: Sequence[float] | None = None,
         suppress: np.ndarray | None = None,
@@ -282,7 +315,9 @@ class ObjectLocalizer:
         ``scales`` narrows the search to a subset of the localiser's scales (the nearest
         ones are used), e.g. once the scene's object scale is known. ``suppress`` (HxW,
         non-zero = ignore) marks pixels that cannot be an object (a face: skin has the hue
-        of apples and oranges); windows centred there are not considered.
+        of apples and oranges); windows centred there are not considered. ``image`` may be
+        a :class:`PreparedImage` of this localiser (then it carries its own ``suppress``):
+        the same answer, without preparing the image again.
 
         The image is padded by edge replication so that an object cut by the crop's border
         (a plate at the edge of the table) is still found; its box may then extend beyond
@@ -290,39 +325,17 @@ class ObjectLocalizer:
         """
         import cv2
 
-        if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise PerceptionError(
-                f"localisation needs an HxWx3 uint8 image, got {getattr(image, 'shape', None)} "
-                f"{getattr(image, 'dtype', '')}"
-            )
+        if isinstance(image, PreparedImage):
+            if image.localizer is not self:
+                raise PerceptionError("a prepared image is only for the localiser that prepared it")
+            prepared = image
+        else:
+            prepared = PreparedImage(self, image, suppress)
         wanted = set(object_ids) if object_ids is not None else None
         use_scales = self.scales
         if scales is not None:
             use_scales = tuple(sorted({self._nearest_scale(s) for s in scales}))
-        h0, w0 = image.shape[:2]
-        pad = max(1, round(PAD_SHARE * min(h0, w0)))
-        padded = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-        blocked = None
-        if suppress is not None:
-            if suppress.shape[:2] != (h0, w0):
-                raise PerceptionError(f"suppress mask must be {h0}x{w0}, got {suppress.shape}")
-            blocked = cv2.copyMakeBorder(
-                (suppress > 0).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=(0,)
-            )
-        levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
-        probs: dict[tuple[int, str], np.ndarray] = {}
-
-        def level(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-            if k not in levels:
-                f = self._levels[k]
-                size = (max(1, round(padded.shape[1] * f)), max(1, round(padded.shape[0] * f)))
-                small = padded if f == 1.0 else cv2.resize(padded, size, interpolation=cv2.INTER_AREA)
-                block = None
-                if blocked is not None:
-                    block = blocked if f == 1.0 else cv2.resize(blocked, size, interpolation=cv2.INTER_NEAREST)
-                levels[k] = (cv2.cvtColor(small, cv2.COLOR_BGR2GRAY), cv2.cvtColor(small, cv2.COLOR_BGR2HSV), block)
-            return levels[k]
-
+        pad = prepared.pad
         out: dict[str, ObjectLocation] = {}
         for t in self.templates:
             if wanted is not None and t.object_id not in wanted:
@@ -330,22 +343,18 @@ class ObjectLocalizer:
             w_col = COLOUR_WEIGHT if t.chromatic else ACHROMATIC_COLOUR_WEIGHT
             best: tuple[float, float, float, float, float, float] | None = None  # score, ncc, col, scale, x, y
             for s in use_scales:
-                k, gray_t, m, ring, msum, rsum = self._scaled[(t.object_id, s)]
-                gray, hsv, block = level(k)
+                k, gray_t, colour_kernel = self._scaled[(t.object_id, s)]
+                gray, _, block = prepared.level(k)
                 th, tw = gray_t.shape[:2]
                 if th >= gray.shape[0] or tw >= gray.shape[1]:
                     continue  # (OpenCV's masked matching also fails on equal sizes)
-                if (k, t.object_id) not in probs:
-                    probs[(k, t.object_id)] = self.backproject(hsv, t.object_id)
-                prob = probs[(k, t.object_id)]
+                prob = prepared.probability(k, t.object_id)
                 ncc = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=self._shape_masks[(t.object_id, s)])
-                ncc = np.nan_to_num(ncc, nan=0.0, posinf=0.0, neginf=0.0)
+                _finite(ncc)
                 for half in self._half_masks.get((t.object_id, s), ()):
                     part = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=half)
-                    ncc = np.maximum(ncc, HALF_WEIGHT * np.nan_to_num(part, nan=0.0, posinf=0.0, neginf=0.0))
-                col = cv2.matchTemplate(prob, m, cv2.TM_CCORR) / max(msum, 1.0)
-                if rsum > 0:
-                    col = col - RING_PENALTY * cv2.matchTemplate(prob, ring, cv2.TM_CCORR) / rsum
+                    ncc = np.maximum(ncc, HALF_WEIGHT * _finite(part))
+                col = cv2.matchTemplate(prob, colour_kernel, cv2.TM_CCORR)
                 combined = (1.0 - w_col) * np.maximum(ncc, 0) + w_col * np.maximum(col, 0)
                 if block is not None:
                     cy, cx = th // 2, tw // 2
@@ -365,6 +374,61 @@ class ObjectLocalizer:
             centre = ((obox[0] + obox[2]) / 2.0, (obox[1] + obox[3]) / 2.0)
             out[t.object_id] = ObjectLocation(t.object_id, box, obox, centre, score, ncc_v, col_v, s)
         return out
+
+
+class PreparedImage:
+    """An image padded for :meth:`ObjectLocalizer.locate`, with its pyramid levels (grey, HSV,
+    the ``suppress`` mask) and per-object colour back-projections made on first use and
+    kept: a crop in which every object is looked for is resized and converted once, not
+    once per object. Built by :meth:`ObjectLocalizer.prepare`; read-only for callers."""
+
+    def __init__(self, localizer: ObjectLocalizer, image: np.ndarray, suppress: np.ndarray | None = None) -> None:
+        import cv2
+
+        if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise PerceptionError(
+                f"localisation needs an HxWx3 uint8 image, got {getattr(image, 'shape', None)} "
+                f"{getattr(image, 'dtype', '')}"
+            )
+        self.localizer = localizer
+        h0, w0 = image.shape[:2]
+        self.pad = max(1, round(PAD_SHARE * min(h0, w0)))
+        pad = self.pad
+        self._padded = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+        self._blocked: np.ndarray | None = None
+        if suppress is not None:
+            if suppress.shape[:2] != (h0, w0):
+                raise PerceptionError(f"suppress mask must be {h0}x{w0}, got {suppress.shape}")
+            self._blocked = cv2.copyMakeBorder(
+                (suppress > 0).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=(0,)
+            )
+        self._levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self._probs: dict[tuple[int, str], np.ndarray] = {}
+        self._bins: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def level(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Grey, HSV and the suppress mask (or ``None``) at pyramid level ``k``."""
+        import cv2
+
+        if k not in self._levels:
+            padded, blocked = self._padded, self._blocked
+            f = self.localizer._levels[k]
+            size = (max(1, round(padded.shape[1] * f)), max(1, round(padded.shape[0] * f)))
+            small = padded if f == 1.0 else cv2.resize(padded, size, interpolation=cv2.INTER_AREA)
+            block = None
+            if blocked is not None:
+                block = blocked if f == 1.0 else cv2.resize(blocked, size, interpolation=cv2.INTER_NEAREST)
+            self._levels[k] = (cv2.cvtColor(small, cv2.COLOR_BGR2GRAY), cv2.cvtColor(small, cv2.COLOR_BGR2HSV), block)
+        return self._levels[k]
+
+    def probability(self, k: int, object_id: str) -> np.ndarray:
+        """``object_id``'s colour back-projection at level ``k``."""
+        if (k, object_id) not in self._probs:
+            if k not in self._bins:
+                hsv = self.level(k)[1]
+                self._bins[k] = (self.localizer.bins(hsv), _hue_is_noise(hsv))
+            self._probs[(k, object_id)] = self.localizer.backproject_bins(*self._bins[k], object_id)
+        return self._probs[(k, object_id)]
 
 
 def locate_all(

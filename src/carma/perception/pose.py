@@ -188,8 +188,10 @@ _MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 
 
 
 def _pose_model_path(model_complexity: int = 1) -> Path:
+    from carma.perception.mpgraph import import_mediapipe  # (mpgraph imports this module)
+
     try:
-        import mediapipe as mp
+        mp = import_mediapipe()
     except ImportError as e:
         raise PerceptionError(f"MediaPipe is not installed (needed for pose): {EXTRA_HINT}") from e
     return Path(mp.__file__).parent / "modules" / "pose_landmark" / _MODEL_FILES.get(model_complexity, "?")
@@ -220,7 +222,9 @@ class PoseModel:
         if not model.exists():
             # mediapipe would try to download it: refuse instead.
             raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
-        import mediapipe as mp
+        from carma.perception.mpgraph import import_mediapipe
+
+        mp = import_mediapipe()
 
         return mp.solutions.pose.Pose(
             static_image_mode=True,

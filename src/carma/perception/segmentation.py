@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from carma.perception.imagecache import ImageCache
-from carma.perception.mpgraph import LazyGraph, bundled
+from carma.perception.mpgraph import LazyGraph, bundled, import_mediapipe
 
 #: The model's output is a per-pixel probability of "person"; 0.5 is its decision boundary
 #: (the soft edge of a silhouette is about 2-3 px wide at 256 px input, so the cut moves the
@@ -39,7 +39,7 @@ class PersonSegmenter(LazyGraph):
         return [bundled("selfie_segmentation", "selfie_segmentation.tflite")]
 
     def _build(self) -> Any:
-        import mediapipe as mp
+        mp = import_mediapipe()
 
         # model_selection=0: the general (square, 256 x 256 input) model, the file above.
         return mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0)
