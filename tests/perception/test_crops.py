@@ -162,39 +162,3 @@ def test_a_colour_all_around_the_hand_is_no_held_object(scene_dir: Path) -> None
     after = m.measure(painted)
     right = next(c for c in after.contents if c.side == "right")
     assert right.shares.get("object_2", 0.0) == 0.0, right.shares
-
-
-def test_pale_clothes_do_not_darken_the_skin_into_fruit(scene_dir: Path) -> None:
-    """The jacket recoloured to the pale plate's colour raises the crop's median brightness;
-    the gamma is set from the room around the person (segmented), so the face and hands
-    come out as they do in the real crop (normalised from all pixels, a gamma of 1.5-1.9
-    instead of about 1 darkened and saturated them: the yellow apple in the right hand read
-    partly as the dark red one, and the first grasp was missed)."""
-    from carma.perception.colour import normalise_lighting
-    from carma.perception.crops import content_mask
-    from carma.testing.variants import VARIANTS
-
-    pale = VARIANTS["clothing like object 5"].for_scene(scene_dir)
-    assert pale.crops is not None
-    scene = CarmaScene.open(scene_dir)
-    crop = _crop(scene_dir, 1742756705.4)
-    recoloured = pale.crops(crop)
-    m = _learnt_measurer(scene_dir, scene)
-    real, painted = m.measure(crop), m.measure(recoloured)
-    assert painted.hands.found and painted.hands.keypoints is not None and painted.image is not None
-    assert real.image is not None
-    nx, ny = (int(v) for v in painted.hands.keypoints[0, :2])
-    r = int(0.15 * painted.hands.scale)
-    face = (slice(ny - r, ny + r), slice(nx - r, nx + r))
-    diff = float(np.abs(painted.image[face].astype(int) - real.image[face].astype(int)).mean())
-    # The same crop normalised from all its pixels, the clothes included, for comparison.
-    content = content_mask(recoloured)
-    whole = normalise_lighting(recoloured, mask=content)
-    before = float(np.abs(whole[face].astype(int) - normalise_lighting(crop, mask=content_mask(crop))[face]).mean())
-    assert diff < 0.5 * before, (diff, before)
-    for c in painted.contents:  # the hands (and what they hold) come out alike as well
-        x, y = (int(v) for v in c.grasp)
-        hand = (slice(max(0, y - r), y + r), slice(max(0, x - r), x + r))
-        assert float(np.abs(painted.image[hand].astype(int) - real.image[hand].astype(int)).mean()) < 0.5 * float(
-            np.abs(whole[hand].astype(int) - normalise_lighting(crop, mask=content_mask(crop))[hand]).mean()
-        )

@@ -55,29 +55,22 @@ def balance(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
 
 
 def normalise_lighting(
-    image: np.ndarray,
-    median_level: float | None = MEDIAN_LEVEL,
-    mask: np.ndarray | None = None,
-    median_mask: np.ndarray | None = None,
+    image: np.ndarray, median_level: float | None = MEDIAN_LEVEL, mask: np.ndarray | None = None
 ) -> np.ndarray:
     """White balance, then levels and gamma: the darkest and brightest percent span the
     full range and the median lands on ``median_level`` (``None``: stretch only). With
-    ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding);
-    with ``median_mask`` the median that sets the gamma comes from its pixels (the room,
-    not a person's clothes: pale clothes would raise it and darken skin into the colour of
-    fruit), from ``mask``'s when it holds too few."""
+    ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding)."""
     import cv2
 
     image = balance(image, mask)
-    full = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    gray = full[mask] if _usable(mask) else full
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if _usable(mask):
+        gray = gray[mask]
     lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
     if hi - lo < 20:
         return image
     g = 1.0
     if median_level:
-        if _usable(median_mask):
-            gray = full[median_mask]
         med = float(np.median(np.clip((gray.astype(np.float32) - lo) / (hi - lo), 0, 1)))
         g = float(np.clip(np.log(median_level) / np.log(min(max(med, 0.02), 0.98)), 0.4, 2.5))
     x = np.arange(256, dtype=np.float32)

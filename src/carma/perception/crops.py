@@ -9,9 +9,7 @@ measurement is put together from these pieces, each its own module:
   shoulders are :data:`~carma.perception.crops_view.CANONICAL_SCALE` pixels wide, and its
   padding (rows and columns copied from the edge) marked as no scene;
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
-  and gamma (statistics from the scene pixels only; the gamma's median from the room
-  around the person, whose segmented body is left out: pale clothes would raise it and
-  darken skin and fruit into other fruits' colours), for the crop and the reference crops
+  and gamma (statistics from the scene pixels only), for the crop and the reference crops
   alike;
 * **object scale** (:mod:`carma.perception.crops_scale`): each object's size relative to
   the person, learnt from confident localisations on the table, per person (the
@@ -159,9 +157,7 @@ class CropMeasurer:
         assert localizer is not None  # measure() checked
         crop, obs, factor = canonical_view(crop, self.hands)
         content = content_mask(crop)
-        # The gamma from the room's brightness, not from the person's clothes (segmented).
-        room = content & ~self.bodies.segmenter.mask(crop) if obs.found else None
-        crop = normalise_lighting(crop, mask=content, median_mask=room)
+        crop = normalise_lighting(crop, mask=content)
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
         h, w = crop.shape[:2]
