@@ -19,7 +19,9 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.pose import EXTRA_HINT
+
+#: What to install for MediaPipe (the pose model, segmentation, hand landmarks).
+EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
 #: The module MediaPipe imports at its own import and uses only in its plotting helpers.
 PYPLOT = "matplotlib.pyplot"

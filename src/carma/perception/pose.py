@@ -52,10 +52,10 @@ from typing import Any
 import numpy as np
 
 from carma.errors import PerceptionError
+from carma.perception.mpgraph import EXTRA_HINT, import_mediapipe
 
 logger = logging.getLogger(__name__)
 
-EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
 #: The pose modes (see the module docstring).
 STATIC, VIDEO = "static", "video"
@@ -227,7 +227,6 @@ _MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 
 
 
 def _pose_model_path(model_complexity: int = 1) -> Path:
-    from carma.perception.mpgraph import import_mediapipe  # (mpgraph imports this module)
 
     try:
         mp = import_mediapipe()
@@ -268,7 +267,6 @@ class PoseModel:
         if not model.exists():
             # mediapipe would try to download it: refuse instead.
             raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
-        from carma.perception.mpgraph import import_mediapipe
 
         mp = import_mediapipe()
 
