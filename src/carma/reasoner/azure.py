@@ -14,6 +14,7 @@ URL is ``base_url`` (``--base-url``) or ``AZURE_OPENAI_ENDPOINT``; the key comes
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -39,8 +40,6 @@ class AzureOpenAIBackend(OpenAIBackend):
         self.api_version = (api_version or DEFAULT_API_VERSION).strip()
         if not self.api_version:
             raise ConfigError("azure: api_version must not be empty")
-        import os
-
         if not (options.get("base_url") or os.environ.get(self.base_url_env or "")):
             raise ConfigError(
                 f"azure:{deployment}: needs the resource URL: --base-url https://RESOURCE.openai.azure.com "
