@@ -6,7 +6,9 @@ camera's frames are), the same frames through, in ONE run on this machine:
 * today's sequential path: one thread, ``static`` pose mode (``PersonTracker()``);
 * the recorded path as it runs now: ``static`` on the stages of :mod:`carma.perception.stages`
   with 2 pose workers (bit-identical to the sequential one);
-* the live path: ``video`` pose mode, 2 pose workers, on the stages;
+* ``video`` pose mode, 2 pose worker threads, on the stages;
+* the live path: ``video`` pose mode, the graphs in 3 worker processes
+  (:mod:`carma.perception.poseworkers`), on the stages;
 
 each as frames/s, person crops/s and the ratio to the sequential path. Then scene_009's
 recording (its 148-frame MP4, ``tests/pipeline/raw_clips.scene_as_video``) in both modes:
@@ -84,13 +86,16 @@ def load_factory(spec: str) -> Callable[[], Any]:
     return getattr(importlib.import_module(module), attr or "create")
 
 
-def bench_pose(jpegs: list[bytes], mode: str, workers: int, stages: bool, detector_spec: str) -> dict[str, Any]:
+def bench_pose(
+    jpegs: list[bytes], mode: str, workers: int, stages: bool, detector_spec: str, processes: bool = False
+) -> dict[str, Any]:
     """The frames through PersonTracker + the action detector; per frame the ids."""
     from carma.perception.stages import perceive
     from carma.perception.tracker import PersonTracker, TrackerOptions
 
     detector = load_factory(detector_spec)()
-    with PersonTracker(options=TrackerOptions(mode=mode, workers=workers)) as tracker:
+    options = TrackerOptions(mode=mode, workers=workers, processes=processes)
+    with PersonTracker(options=options) as tracker:
         tracker.update(next(decoded(jpegs[:1])))  # model load and warm-up not timed
         tracker.reset()
         persons, ids = 0, []
@@ -188,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(1)
     from carma.datasets import CarmaScene, resolve_scene
+    from carma.pipeline.live import LIVE_POSE_WORKERS
 
     scene_dir = resolve_scene(args.scene, args.data)
     scene = CarmaScene.open(scene_dir)
@@ -200,7 +206,11 @@ def main(argv: list[str] | None = None) -> int:
             f"recorded path: static, stages, {w} pose workers",
             bench_pose(jpegs, "static", w, True, args.action_detector),
         ),
-        (f"live path: video, stages, {w} pose workers", bench_pose(jpegs, "video", w, True, args.action_detector)),
+        (f"video, stages, {w} pose worker threads", bench_pose(jpegs, "video", w, True, args.action_detector)),
+        (
+            f"live path: video, stages, {LIVE_POSE_WORKERS} pose worker processes",
+            bench_pose(jpegs, "video", LIVE_POSE_WORKERS, True, args.action_detector, processes=True),
+        ),
     ]
     base = runs[0][1]
     modes = tracks_and_triggers(scene_dir)

@@ -72,6 +72,16 @@ def test_workers_do_not_change_the_result(three_persons, static_trace, mode):
     assert two[2] == one[2]
 
 
+@pytest.mark.parametrize("mode", [STATIC, VIDEO])
+def test_worker_processes_do_not_change_the_result(three_persons, static_trace, mode):
+    # the live path's graphs in processes of their own: every pose the same, to the bit
+    one = static_trace if mode == STATIC else _trace(TrackerOptions(mode=mode), three_persons)
+    procs = _trace(TrackerOptions(mode=mode, workers=3, processes=True), three_persons)
+    assert procs[0] == one[0]
+    assert all(np.array_equal(a, b) for a, b in zip(one[1], procs[1], strict=True))
+    assert procs[2:] == one[2:]
+
+
 def test_video_mode_finds_a_person_back_after_they_leave(scene_crops):
     # C leaves (an empty slot) and comes back: the lost track's graph is dropped, discovery
     # finds C again and a new graph tracks them

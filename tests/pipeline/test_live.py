@@ -14,7 +14,7 @@ import pytest
 from carma.config import Configuration, RunConfig
 from carma.datasets import CarmaScene
 from carma.pipeline import run_pipeline
-from carma.pipeline.live import LivePipeline
+from carma.pipeline.live import LIVE_POSE_WORKERS, LivePipeline
 from carma.reasoner import get_reasoner
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall, valid_answer
 from fakes.rosbridge_server import FakeRosbridge
@@ -240,7 +240,9 @@ def test_live_loop_tracks_raw_frames_in_video_mode(clip: Path, scene_dir: Path, 
     config = RunConfig(scene=clip, configuration=Configuration.TRIGGER, reasoner=_replay(scene_dir),
                        out=tmp_path / "o", objects=scene_dir / "object_images")  # fmt: skip
     live = LivePipeline(config)
-    assert live.tracker_options.mode == VIDEO and live.tracker_options.workers == (os.cpu_count() or 1)
+    # the live path's pose graphs in worker processes, one per person of a table of three
+    assert live.tracker_options.mode == VIDEO and live.tracker_options.processes
+    assert live.tracker_options.workers == LIVE_POSE_WORKERS >= 3
     assert not live.reasoner_process  # replay is no local reasoner
     live.close()
     live = LivePipeline(config, tracker=TrackerOptions(mode=STATIC))

@@ -42,17 +42,18 @@ in MediaPipe's landmark order (:data:`LANDMARK_NAMES`).
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from carma.errors import PerceptionError
-from carma.perception.mpgraph import EXTRA_HINT, import_mediapipe
+from carma.perception.posemodel import PoseModel
+
+if TYPE_CHECKING:
+    from carma.perception.poseworkers import PoseWorkers
 
 logger = logging.getLogger(__name__)
 
@@ -66,6 +67,13 @@ MODES = (STATIC, VIDEO)
 #: only, so a person half-hidden by a neighbour can slowly drift onto them; 30 frames are
 #: 2 s at 15 frames/s and cost one detection per person in 30 frames.
 REDETECT_EVERY = 30
+
+#: Video mode: when discovery looked for a person who was lost and did not find them, it
+#: looks again only after this many frames. While someone stays hidden (behind a neighbour,
+#: out of view) every frame would otherwise cost a whole discovery pass (measured: 3-4 model
+#: calls, 200 ms); at 15 frames/s, 5 frames find them within a third of a second of their
+#: return.
+REDISCOVER_EVERY = 5
 
 
 #: MediaPipe Pose's 33 landmarks, in its order.
@@ -219,116 +227,13 @@ def workspace_box(
 #: Video mode: discovery skips a tile when the tracked persons' extents cover this much of it.
 MAX_COVERED = 0.5
 
-#: What :meth:`PoseModel.forget` shows a video-mode graph (RGB, nobody in it).
-_GREY = np.full((64, 64, 3), 127, np.uint8)
-
-#: The landmark model files of ``model_complexity`` 0, 1, 2; only ``full`` is in the wheel.
-_MODEL_FILES = {0: "pose_landmark_lite.tflite", 1: "pose_landmark_full.tflite", 2: "pose_landmark_heavy.tflite"}
-
-
-def _pose_model_path(model_complexity: int = 1) -> Path:
-
-    try:
-        mp = import_mediapipe()
-    except ImportError as e:
-        raise PerceptionError(f"MediaPipe is not installed (needed for pose): {EXTRA_HINT}") from e
-    return Path(mp.__file__).parent / "modules" / "pose_landmark" / _MODEL_FILES.get(model_complexity, "?")
-
-
-class PoseModel:
-    """MediaPipe's bundled pose model on single images: the one wrapper of the MediaPipe graph
-    that every pose user in carma shares (the person tracker's :class:`MediaPipePose`, the
-    :class:`~carma.perception.hands.HandDetector` of the local reasoner and the ``pose``
-    action detector).
-
-    ``static_image_mode`` (default): every image on its own, so a result depends only on its
-    pixels (deterministic, cacheable, independent of call order); ``False`` is MediaPipe's
-    video mode (one person tracked from call to call, see :meth:`forget`). A model file that
-    is not in the wheel is refused rather than downloaded. The graph is built on first use (and again after
-    :meth:`close`); calls are serialised by a lock (the graph is not re-entrant). ``calls``
-    counts model runs, ``detections`` those that ran the person detector (all of them in
-    static mode; in video mode those where the graph was not following anyone).
-    """
-
-    def __init__(
-        self, *, model_complexity: int = 1, min_detection_confidence: float = 0.5, static_image_mode: bool = True
-    ) -> None:
-        self.model_complexity = model_complexity
-        self.min_detection_confidence = min_detection_confidence
-        self.static_image_mode = static_image_mode
-        self._graph: Any = None
-        self._tracking = False  # video mode: the graph follows someone
-        self._lock = threading.Lock()
-        self.calls = 0
-        self.detections = 0
-
-    def _build(self) -> Any:
-        model = _pose_model_path(self.model_complexity)
-        if not model.exists():
-            # mediapipe would try to download it: refuse instead.
-            raise PerceptionError(f"{model}: MediaPipe's bundled pose model is missing (reinstall: {EXTRA_HINT})")
-
-        mp = import_mediapipe()
-
-        return mp.solutions.pose.Pose(
-            static_image_mode=self.static_image_mode,
-            model_complexity=self.model_complexity,
-            smooth_landmarks=False,
-            enable_segmentation=False,
-            min_detection_confidence=self.min_detection_confidence,
-        )
-
-    def check(self) -> PoseModel:
-        """Build the graph now (a missing MediaPipe or model file fails here, not at a frame)."""
-        with self._lock:
-            if self._graph is None:
-                self._graph = self._build()
-        return self
-
-    def landmarks(self, image: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray | None:
-        """The pose in a BGR image as (33, 3) float64: x, y in its pixels (or in those of an
-        image of ``size`` (w, h) it was resized from) and visibility; ``None`` when the model
-        finds nobody."""
-        w, h = size if size is not None else (image.shape[1], image.shape[0])
-        rgb = np.ascontiguousarray(image[:, :, ::-1])
-        with self._lock:
-            if self._graph is None:
-                self._graph = self._build()
-            self.calls += 1
-            self.detections += self.static_image_mode or not self._tracking
-            result = self._graph.process(rgb)
-            self._tracking = bool(result.pose_landmarks)
-        if not result.pose_landmarks:
-            return None
-        return np.array([(lm.x * w, lm.y * h, lm.visibility) for lm in result.pose_landmarks.landmark], np.float64)
-
-    def forget(self) -> None:
-        """Video mode: drop the tracked person, so the next call detects again (exactly as a
-        fresh graph would: measured equal to the static result). One grey image makes the
-        graph lose the track: 21 ms, where rebuilding the graph (``reset``) took 80 ms."""
-        if self.static_image_mode or not self._tracking:
-            return
-        with self._lock:
-            if self._graph is None:
-                return  # a fresh graph has nobody to forget
-            self.calls += 1
-            self._graph.process(_GREY)
-            self._tracking = False
-
-    def close(self) -> None:
-        """Release the graph (a later call builds it again)."""
-        with self._lock:
-            if self._graph is not None:
-                self._graph.close()
-                self._graph = None
-
 
 @dataclass
 class _Slot:
     """Video mode: one tracked person's graph, the window of the frame it sees, and where
     the person was last (``box``: the workspace box the tracker passes back as a region)."""
 
-    model: PoseModel
+    model: Any  # a PoseModel, or a RemotePoseModel in a worker process
     window: tuple[int, int, int, int] = (0, 0, 0, 0)
     box: np.ndarray = field(default_factory=lambda: np.zeros(4, np.float32))
     extent: np.ndarray | None = None
@@ -355,7 +260,10 @@ class MediaPipePose:
         min_region_iou: a pose found in a region must overlap the region's box this much.
         tiles: in discovery, also look in square windows of an elongated frame (see ``_windows``).
         mode: :data:`STATIC` or :data:`VIDEO` (see the module docstring).
-        workers: threads for the model calls that do not depend on each other.
+        workers: threads (or processes) for the model calls that do not depend on each other.
+        processes: host every graph in ``workers`` processes of a
+            :class:`~carma.perception.poseworkers.PoseWorkers` pool instead of this one (graphs
+            on threads of one process take turns; see that module).
         redetect_every: video mode: re-detect a tracked person at least this often (frames).
     """
 
@@ -374,6 +282,7 @@ class MediaPipePose:
         mode: str = STATIC,
         workers: int = 1,
         redetect_every: int = REDETECT_EVERY,
+        processes: bool = False,
     ) -> None:
         if max_persons < 1:
             raise ValueError(f"max_persons must be >= 1, got {max_persons}")
@@ -395,15 +304,27 @@ class MediaPipePose:
         self.workers = workers
         self.redetect_every = redetect_every
         self._confidence = min_detection_confidence
-        self.model = PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence).check()
-        # one static graph per worker (a graph runs one image at a time)
-        self._models = [self.model] + [
-            PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence) for _ in range(workers - 1)
-        ]
-        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="carma-pose") if workers > 1 else None
+        self._workers: PoseWorkers | None = None
+        self._models: list[Any]
+        if processes:
+            from carma.perception.poseworkers import PoseWorkers
+
+            self._workers = PoseWorkers(workers, min_detection_confidence=min_detection_confidence).wait()
+            # one static graph per worker process for discovery
+            self._models = [self._workers.model(static_image_mode=True, worker=k) for k in range(workers)]
+        else:
+            # one static graph per worker (a graph runs one image at a time)
+            self._models = [
+                PoseModel(model_complexity=1, min_detection_confidence=min_detection_confidence) for _ in range(workers)
+            ]
+        self.model = self._models[0].check()
+        # with processes, a thread per person waits on its worker, so every call is in flight
+        threads = max(workers, max_persons) if processes else workers
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="carma-pose") if threads > 1 else None
         self._slots: list[_Slot] = []
-        self._spare: list[PoseModel] = []
+        self._spare: list[Any] = []
         self._frames = 0
+        self._hidden_until = 0  # video mode: no discovery for the lost before this frame
 
     @property
     def calls(self) -> int:
@@ -423,6 +344,8 @@ class MediaPipePose:
             self._pool.shutdown(wait=True)
         for model in self._all_models():
             model.close()
+        if self._workers is not None:
+            self._workers.close()
 
     def __enter__(self) -> MediaPipePose:
         return self
@@ -432,6 +355,7 @@ class MediaPipePose:
 
     def reset(self) -> None:
         self._frames = 0
+        self._hidden_until = 0
         for slot in self._slots:
             self._release(slot)
         self._slots = []
@@ -485,8 +409,11 @@ class MediaPipePose:
                 if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
                     self._accept(kp, found, (ix1 - ix0, iy1 - iy0))
         lost_one = len(found) < len(boxes)
+        if lost_one and self.mode == VIDEO and self._frames < self._hidden_until:
+            lost_one = False  # discovery did not find them a moment ago (see REDISCOVER_EVERY)
         discover = lost_one or not boxes or self._frames % self.discover_every == 0
         self._frames += 1
+        tracked = len(found)
         if discover and len(found) < self.max_persons:
             # one call per window, best first: painting people out and asking again would
             # make the model find fragments of them (an arm on the table, a chair); the
@@ -519,12 +446,32 @@ class MediaPipePose:
                 if len(found) >= self.max_persons:
                     break
                 self._accept(kp, found, size)
+            if lost_one and len(found) == tracked:  # looked for the lost and did not find them
+                self._hidden_until = self._frames - 1 + REDISCOVER_EVERY
         return KeyPoints.merge(found)
 
     # -- video mode -------------------------------------------------------------------------
     def _release(self, slot: _Slot) -> None:
         slot.model.forget()
         self._spare.append(slot.model)
+
+    def _slot_model(self, taken: list[Any]) -> Any:
+        """A video graph for a newly tracked person: a spare one, or a new one. With worker
+        processes, one on the worker that follows the fewest of ``taken`` (the persons'
+        graphs), so the persons' calls run at once."""
+        if self._workers is None:
+            if self._spare:
+                return self._spare.pop()
+            return PoseModel(min_detection_confidence=self._confidence, static_image_mode=False)
+        load = [0] * len(self._workers)
+        for model in taken:
+            load[self._workers.index(model)] += 1
+        k = min(range(len(load)), key=load.__getitem__)
+        for model in self._spare:
+            if self._workers.index(model) == k:
+                self._spare.remove(model)
+                return model
+        return self._workers.model(static_image_mode=False, worker=k)
 
     def _track(self, image: np.ndarray, regions: list[Any], found: list[KeyPoints]) -> None:
         """Video mode: each region's person from a graph of their own, on the workers."""
@@ -538,8 +485,7 @@ class MediaPipePose:
                 free.remove(best)
                 slot = best
             else:  # a person found anew (by discovery): a graph of their own
-                model = self._spare.pop() if self._spare else None
-                slot = _Slot(model or PoseModel(min_detection_confidence=self._confidence, static_image_mode=False))
+                slot = _Slot(self._slot_model([s.model for s in (*slots, *free)]))
             slot.box = box
             slots.append(slot)
         for slot in free:  # persons the tracker no longer passes

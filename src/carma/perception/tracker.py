@@ -283,7 +283,11 @@ class TrackerOptions:
         mode: ``"static"`` (recordings: deterministic) or ``"video"`` (live: faster).
         max_persons: at most this many people per frame.
         discover_every: frames between discovery passes; ``None``: :data:`DISCOVER_EVERY` of the mode.
-        workers: threads for the pose model calls that can run at once (1: all in the caller's).
+        workers: threads (or processes) for the pose model calls that can run at once (1: all
+            in the caller's).
+        processes: the pose graphs live in ``workers`` processes of their own: graphs on
+            threads of one process take turns (:mod:`carma.perception.poseworkers`). The live
+            loop uses them; a recording need not (its calls mostly depend on each other).
         min_crop: a person crop smaller than this (px) on a side is not passed on.
     """
 
@@ -291,6 +295,7 @@ class TrackerOptions:
     max_persons: int = 4
     discover_every: int | None = None
     workers: int = 1
+    processes: bool = False
     min_crop: int = 16
 
     def __post_init__(self) -> None:
@@ -299,7 +304,13 @@ class TrackerOptions:
 
     def pose_model(self) -> MediaPipePose:
         every = self.discover_every if self.discover_every is not None else DISCOVER_EVERY[self.mode]
-        return MediaPipePose(max_persons=self.max_persons, discover_every=every, mode=self.mode, workers=self.workers)
+        return MediaPipePose(
+            max_persons=self.max_persons,
+            discover_every=every,
+            mode=self.mode,
+            workers=self.workers,
+            processes=self.processes,
+        )
 
 
 class PersonTracker:

@@ -68,6 +68,12 @@ from carma.reasoner.prompt import Prompt
 from carma.runfolder import CACHE_DIR
 from carma.types import Frame, PersonView, TimedTriplet
 
+#: Pose worker processes of the live path (:mod:`carma.perception.poseworkers`): one per
+#: person at the paper's table of three, so that all three poses of a frame are found at
+#: once (with two, one worker finds two in a row while the other waits), and one per core
+#: up to the tracker's four persons on a bigger machine.
+LIVE_POSE_WORKERS = min(TrackerOptions.max_persons, max(3, os.cpu_count() or 1))
+
 
 def _serve(conn: Any, reasoner_config: Any, context: dict[str, Any]) -> None:
     """The reasoner process: build the backend, then answer prompts until ``None`` comes."""
@@ -182,7 +188,8 @@ class LivePipeline:
         max_pending: prompts waiting or in flight at most (the bounded queue).
         reasoner_process: answer in a :class:`ReasonerProcess` (``None``: for the ``local``
             backend built from ``config``, not for a ``reasoner`` passed in).
-        tracker: how raw frames are perceived (default: ``video`` mode, a worker per core).
+        tracker: how raw frames are perceived (default: ``video`` mode, the graphs in
+            :data:`LIVE_POSE_WORKERS` processes of their own).
         reasoner, detector, memory: passed to :class:`Pipeline` (tests, notebooks).
     """
 
@@ -200,7 +207,7 @@ class LivePipeline:
         if reasoner_process is None:
             reasoner_process = components.get("reasoner") is None and config.reasoner.name == "local"
         self.reasoner_process = reasoner_process
-        self.tracker_options = tracker or TrackerOptions(mode=VIDEO, workers=os.cpu_count() or 1)
+        self.tracker_options = tracker or TrackerOptions(mode=VIDEO, workers=LIVE_POSE_WORKERS, processes=True)
         self._worker: ReasonerProcess | None = None
         self.pipeline = Pipeline(config, **components)
         self.config = self.pipeline.config
