@@ -59,7 +59,7 @@ from bench_perception import loadavg  # noqa: E402
 from carma.config import Configuration, RunConfig  # noqa: E402
 from carma.datasets import CarmaScene, resolve_scene  # noqa: E402
 from carma.pipeline import Pipeline  # noqa: E402
-from carma.pipeline.live import LivePipeline  # noqa: E402
+from carma.pipeline.live import LIVE_POSE_WORKERS, LivePipeline  # noqa: E402
 from carma.reasoner import get_reasoner  # noqa: E402
 from carma.types import Frame  # noqa: E402
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall  # noqa: E402
@@ -102,7 +102,13 @@ def run_local_blocking(video: Path, objects: Path, out: Path, scene_dir: Path) -
 
 
 def run_local_camera(
-    video: Path, objects: Path, out: Path, scene_dir: Path, fps: float, pose_workers: int | None = None
+    video: Path,
+    objects: Path,
+    out: Path,
+    scene_dir: Path,
+    fps: float,
+    pose_workers: int | None = None,
+    pose_threads: bool = False,
 ) -> dict[str, Any]:
     """The recording shown by a camera at ``fps`` in real time; the loop takes the newest frame."""
     from carma.perception.sources import open_source
@@ -113,7 +119,9 @@ def run_local_camera(
     duration = times[-1] - times[0] + float(np.median(np.diff(times)))
     from carma.perception.tracker import TrackerOptions
 
-    tracker = TrackerOptions(mode="video", workers=pose_workers) if pose_workers else None  # None: the default
+    tracker = None  # LivePipeline's own
+    if pose_workers or pose_threads:
+        tracker = TrackerOptions(mode="video", workers=pose_workers or LIVE_POSE_WORKERS, processes=not pose_threads)
     live = LivePipeline(local_config(video, objects, out), max_pending=8, tracker=tracker)  # frames from step()
     try:
         live.start()  # the reasoner's process is up and ready before the camera starts
@@ -269,6 +277,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path)
     parser.add_argument("--camera-fps", type=float, default=15.0, help="the simulated camera's rate with local (15)")
     parser.add_argument("--pose-workers", type=int, help="the live tracker's pose workers (default: LivePipeline's)")
+    parser.add_argument(
+        "--pose-threads",
+        action="store_true",
+        help="the live tracker's pose graphs on threads of the loop's process, not in worker processes",
+    )
     parser.add_argument("--fake-vlm-fps", default="", help="also the fake-VLM runs at these camera rates (4,8)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "live.md"))
     args = parser.parse_args(argv)
@@ -281,7 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         video, _ = scene_as_video(scene_dir, Path(tmp) / "clip.mp4")
         blocking = run_local_blocking(video, objects, Path(tmp) / "blocking", scene_dir)
-        camera = run_local_camera(video, objects, Path(tmp) / "camera", scene_dir, args.camera_fps, args.pose_workers)
+        camera = run_local_camera(
+            video, objects, Path(tmp) / "camera", scene_dir, args.camera_fps, args.pose_workers, args.pose_threads
+        )
         rates = [float(r) for r in args.fake_vlm_fps.split(",") if r]
         extra = fake_vlm_rows(scene_dir, objects, rates, Path(tmp)) if rates else []
     load_after = loadavg()

@@ -262,8 +262,8 @@ class MediaPipePose:
         mode: :data:`STATIC` or :data:`VIDEO` (see the module docstring).
         workers: threads (or processes) for the model calls that do not depend on each other.
         processes: host every graph in ``workers`` processes of a
-            :class:`~carma.perception.poseworkers.PoseWorkers` pool instead of this one (graphs
-            on threads of one process take turns; see that module).
+            :class:`~carma.perception.poseworkers.PoseWorkers` pool instead of this one, at a
+            lower priority (see that module); the results are the same to the bit.
         redetect_every: video mode: re-detect a tracked person at least this often (frames).
     """
 

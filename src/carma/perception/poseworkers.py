@@ -1,27 +1,31 @@
-"""Pose graphs in processes of their own, so that several people's poses are found at once.
+"""Pose graphs in processes of their own, at a lower priority than the reasoner.
 
-Measured on a 2-core machine (scene_009's crops, 320x300, video mode): one MediaPipe pose
-graph takes 31 ms a call; two graphs on two threads of *one* process took 32 ms a call
-between them (the calls serialise inside the process: MediaPipe's graph threads, not the
-caller's, do the work, and they take turns), while two graphs in two processes took 17 ms a
-call between them. So the live path (``TrackerOptions(processes=True)``) hosts its graphs in
-:class:`PoseWorkers`: a few child processes, each holding any number of graphs, one call at
-a time per process.
+On the live path perception and the ``local`` reasoner share the machine's cores, and they
+matter differently: a frame perception is too late for is skipped (the loop takes the
+newest), an answer the reasoner is late with is late. Threads share their process's
+priority, so the live path (``TrackerOptions(processes=True)``) hosts its pose graphs in
+:class:`PoseWorkers`: a few child processes at :data:`NICE`, each holding any number of
+graphs, one call at a time per process.
+
+Measured on a 2-core machine (``benchmarks/bench_live.py``, ``local`` at a 15 frames/s
+camera, with one core busy with other work): trigger -> triplet median 560 ms, p95 860 ms,
+4 prompts late with the graphs in worker processes; median 1000 ms, p95 1200 ms, 10 late
+with the same graphs on threads. Throughput is the same either way (three persons per
+frame, ``bench_perception.py``: 34-35 against 33-36 person crops/s): MediaPipe releases the
+GIL, so two graphs on two threads already run on two cores (27 ms a call each).
 
 :class:`RemotePoseModel` is a :class:`~carma.perception.posemodel.PoseModel` that lives in a
 worker: the same ``check``/``landmarks``/``forget``/``close``, the same ``calls`` and
-``detections`` counts, the same results (a static call is a pure function of its pixels;
-a video graph sees its person's frames in order, as in-process). Images go over the pipe as
-raw bytes with a fixed header and landmarks come back as raw float64: nothing is pickled.
-
-The workers run at :data:`NICE` (lower priority than the process that started them): on
-the live path a frame that perception is too late for is skipped (the loop takes the newest),
-while an answer the reasoner is late with is late, so the reasoner's process is served first.
+``detections`` counts, the same results to the bit (a static call is a pure function of its
+pixels; a video graph sees its person's frames in order, as in-process). Images go over the
+pipe as raw bytes with a fixed header and landmarks come back as raw float64: nothing is
+pickled.
 
 The children are started with ``spawn`` (the parent runs MediaPipe's threads, whose locks
 ``fork`` would copy) when the pool is built, all at once, so their MediaPipe imports overlap;
 :meth:`PoseWorkers.wait` waits until every one has built its first graph. A child that
-cannot start (no MediaPipe, a model file missing) raises :class:`PerceptionError` there.
+cannot start (no MediaPipe, a model file missing) raises :class:`PerceptionError` there; one
+that dies later makes the next call raise it. They ignore Ctrl-C: the parent decides.
 """
 
 from __future__ import annotations

@@ -285,9 +285,9 @@ class TrackerOptions:
         discover_every: frames between discovery passes; ``None``: :data:`DISCOVER_EVERY` of the mode.
         workers: threads (or processes) for the pose model calls that can run at once (1: all
             in the caller's).
-        processes: the pose graphs live in ``workers`` processes of their own: graphs on
-            threads of one process take turns (:mod:`carma.perception.poseworkers`). The live
-            loop uses them; a recording need not (its calls mostly depend on each other).
+        processes: the pose graphs live in ``workers`` processes of their own, at a lower
+            priority than the caller's (:mod:`carma.perception.poseworkers`), with the same
+            results. The live loop uses them, so that the reasoner is served first.
         min_crop: a person crop smaller than this (px) on a side is not passed on.
     """
 

@@ -68,9 +68,9 @@ from carma.reasoner.prompt import Prompt
 from carma.runfolder import CACHE_DIR
 from carma.types import Frame, PersonView, TimedTriplet
 
-#: Pose worker processes of the live path (:mod:`carma.perception.poseworkers`): one per
-#: person at the paper's table of three, so that all three poses of a frame are found at
-#: once (with two, one worker finds two in a row while the other waits), and one per core
+#: Pose worker processes of the live path (:mod:`carma.perception.poseworkers`, below the
+#: reasoner's priority): one per person at the paper's table of three, so that the three
+#: poses of a frame are asked at once (a worker answers one call at a time), and one per core
 #: up to the tracker's four persons on a bigger machine.
 LIVE_POSE_WORKERS = min(TrackerOptions.max_persons, max(3, os.cpu_count() or 1))
 
