@@ -17,6 +17,7 @@ from carma.testing.variants import (
     VARIANTS,
     arm_from_scene,
     clothing,
+    jacket_like,
     object_colour,
     shift,
     tile,
@@ -75,6 +76,26 @@ def test_clothing_recolours_the_clothes_and_spares_face_table_and_objects(scene_
     assert changed[: h // 6, : w // 8].mean() < 0.05
 
 
+def test_a_jacket_over_a_black_shirt_keeps_the_shirt(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
+    """The jacket in the dark red apple's colour (object 1) open over the black shirt: the
+    sides of the torso take the apple's hue, a band down the middle stays as it was."""
+    crop = _reaching(scene_crops)
+    out = jacket_like(0)(scene_dir)(crop)
+    before = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB).astype(np.float32)
+    after = cv2.cvtColor(out, cv2.COLOR_BGR2LAB).astype(np.float32)
+    changed = np.abs(after - before).sum(axis=2) > 6
+    h, w = changed.shape
+    # Across the chest, columns by how much of them changed: jacket, shirt, jacket.
+    cols = changed[int(0.3 * h) : int(0.45 * h)].mean(axis=0)
+    jacket = np.nonzero(cols > 0.6)[0]
+    assert len(jacket) > 0.15 * w
+    between = cols[jacket.min() : jacket.max() + 1]
+    assert (between < 0.1).sum() >= 0.05 * w  # the shirt, unchanged, between the jacket's sides
+    # The table and the room stay as they were.
+    assert changed[int(0.85 * h) :].mean() < 0.05
+    assert np.array_equal(jacket_like(0)(scene_dir)(crop), out)  # deterministic
+
+
 def test_turn_shift_and_tile_put_the_table_elsewhere(scene_crops: list[np.ndarray]) -> None:
     crop = _reaching(scene_crops)
     h, w = crop.shape[:2]
@@ -109,7 +130,8 @@ def test_second_arm_is_composed_at_the_side_only(scene_dir: Path, scene_crops: l
 
 
 def test_content_variants_are_in_the_catalogue_and_build_from_the_scene(scene_dir: Path) -> None:
-    content = [n for n in VARIANTS if n.startswith(("clothing", "turned", "shifted", "second arm", "128 px"))]
+    content = [n for n in VARIANTS if n.startswith(("clothing", "jacket", "turned", "shifted", "second arm", "128 px"))]
+    assert "jacket like object 1 over a black shirt" in content and "128 px tiles + jacket like object 1" in content
     assert [n for n in content if n.startswith("clothing like object") and "+" not in n] == [
         f"clothing like object {i}" for i in range(1, 6)
     ]

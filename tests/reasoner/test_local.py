@@ -98,7 +98,6 @@ KNOWN_WEAK: dict[str, str] = {
     "clothing like object 5": "0.000: the left hand reads as holding the orange in most crops (pale clothing)",
     "turned 30": "0.727: a roll under 45 degrees is measured unturned; 2 of 6 events missed",
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
-    "clothing like object 4 + second arm + warm": "0.714: two false events",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
 }

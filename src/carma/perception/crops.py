@@ -16,8 +16,11 @@ measurement is put together from these pieces, each its own module:
   ``person`` given to :meth:`CropMeasurer.measure`);
 * **object locations**: where each coloured object (and the robot's hand) is, at its
   learnt scale, the face left out (skin and hair have the colours of fruit);
+* **clothes** (:mod:`carma.perception.crops_clothes`): the colours of the person's chest,
+  learnt per person over their crops;
 * **hand contents** (:mod:`carma.perception.crops_hands`): per hand, which object it holds,
-  by colour share at the grasp point and then whole appearance;
+  by colour share at the grasp point (the person's skin and clothes colours left out) and
+  then whole appearance;
 * on demand: **bodies** (:mod:`carma.perception.crops_bodies`: person segmentation and hand
   landmarks; is a place covered, what colour it shows), **support**
   (:mod:`carma.perception.crops_support`: what a placed object stands on), **tilt**
@@ -43,6 +46,7 @@ from carma.errors import PerceptionError
 from carma.perception import crops_shape
 from carma.perception.colour import balance, normalise_lighting
 from carma.perception.crops_bodies import BodyMap, colour_at
+from carma.perception.crops_clothes import ClothingModel, chest_mask
 from carma.perception.crops_hands import hand_contents, skin_histogram
 from carma.perception.crops_scale import SceneScale, probe_scales
 from carma.perception.crops_support import larger, reference_colours, support
@@ -92,6 +96,8 @@ class CropMeasurer:
         #: an object on the table measures differently in shoulder widths of a person near
         #: the camera and of one across the table.
         self.scales: dict[str, SceneScale] = {}
+        #: Per person, the colours of their clothes, learnt from their crops' chests.
+        self.clothes: dict[str, ClothingModel] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
 
@@ -118,6 +124,7 @@ class CropMeasurer:
             self._cache.clear()
             self._refs_keep_size = len({a.shape[:2] for _, a in references}) > 1
             self.scales = {}
+            self.clothes = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
@@ -186,7 +193,14 @@ class CropMeasurer:
         if robot is not None:
             scales = SceneScale.plausible_scales(robot, obs)
             locations.update(localizer.locate(prepared, object_ids=[ROBOT_HAND], scales=scales))
-        contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations)
+        # What this person wears, from this crop's chest and every earlier one of theirs.
+        chest = chest_mask(obs, (h, w), content)
+        bins = localizer.bins(hsv)
+        with self._lock:
+            model = self.clothes.setdefault(person, ClothingModel())
+            model.learn(bins, hsv, chest)
+            clothes = model.histogram()
+        contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations, clothes, bins)
         return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person)
 
     def colour_at(

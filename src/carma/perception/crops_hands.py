@@ -6,8 +6,9 @@ Per hand the pose finds (visibility at least
 1. **colour**: per coloured object, the share of its expected area (its silhouette at the
    scene's scale, :class:`~carma.perception.crops_scale.SceneScale`) found in a disc at the
    grasp point in its colour; pixels more typical of the person's skin (sampled from the
-   face, :func:`skin_histogram`) than of the object are left out, and an object seen lying
-   clearly elsewhere gets no share;
+   face, :func:`skin_histogram`) or of their clothes (learnt from their chest,
+   :class:`~carma.perception.crops_clothes.ClothingModel`) than of the object are left
+   out, and an object seen lying clearly elsewhere gets no share;
 2. **appearance**: of the objects whose colour share is large enough, the whole appearance
    (shape and colour, matched in a window at the hand; an elongated object held turned is
    matched turned back) decides which one the hand holds: one hand holds one thing.
@@ -127,10 +128,15 @@ def hand_contents(
     content: np.ndarray,
     obs: HandObservation,
     locations: dict[str, ObjectLocation],
+    clothes: np.ndarray | None = None,
+    bins: np.ndarray | None = None,
 ) -> list[HandContent]:
-    """What each visible hand holds (see the module docstring)."""
+    """What each visible hand holds (see the module docstring); ``clothes`` is the person's
+    clothing histogram (:meth:`~carma.perception.crops_clothes.ClothingModel.histogram`),
+    ``bins`` the crop's hue/saturation bins when already computed."""
     h, w = crop.shape[:2]
-    bins = localizer.bins(hsv)
+    if bins is None:
+        bins = localizer.bins(hsv)
     skin_hist = skin_histogram(bins, hsv, obs)
     contents: list[HandContent] = []
     yy, xx = np.mgrid[0:h, 0:w]
@@ -161,6 +167,11 @@ def hand_contents(
                 # more typical of this person's face than of the object.
                 obj_hist = localizer.histogram(t.object_id).reshape(-1)
                 colour &= obj_hist[sub_bins] >= skin_hist[sub_bins]
+            if clothes is not None:
+                # The clothes fill the disc behind a hand held in front of the body: drop
+                # pixels whose colour is more typical of this person's clothes than of
+                # the object.
+                colour &= localizer.histogram(t.object_id).reshape(-1)[sub_bins] >= clothes[sub_bins]
             colour &= content[y0:y1, x0:x1]
             count = float((colour & disc).sum())
             expected = scale.expected_area(t.object_id, obs, localizer)

@@ -14,7 +14,9 @@ pipeline opens it (:attr:`Variant.scene`, a ``scene folder -> Transform`` builde
 
 * :func:`clothing` recolours the person's clothes (MediaPipe's bundled person segmentation
   and pose, dark achromatic pixels on the body, hands and face left alone) to the colour
-  of one of the scene's objects, taken from its reference crop;
+  of one of the scene's objects, taken from its reference crop; :func:`jacket_like` the
+  same with the shirt in the middle of the torso left black (a brown jacket open over a
+  black shirt next to a dark red apple);
 * :func:`turn` rotates the crop (the table ends up at one side), :func:`shift` moves the
   content so the table fills one side;
 * :func:`second_arm` composes a forearm and hand cut from one of the scene's own crops
@@ -258,12 +260,19 @@ def object_colour(reference: np.ndarray) -> tuple[float, float, float]:
     return float(med[0]), float(med[1]), float(med[2])
 
 
-def clothing(colour: tuple[float, float, float]) -> Transform:
+#: The shirt under an open jacket: the clothing within this many shoulder widths either side
+#: of the line from the shoulders' mid-point straight down stays as it is (black).
+SHIRT_HALF_WIDTH = 0.18
+
+
+def clothing(colour: tuple[float, float, float], shirt: bool = False) -> Transform:
     """The person's clothes recoloured to the Lab ``colour``: chroma replaced, lightness
-    moved to the colour's with the clothing's own shading kept (folds stay folds)."""
+    moved to the colour's with the clothing's own shading kept (folds stay folds). With
+    ``shirt`` the middle of the torso (:data:`SHIRT_HALF_WIDTH`) keeps its own colour: a
+    jacket of that colour open over a black shirt."""
     import cv2
 
-    from carma.perception.hands import L_INDEX, L_WRIST, NOSE, R_INDEX, R_WRIST
+    from carma.perception.hands import L_INDEX, L_SHOULDER, L_WRIST, NOSE, R_INDEX, R_SHOULDER, R_WRIST
 
     target = np.array(colour, np.float32)
 
@@ -279,6 +288,11 @@ def clothing(colour: tuple[float, float, float]) -> Transform:
             for a, b in ((L_WRIST, L_INDEX), (R_WRIST, R_INDEX)):
                 for k in (a, b):
                     cv2.circle(spare, (int(kp[k, 0]), int(kp[k, 1])), int(SPARE_HAND * scale), (1,), -1)
+            if shirt:
+                # The shirt: a band straight down from between the shoulders.
+                mx, my = (kp[L_SHOULDER, :2] + kp[R_SHOULDER, :2]) / 2.0
+                half = int(SHIRT_HALF_WIDTH * scale)
+                spare[max(0, int(my)) :, max(0, int(mx) - half) : max(0, int(mx) + half + 1)] = 1
             cloth &= spare == 0
         if not cloth.any():
             return im
@@ -376,6 +390,16 @@ def clothing_like(index: int) -> Callable[[Path], Transform]:
 
     def build(scene: Path) -> Transform:
         return clothing(object_colour(_scene_references(scene)[index][1]))
+
+    return build
+
+
+def jacket_like(index: int) -> Callable[[Path], Transform]:
+    """Builder: a jacket in the colour of the scene's ``index``-th object, open over a black
+    shirt (:func:`clothing` with ``shirt``): a brown jacket next to a dark red apple."""
+
+    def build(scene: Path) -> Transform:
+        return clothing(object_colour(_scene_references(scene)[index][1]), shirt=True)
 
     return build
 
@@ -479,6 +503,10 @@ VARIANTS: dict[str, Variant] = _variants(
     Variant("128 px tiles", tile(128), tile(128)),
     Variant("128 px tiles + clothing like object 1", tile(128), tile(128), scene=clothing_like(0)),
     Variant("128 px tiles + second arm", tile(128), tile(128), scene=arm_from_scene("right")),
+    # A jacket in the dark red apple's colour (scene_009's object 1; a brown jacket) open
+    # over a black shirt, alone and at the dataset's prompt tiles.
+    Variant("jacket like object 1 over a black shirt", scene=jacket_like(0)),
+    Variant("128 px tiles + jacket like object 1", tile(128), tile(128), scene=jacket_like(0)),
     Variant(
         "clothing like object 4 + second arm + warm",
         _WARM,
