@@ -7,14 +7,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from carma.datasets import CarmaScene
 from carma.datasets.carma import read_image
 from carma.perception.crops import CropMeasurer
-from carma.perception.crops_view import upright_view
+from carma.perception.crops_types import CropMeasurement, body_frame
+from carma.perception.crops_view import ROLL_NOISE, ROLL_QUORUM, person_roll, upright_view
 from carma.perception.handmarks import HandLandmarker
 from carma.perception.hands import L_SHOULDER, R_SHOULDER, HandDetector
-from carma.testing.variants import arm_from_scene
+from carma.testing.variants import arm_from_scene, turn
 
 
 def _references(scene_dir: Path) -> list[tuple[str, np.ndarray]]:
@@ -43,6 +45,50 @@ def test_a_crop_on_its_side_is_measured_upright(scene_crops: list[np.ndarray]) -
                 assert err < 0.15, (k, j, err)
     finally:
         detector.close()
+
+
+def test_body_frame_turns_an_offset_along_the_persons_down() -> None:
+    """A person rolled 30 degrees (clockwise on screen): a point straight below their
+    shoulders along their body is straight "down" in their frame, and pixel() undoes rel()."""
+    roll = np.radians(30.0)
+    down = (-np.sin(roll), np.cos(roll))  # the person's down, in pixels
+    assert np.allclose(body_frame(down[0], down[1], roll), (0.0, 1.0))
+    assert body_frame(3.0, -2.0, 0.0) == (3.0, -2.0)
+    from carma.perception.hands import HandObservation
+
+    obs = HandObservation((200, 200), scale=50.0, shoulders=(100.0, 60.0), found=True)
+    a = CropMeasurement(obs, (), {}, np.zeros((1, 1, 3)), np.zeros((1, 1, 3)), roll=roll)
+    assert np.allclose(a.rel((100.0 + 50.0 * down[0], 60.0 + 50.0 * down[1])), (0.0, 1.0))
+    assert np.allclose(a.pixel(a.rel((37.0, 151.0))), (37.0, 151.0))
+
+
+@pytest.mark.slow
+def test_the_persons_roll_is_learnt_from_their_crops(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
+    """The person's roll is their median over their crops: about -30 degrees (clockwise
+    positive) for the crops turned 30 degrees counter-clockwise, none (within ROLL_NOISE, a
+    lean) for the upright ones; none either before ROLL_QUORUM crops agree."""
+    detector = HandDetector()
+    try:
+        upright = person_roll(detector.detect(scene_crops[40]))
+        rolled = person_roll(detector.detect(turn(30)(scene_crops[40])))
+    finally:
+        detector.close()
+    assert upright is not None and rolled is not None
+    assert abs(np.degrees(upright)) < ROLL_NOISE
+    assert abs(np.degrees(rolled) + 30.0) < 8.0
+    m = CropMeasurer()
+    m.set_references(_references(scene_dir))
+    try:
+        rolls = []
+        for crop in scene_crops[20:80:10]:
+            a, b = m.measure(crop, "upright"), m.measure(turn(30)(crop), "rolled")
+            rolls.append(b.roll)
+        assert a.roll == 0.0
+        assert rolls[: ROLL_QUORUM - 1] == [0.0] * (ROLL_QUORUM - 1)  # too few crops yet
+        assert abs(np.degrees(rolls[-1]) + 30.0) < 8.0
+        assert len(m.rolls["rolled"]) == 6
+    finally:
+        m.close()
 
 
 def test_hand_landmarker_finds_another_persons_hand(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:

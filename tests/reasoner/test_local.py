@@ -96,7 +96,6 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
 KNOWN_WEAK: dict[str, str] = {
     # F1 as measured; the cause where it was looked into, else what the answers show.
     "clothing like object 5": "0.000: the left hand reads as holding the orange in most crops (pale clothing)",
-    "turned 30": "0.727: a roll under 45 degrees is measured unturned; 2 of 6 events missed",
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",

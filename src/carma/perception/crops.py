@@ -7,7 +7,9 @@ measurement is put together from these pieces, each its own module:
 * **view** (:mod:`carma.perception.crops_view`): the crop turned upright by quarter turns
   when the person's shoulder line says "down" is to a side, resampled so that the
   shoulders are :data:`~carma.perception.crops_view.CANONICAL_SCALE` pixels wide, and its
-  padding (rows and columns copied from the edge) marked as no scene;
+  padding (rows and columns copied from the edge) marked as no scene; the roll that
+  remains is learnt per person (:attr:`CropMeasurement.roll`, the median over their crops)
+  and positions are measured along the person's own "down";
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
   and gamma (statistics from the scene pixels only), for the crop and the reference crops
   alike;
@@ -60,8 +62,17 @@ from carma.perception.crops_types import (
     HandContent,
     grasp_point,
 )
-from carma.perception.crops_view import CANONICAL_SCALE, canonical_view, content_mask, upright_view
-from carma.perception.hands import NOSE, HandDetector
+from carma.perception.crops_view import (
+    CANONICAL_SCALE,
+    ROLL_NOISE,
+    ROLL_QUORUM,
+    ROLL_SPREAD,
+    canonical_view,
+    content_mask,
+    person_roll,
+    upright_view,
+)
+from carma.perception.hands import NOSE, HandDetector, HandObservation
 from carma.perception.imagecache import ImageCache
 from carma.perception.localize import WIDE_SCALES, ObjectLocalizer, ObjectLocation
 from carma.perception.segmentation import PersonSegmenter
@@ -98,6 +109,9 @@ class CropMeasurer:
         self.scales: dict[str, SceneScale] = {}
         #: Per person, the colours of their clothes, learnt from their crops' chests.
         self.clothes: dict[str, ClothingModel] = {}
+        #: Per person, their roll (radians) in each of their crops so far: the camera's roll
+        #: (or the side the table is on) is the person's typical one, not one crop's.
+        self.rolls: dict[str, list[float]] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
 
@@ -125,6 +139,7 @@ class CropMeasurer:
             self._refs_keep_size = len({a.shape[:2] for _, a in references}) > 1
             self.scales = {}
             self.clothes = {}
+            self.rolls = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
@@ -173,10 +188,11 @@ class CropMeasurer:
             nx, ny = obs.keypoints[NOSE, :2]
             cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
         scale = self.scale_of(person)
+        roll = self._roll(person, obs)
         # One padded pyramid of the crop serves every object and scale looked for in it.
         prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
-            scale.calibrate(prepared, obs, localizer)
+            scale.calibrate(prepared, obs, localizer, roll)
         # Localise every fruit-like (chromatic) object at its known scale; one never seen
         # clearly enough to calibrate is searched at the scene's typical scale once the
         # calibration attempts are used up.
@@ -201,7 +217,23 @@ class CropMeasurer:
             model.learn(bins, hsv, chest)
             clothes = model.histogram()
         contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations, clothes, bins)
-        return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person)
+        return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll)
+
+    def _roll(self, person: str, obs: HandObservation) -> float:
+        """The person's typical roll (radians) over their crops so far, this one included;
+        0 within :data:`~carma.perception.crops_view.ROLL_NOISE` (a lean, not a camera), and
+        0 before :data:`~carma.perception.crops_view.ROLL_QUORUM` crops agree on it within
+        :data:`~carma.perception.crops_view.ROLL_SPREAD` (scattered rolls are pose errors)."""
+        with self._lock:
+            seen = self.rolls.setdefault(person, [])
+            now = person_roll(obs) if obs.found else None
+            if now is not None:
+                seen.append(now)
+            if len(seen) < ROLL_QUORUM:
+                return 0.0
+            typical = float(np.median(seen))
+            spread = float(np.degrees(np.median(np.abs(np.array(seen) - typical))))
+        return typical if abs(np.degrees(typical)) > ROLL_NOISE and spread <= ROLL_SPREAD else 0.0
 
     def colour_at(
         self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from carma.perception.crops_types import REST_BELOW_SHOULDERS
+from carma.perception.crops_types import REST_BELOW_SHOULDERS, body_frame
 from carma.perception.hands import HandObservation
 from carma.perception.localize import WIDE_SCALES, ObjectLocalizer, PreparedImage
 from carma.types import ROBOT_HAND
@@ -113,7 +113,9 @@ class SceneScale:
         lo, hi = MIN_OBJECT_SW * obs.scale / side, MAX_OBJECT_SW * obs.scale / side
         return [sc for sc in WIDE_SCALES if lo <= sc <= hi] or [min(WIDE_SCALES, key=lambda v: abs(v - lo))]
 
-    def calibrate(self, crop: PreparedImage, obs: HandObservation, localizer: ObjectLocalizer) -> None:
+    def calibrate(
+        self, crop: PreparedImage, obs: HandObservation, localizer: ObjectLocalizer, roll: float = 0.0
+    ) -> None:
         """Learn each object's size relative to the person (scenes differ in zoom and
         distance) from confident localisations on the table, below the shoulders, at a
         physically plausible size; two crops must agree on it, so one chance match (a dark
@@ -144,7 +146,8 @@ class SceneScale:
             loc = localizer.locate(crop, object_ids=[obj], scales=scales).get(obj)
             if loc is None or loc.score < CALIBRATION_SCORE:
                 continue
-            if (loc.centre[1] - obs.shoulders[1]) / obs.scale < REST_BELOW_SHOULDERS:
+            dx, dy = loc.centre[0] - obs.shoulders[0], loc.centre[1] - obs.shoulders[1]
+            if body_frame(dx, dy, roll)[1] / obs.scale < REST_BELOW_SHOULDERS:
                 continue  # not on the table
             seen = self.candidates.setdefault(obj, [])
             agree = [v for v in seen if abs(np.log(v / loc.scale)) <= np.log(CALIBRATION_AGREE)]

@@ -154,7 +154,9 @@ def support(
     r_out = max(r_in + 2.0, RING_OUTER * radius)
     yy, xx = np.mgrid[0:h, 0:w]
     d2 = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2
-    ring = (d2 >= r_in**2) & (d2 <= r_out**2) & (yy >= centre[1]) & ~arms(analysis)
+    # Below the object along the person's "down" (their roll, see CropMeasurement.roll).
+    below = -np.sin(analysis.roll) * (xx - centre[0]) + np.cos(analysis.roll) * (yy - centre[1]) >= 0
+    ring = (d2 >= r_in**2) & (d2 <= r_out**2) & below & ~arms(analysis)
     if analysis.content is not None:
         ring &= analysis.content  # padding is no support
     total = int(ring.sum())

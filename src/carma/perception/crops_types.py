@@ -95,6 +95,10 @@ class CropMeasurement:
     resample: float = 1.0
     #: Whose crop it is (as given to the measurer; object sizes are learnt per person).
     person: str = ""
+    #: The person's roll in the crop (radians, clockwise on screen positive; learnt per
+    #: person, see :func:`~carma.perception.crops_view.person_roll`): their "down" is
+    #: ``(-sin roll, cos roll)`` in pixels, along which every depth here is measured.
+    roll: float = 0.0
 
     @property
     def person_px(self) -> float | None:
@@ -102,14 +106,25 @@ class CropMeasurement:
         return self.hands.scale / self.resample if self.hands.found else None
 
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
-        """``point`` in shoulder widths from the shoulders' mid-point (y grows downwards)."""
+        """``point`` in shoulder widths from the shoulders' mid-point, along the person's
+        shoulder line and their "down" (y grows towards the table; see :attr:`roll`)."""
         sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
-        return ((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale)
+        return body_frame((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale, self.roll)
 
     def pixel(self, point: tuple[float, float]) -> tuple[float, float]:
         """The inverse of :meth:`rel`: a shoulder-relative ``point`` in pixels of this crop."""
         sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
-        return sx + point[0] * self.hands.scale, sy + point[1] * self.hands.scale
+        x, y = body_frame(point[0], point[1], -self.roll)
+        return sx + x * self.hands.scale, sy + y * self.hands.scale
+
+
+def body_frame(dx: float, dy: float, roll: float) -> tuple[float, float]:
+    """An image offset (``dx``, ``dy``) along the shoulder line and the person's "down" of a
+    person rolled by ``roll`` radians (``-roll`` turns it back)."""
+    if not roll:
+        return dx, dy
+    c, s = float(np.cos(roll)), float(np.sin(roll))
+    return c * dx + s * dy, -s * dx + c * dy
 
 
 def grasp_point(hand: Hand) -> tuple[float, float]:
@@ -134,6 +149,7 @@ __all__ = [
     "REST_BELOW_SHOULDERS",
     "CropMeasurement",
     "HandContent",
+    "body_frame",
     "distance",
     "grasp_point",
 ]

@@ -7,7 +7,11 @@
   resolution or distance;
 * **padding** (:func:`content_mask`): rows and columns at the border that copy their
   neighbour (edge replication, a flat fill: a crop cut at the camera frame's border) are
-  marked as no scene.
+  marked as no scene;
+* **roll** (:func:`person_roll`): how far the person's "down" is turned from the crop's
+  within the quarter turn; the measurer keeps the median per person and measures
+  positions along it when it is beyond :data:`ROLL_NOISE` and the person's crops agree on
+  it (:data:`ROLL_QUORUM`, :data:`ROLL_SPREAD`).
 
 Assumed: the pose model finds the person's shoulders and nose. Without a pose the crop is
 returned as it is (factor 1.0, ``found = False``); without a visible nose, or for a person
@@ -47,6 +51,44 @@ FRONTAL_SHOULDERS = 0.6
 PADDING_DIFF = 1.0
 
 
+#: A person leaning or reaching tilts the shoulder line by up to this much (degrees) while
+#: the table stays below: a person's median roll within it is taken as none.
+ROLL_NOISE = 10.0
+#: A camera's roll is the same in every crop, a person's lean varies within ROLL_NOISE: when
+#: the person's rolls scatter about their median by more than this (median absolute
+#: deviation, degrees), they are the pose's errors (a body it only partly sees), not a roll.
+ROLL_SPREAD = 5.0
+#: Fewest crops of a person whose rolls must agree before one is taken as the camera's.
+ROLL_QUORUM = 5
+
+
+def down_normal(obs: HandObservation) -> np.ndarray | None:
+    """The person's "down" in the crop: the normal of the shoulder line pointing away from
+    the face (pixels, not normalised); ``None`` without a visible nose, or for a person seen
+    from the side (:data:`FRONTAL_SHOULDERS`)."""
+    kp = obs.keypoints
+    if kp is None:
+        return None
+    ls, rs, nose = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2], kp[NOSE, :2]
+    if kp[NOSE, 2] < HAND_VISIBILITY or float(np.hypot(*(rs - ls))) < FRONTAL_SHOULDERS * obs.scale:
+        return None
+    mid = (ls + rs) / 2.0
+    normal = np.array([-(rs - ls)[1], (rs - ls)[0]])
+    if float(np.dot(normal, nose - mid)) > 0:
+        normal = -normal
+    return normal
+
+
+def person_roll(obs: HandObservation) -> float | None:
+    """How far (radians) the person's "down" (:func:`down_normal`) is turned from the crop's
+    +y, clockwise on screen positive (a crop turned 30 degrees counter-clockwise gives
+    about -30 degrees); ``None`` when it is unknown."""
+    normal = down_normal(obs)
+    if normal is None:
+        return None
+    return float(np.arctan2(-normal[0], normal[1]))
+
+
 def upright_view(crop: np.ndarray, obs: HandObservation) -> tuple[np.ndarray, HandObservation]:
     """``crop`` turned by the multiple of 90 degrees that puts the person's body below the
     shoulders, with its pose turned alike.
@@ -61,13 +103,9 @@ def upright_view(crop: np.ndarray, obs: HandObservation) -> tuple[np.ndarray, Ha
     """
     kp = obs.keypoints
     assert kp is not None
-    ls, rs, nose = kp[L_SHOULDER, :2], kp[R_SHOULDER, :2], kp[NOSE, :2]
-    if kp[NOSE, 2] < HAND_VISIBILITY or float(np.hypot(*(rs - ls))) < FRONTAL_SHOULDERS * obs.scale:
+    normal = down_normal(obs)
+    if normal is None:
         return crop, obs
-    mid = (ls + rs) / 2.0
-    normal = np.array([-(rs - ls)[1], (rs - ls)[0]])
-    if float(np.dot(normal, nose - mid)) > 0:
-        normal = -normal
     # np.rot90 (counter-clockwise) maps a vector (dx, dy) to (dy, -dx): pick the number of
     # quarter turns after which "down" points most nearly along +y.
     best, vec = 0, normal.copy()
@@ -137,4 +175,14 @@ def content_mask(image: np.ndarray) -> np.ndarray:
     return mask
 
 
-__all__ = ["CANONICAL_SCALE", "canonical_view", "content_mask", "upright_view"]
+__all__ = [
+    "CANONICAL_SCALE",
+    "ROLL_NOISE",
+    "ROLL_QUORUM",
+    "ROLL_SPREAD",
+    "canonical_view",
+    "content_mask",
+    "down_normal",
+    "person_roll",
+    "upright_view",
+]

@@ -41,8 +41,12 @@ What it assumes about a scene, and what happens when an assumption fails:
   gives no hands, and the person is idle for that crop;
 * "down" is learnt from the person, not from the image: a crop whose shoulder line is
   turned by more than 45 degrees (a camera on its side, a table at one side of the crop)
-  is measured turned upright by quarter turns; a roll under 45 degrees is measured as it
-  is (positions then mix "down" and "sideways" by up to that angle);
+  is measured turned upright by quarter turns; a smaller roll is learnt per person (the
+  median over their crops of their shoulder line's normal, away from the face) and every
+  depth and "below" is measured along it; a median within
+  :data:`~carma.perception.crops_view.ROLL_NOISE` is a lean, not the camera, and rolls
+  that scatter (:data:`~carma.perception.crops_view.ROLL_SPREAD`: a pose guessing a body it
+  only partly sees) are no roll: both are taken as none;
 * another person's arm or hand in this person's crop is no hand of this person (the pose
   model follows one body); it can hide an object lying still, which then is not taken;
 * a table whose top is the brightest surface in view (the white reference for colour):
