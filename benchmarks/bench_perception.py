@@ -7,12 +7,15 @@ camera's frames are), the same frames through, in ONE run on this machine:
 * the recorded path as it runs now: ``static`` on the stages of :mod:`carma.perception.stages`
   with 2 pose workers (bit-identical to the sequential one);
 * ``video`` pose mode, 2 pose worker threads, on the stages;
-* the live path: ``video`` pose mode, the graphs in 3 worker processes
-  (:mod:`carma.perception.poseworkers`), on the stages;
+* ``video`` pose mode, the graphs in 3 worker processes (:mod:`carma.perception.poseworkers`),
+  on the stages, the model on every frame;
+* the live path (:data:`carma.pipeline.live.LIVE_TRACKER`): the same, each person's model on
+  every second frame and the landmarks carried by optical flow in between;
 
 each as frames/s, person crops/s and the ratio to the sequential path. Then scene_009's
-recording (its 148-frame MP4, ``tests/pipeline/raw_clips.scene_as_video``) in both modes:
-whether the tracks and the ``pose`` detector's triggers equal the static path's. Then
+recording (its 148-frame MP4, ``tests/pipeline/raw_clips.scene_as_video``) static, video, and
+with the live path's tracker: whether the tracks and the ``pose`` detector's triggers equal
+the static path's. Then
 RGB-D object detection on synthetic 640x480 table scenes. Prints a table, writes
 ``benchmarks/results/perception.md``; the load average is printed with it (the machine may
 be shared).
@@ -36,10 +39,14 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
+from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import TYPE_CHECKING, Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    from carma.perception.tracker import TrackerOptions
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "pipeline"))
 
@@ -86,15 +93,12 @@ def load_factory(spec: str) -> Callable[[], Any]:
     return getattr(importlib.import_module(module), attr or "create")
 
 
-def bench_pose(
-    jpegs: list[bytes], mode: str, workers: int, stages: bool, detector_spec: str, processes: bool = False
-) -> dict[str, Any]:
+def bench_pose(jpegs: list[bytes], options: TrackerOptions, stages: bool, detector_spec: str) -> dict[str, Any]:
     """The frames through PersonTracker + the action detector; per frame the ids."""
     from carma.perception.stages import perceive
-    from carma.perception.tracker import PersonTracker, TrackerOptions
+    from carma.perception.tracker import PersonTracker
 
     detector = load_factory(detector_spec)()
-    options = TrackerOptions(mode=mode, workers=workers, processes=processes)
     with PersonTracker(options=options) as tracker:
         tracker.update(next(decoded(jpegs[:1])))  # model load and warm-up not timed
         tracker.reset()
@@ -106,35 +110,36 @@ def bench_pose(
             persons += len(out.persons)
             ids.append(sorted(v.person_id for v in out.persons))
         elapsed = time.perf_counter() - t0
-        calls, detections = tracker.pose.calls, tracker.pose.detections
+        calls, detections, flowed = tracker.pose.calls, tracker.pose.detections, tracker.pose.flowed
     n = len(jpegs)
     return {"frames": n, "persons": persons, "seconds": elapsed, "frames_per_s": n / elapsed,
             "persons_per_s": persons / elapsed, "calls_per_frame": calls / (n + 1),
-            "detections_per_frame": detections / (n + 1), "ids": ids}  # fmt: skip
+            "detections_per_frame": detections / (n + 1), "flowed_per_frame": flowed / n, "ids": ids}  # fmt: skip
 
 
-def tracks_and_triggers(scene_dir: Path) -> dict[str, Any]:
-    """scene_009's recording in both modes (sequentially, one worker): ids and triggers."""
+def tracks_and_triggers(scene_dir: Path, paths: dict[str, TrackerOptions]) -> dict[str, Any]:
+    """scene_009's recording through each of ``paths`` (sequentially): per frame the ids, and
+    the ``pose`` detector's triggers."""
     from raw_clips import scene_as_video
 
     from carma.perception.action import get_detector
     from carma.perception.sources import open_source
-    from carma.perception.tracker import PersonTracker, TrackerOptions
+    from carma.perception.tracker import PersonTracker
 
     with tempfile.TemporaryDirectory() as tmp:
         video, _ = scene_as_video(scene_dir, Path(tmp) / "scene.mp4")
         with open_source(str(video)) as source:
             frames = list(source)
     out: dict[str, Any] = {"frames": len(frames)}
-    for mode in ("static", "video"):
+    for name, options in paths.items():
         detector = get_detector("pose")
         ids, triggers = [], []
-        with PersonTracker(options=TrackerOptions(mode=mode)) as tracker:
+        with PersonTracker(options=options) as tracker:
             for i, frame in enumerate(frames):
                 views = [detector.update(v) for v in tracker.update(frame).persons]
                 ids.append(sorted(v.person_id for v in views))
                 triggers += [(i, v.person_id) for v in views if v.trigger]
-        out[mode] = {"ids": ids, "triggers": triggers}
+        out[name] = {"ids": ids, "triggers": triggers}
     return out
 
 
@@ -193,51 +198,64 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(1)
     from carma.datasets import CarmaScene, resolve_scene
-    from carma.pipeline.live import LIVE_POSE_WORKERS
+    from carma.perception.tracker import TrackerOptions
+    from carma.pipeline.live import LIVE_POSE_WORKERS, LIVE_TRACKER
 
     scene_dir = resolve_scene(args.scene, args.data)
     scene = CarmaScene.open(scene_dir)
     load_before = loadavg()
     jpegs = three_person_frames([ref.load().persons[0].crop for ref in scene.frames])
     w = args.workers
+    static, video = "static", "video"
     runs = [
-        ("today's sequential path (static, 1 thread)", bench_pose(jpegs, "static", 1, False, args.action_detector)),
+        ("today's sequential path (static, 1 thread)", TrackerOptions(mode=static)),
+        (f"recorded path: static, stages, {w} pose workers", TrackerOptions(mode=static, workers=w)),
+        (f"video, stages, {w} pose worker threads", TrackerOptions(mode=video, workers=w)),
         (
-            f"recorded path: static, stages, {w} pose workers",
-            bench_pose(jpegs, "static", w, True, args.action_detector),
+            f"video, stages, {LIVE_POSE_WORKERS} pose worker processes, the model on every frame",
+            replace(LIVE_TRACKER, model_every=1),
         ),
-        (f"video, stages, {w} pose worker threads", bench_pose(jpegs, "video", w, True, args.action_detector)),
         (
-            f"live path: video, stages, {LIVE_POSE_WORKERS} pose worker processes",
-            bench_pose(jpegs, "video", LIVE_POSE_WORKERS, True, args.action_detector, processes=True),
+            f"live path: video, stages, {LIVE_POSE_WORKERS} pose worker processes, "
+            f"the model on 1 frame in {LIVE_TRACKER.model_every} per person",
+            LIVE_TRACKER,
         ),
     ]
-    base = runs[0][1]
-    modes = tracks_and_triggers(scene_dir)
+    results = [(name, bench_pose(jpegs, options, name != runs[0][0], args.action_detector)) for name, options in runs]
+    base = results[0][1]
+    # threads or processes give the same poses (tests/perception/test_tracker_modes.py): one thread here
+    compared = {
+        "video": TrackerOptions(mode=video),
+        "live": replace(LIVE_TRACKER, workers=1, processes=False),
+    }
+    modes = tracks_and_triggers(scene_dir, {"static": TrackerOptions(mode=static), **compared})
     objects = bench_objects(list(range(args.object_frames)))
     load_after = loadavg()
 
     rows = []
-    for name, r in runs:
+    for name, r in results:
         same = "same ids as sequential" if r["ids"] == base["ids"] else "ids differ from sequential"
         rows.append((f"3 persons/frame: {name}", f"{r['persons_per_s']:.1f} person crops/s",
                      f"{r['frames_per_s']:.1f} frames/s, ×{r['persons_per_s'] / base['persons_per_s']:.2f} "
                      f"vs sequential, {r['calls_per_frame']:.2f} pose calls/frame "
-                     f"({r['detections_per_frame']:.2f} with person detection), {same}",
+                     f"({r['detections_per_frame']:.2f} with person detection), "
+                     f"{r['flowed_per_frame']:.2f} poses/frame by flow, {same}",
                      f">= {TARGET_CROPS_S:g}/s" if "live" in name else ""))  # fmt: skip
-    st, vi = modes["static"], modes["video"]
-    same_ids = sum(a == b for a, b in zip(st["ids"], vi["ids"], strict=True))
-    exact = len(set(st["triggers"]) & set(vi["triggers"]))
-    near = trigger_match(st["triggers"], vi["triggers"])
-    rows.append((f"{scene.name} recording ({modes['frames']} frames): tracks, video vs static",
-                 f"{same_ids}/{modes['frames']} frames same ids",
-                 f"ids {sorted({i for f in st['ids'] for i in f})} (static) / "
-                 f"{sorted({i for f in vi['ids'] for i in f})} (video)", "all"))  # fmt: skip
-    rows.append((f"{scene.name} recording: `pose` triggers, video vs static",
-                 f"{len(vi['triggers'])} vs {len(st['triggers'])}",
-                 f"{exact} at the same frame, {near} within ±1 frame; static-only frames "
-                 f"{[i for i, _ in st['triggers'] if (i, _) not in set(vi['triggers'])]}, video-only "
-                 f"{[i for i, _ in vi['triggers'] if (i, _) not in set(st['triggers'])]}", ""))  # fmt: skip
+    st = modes["static"]
+    for key, label in (("video", "video, the model on every frame"), ("live", "the live path's tracker")):
+        vi = modes[key]
+        same_ids = sum(a == b for a, b in zip(st["ids"], vi["ids"], strict=True))
+        exact = len(set(st["triggers"]) & set(vi["triggers"]))
+        near = trigger_match(st["triggers"], vi["triggers"])
+        rows.append((f"{scene.name} recording ({modes['frames']} frames): tracks, {label} vs static",
+                     f"{same_ids}/{modes['frames']} frames same ids",
+                     f"ids {sorted({i for f in st['ids'] for i in f})} (static) / "
+                     f"{sorted({i for f in vi['ids'] for i in f})} ({key})", "all"))  # fmt: skip
+        rows.append((f"{scene.name} recording: `pose` triggers, {label} vs static",
+                     f"{len(vi['triggers'])} vs {len(st['triggers'])}",
+                     f"{exact} at the same frame, {near} within ±1 frame; static-only frames "
+                     f"{[i for i, _ in st['triggers'] if (i, _) not in set(vi['triggers'])]}, {key}-only "
+                     f"{[i for i, _ in vi['triggers'] if (i, _) not in set(st['triggers'])]}", ""))  # fmt: skip
     rows.append(("object detection, 640x480 RGB-D", f"{objects['median_ms']:.0f} ms/frame (median)",
                  f"p95 {objects['p95_ms']:.0f} ms, max {objects['max_ms']:.0f} ms, "
                  f"{objects['objects_per_frame']:.1f} objects/frame, {objects['frames']} frames",

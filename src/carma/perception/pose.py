@@ -75,6 +75,18 @@ REDETECT_EVERY = 30
 #: return.
 REDISCOVER_EVERY = 5
 
+#: Video mode with ``model_every`` > 1: the Lucas-Kanade window (px) that carries a landmark
+#: to the next frame; at 15 frames/s a hand moves at most about a third of a shoulder width
+#: (20-30 px in a 960-px frame of three people) per frame, which 3 pyramid levels of a 21-px
+#: window follow.
+FLOW_WINDOW = 21
+FLOW_LEVELS = 3
+
+#: Video mode with ``model_every`` > 1: the pose model runs instead of the flow when fewer
+#: than this share of a person's visible landmarks were followed (a fast turn, a hand
+#: leaving the window, motion blur): half of them is still a pose, less is a guess.
+MIN_FOLLOWED = 0.5
+
 
 #: MediaPipe Pose's 33 landmarks, in its order.
 LANDMARK_NAMES: tuple[str, ...] = (
@@ -239,6 +251,7 @@ class _Slot:
     extent: np.ndarray | None = None
     age: int = 0  # calls since the last detection
     fresh: bool = True  # the next call must detect (new window, lost, or the period)
+    last: KeyPoints | None = None  # the pose given for the previous frame (what the flow carries)
 
 
 class MediaPipePose:
@@ -265,6 +278,11 @@ class MediaPipePose:
             :class:`~carma.perception.poseworkers.PoseWorkers` pool instead of this one, at a
             lower priority (see that module); the results are the same to the bit.
         redetect_every: video mode: re-detect a tracked person at least this often (frames).
+        model_every: video mode: a tracked person's pose graph runs on one frame in this many
+            (the persons take turns); on the frames between, their landmarks are carried from
+            the previous frame by optical flow (a millisecond against 30 ms a call). The model
+            still runs whenever the flow loses the landmarks, the person is new or lost, or
+            detection is due. 1: the model on every frame.
     """
 
     def __init__(
@@ -283,6 +301,7 @@ class MediaPipePose:
         workers: int = 1,
         redetect_every: int = REDETECT_EVERY,
         processes: bool = False,
+        model_every: int = 1,
     ) -> None:
         if max_persons < 1:
             raise ValueError(f"max_persons must be >= 1, got {max_persons}")
@@ -290,8 +309,10 @@ class MediaPipePose:
             raise ValueError(f"discover_every must be >= 1, got {discover_every}")
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-        if workers < 1 or redetect_every < 1:
-            raise ValueError(f"workers and redetect_every must be >= 1, got {workers}, {redetect_every}")
+        if workers < 1 or redetect_every < 1 or model_every < 1:
+            raise ValueError(
+                f"workers, redetect_every and model_every must be >= 1, got {workers}, {redetect_every}, {model_every}"
+            )
         self.max_persons = max_persons
         self.min_score = min_score
         self.discover_every = discover_every
@@ -303,6 +324,9 @@ class MediaPipePose:
         self.mode = mode
         self.workers = workers
         self.redetect_every = redetect_every
+        self.model_every = model_every
+        self.flowed = 0  # poses carried by optical flow instead of a model call, for benchmarks
+        self._gray: tuple[np.ndarray, np.ndarray] | None = None  # (previous, this) frame, grey
         self._confidence = min_detection_confidence
         self._workers: PoseWorkers | None = None
         self._models: list[Any]
@@ -356,6 +380,7 @@ class MediaPipePose:
     def reset(self) -> None:
         self._frames = 0
         self._hidden_until = 0
+        self._gray = None
         for slot in self._slots:
             self._release(slot)
         self._slots = []
@@ -492,12 +517,25 @@ class MediaPipePose:
             self._release(slot)
         self._slots = slots
         extents = [s.extent for s in slots]
+        if self.model_every > 1:
+            import cv2
+
+            grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+            self._gray = (self._gray[1] if self._gray is not None else grey, grey)
 
         def follow(k: int) -> KeyPoints:
             slot, region = slots[k], regions[k]
+            detect = slot.fresh or slot.age >= self.redetect_every
+            # the persons take turns: on another's frame, the flow carries this one's pose
+            if not detect and (self._frames + k) % self.model_every:
+                kp = self._flow(slot)
+                if kp is not None and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
+                    slot.age += 1  # the re-detection period counts frames, flowed or not
+                    slot.last = kp
+                    slot.extent = self._extent(kp)
+                    return kp
             # the landmarks' region first; if it lost the person, a detection in the region's
             # cut-out; if that finds someone else, one with the other persons painted out
-            detect = slot.fresh or slot.age >= self.redetect_every
             for step in ("track", "detect", "paint")[1 if detect else 0 :]:
                 if step != "track":
                     slot.model.forget()
@@ -518,14 +556,46 @@ class MediaPipePose:
                 if len(kp) and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
                     slot.extent = self._extent(kp)
                     slot.fresh = _near_edge(slot.extent, slot.window, w, h)  # re-centre the window
+                    slot.last = kp
                     return kp
             slot.fresh = True  # lost here: discovery looks again
+            slot.last = None
             return KeyPoints.empty()
 
         for slot, kp in zip(slots, self._map(follow, list(range(len(slots)))), strict=True):
             if len(kp):
                 x0, y0, x1, y1 = slot.window
                 self._accept(kp, found, (x1 - x0, y1 - y0))
+
+    def _flow(self, slot: _Slot) -> KeyPoints | None:
+        """The slot's previous pose carried to this frame by pyramidal Lucas-Kanade flow, within
+        its window; ``None`` when there is none or the flow lost too many landmarks."""
+        import cv2
+
+        if slot.last is None or self._gray is None or not len(slot.last):
+            return None
+        x0, y0, x1, y1 = slot.window
+        before, now = (g[y0:y1, x0:x1] for g in self._gray)
+        if min(before.shape) < FLOW_WINDOW:
+            return None
+        xy = slot.last.xy[0]
+        inside = (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
+        seen = inside & (slot.last.visibility[0] >= 0.5)
+        if not seen.any():
+            return None
+        start = (xy[seen] - (x0, y0)).astype(np.float32).reshape(-1, 1, 2)
+        moved, status, _ = cv2.calcOpticalFlowPyrLK(
+            before, now, start, start.copy(), winSize=(FLOW_WINDOW, FLOW_WINDOW), maxLevel=FLOW_LEVELS
+        )
+        ok = status.reshape(-1).astype(bool)
+        if ok.sum() < MIN_FOLLOWED * len(ok):
+            return None
+        step = (moved - start).reshape(-1, 2)
+        # landmarks the flow did not follow (hidden, guessed) move with the person's median
+        out = xy + np.median(step[ok], axis=0)
+        out[np.flatnonzero(seen)[ok]] = xy[seen][ok] + step[ok]
+        self.flowed += 1
+        return KeyPoints(xy=out[None].astype(np.float32), visibility=slot.last.visibility.copy())
 
     def _windows(self, w: int, h: int) -> list[tuple[int, int, int, int]]:
         """The whole frame, then square windows (side = the shorter side, half overlap) when

@@ -288,6 +288,9 @@ class TrackerOptions:
         processes: the pose graphs live in ``workers`` processes of their own, at a lower
             priority than the caller's (:mod:`carma.perception.poseworkers`), with the same
             results. The live loop uses them, so that the reasoner is served first.
+        model_every: video mode: each tracked person's pose model runs on one frame in this
+            many, their landmarks carried by optical flow in between
+            (:class:`~carma.perception.pose.MediaPipePose`); 1: the model on every frame.
         min_crop: a person crop smaller than this (px) on a side is not passed on.
     """
 
@@ -296,6 +299,7 @@ class TrackerOptions:
     discover_every: int | None = None
     workers: int = 1
     processes: bool = False
+    model_every: int = 1
     min_crop: int = 16
 
     def __post_init__(self) -> None:
@@ -310,6 +314,7 @@ class TrackerOptions:
             mode=self.mode,
             workers=self.workers,
             processes=self.processes,
+            model_every=self.model_every,
         )
 
 

@@ -74,6 +74,12 @@ from carma.types import Frame, PersonView, TimedTriplet
 #: up to the tracker's four persons on a bigger machine.
 LIVE_POSE_WORKERS = min(TrackerOptions.max_persons, max(3, os.cpu_count() or 1))
 
+#: How the live path finds poses: video mode, the graphs in :data:`LIVE_POSE_WORKERS`
+#: processes, each person's model on every second frame (the persons taking turns) and the
+#: landmarks carried by optical flow in between: three persons' 45 model calls a second at
+#: 15 frames/s are more than two cores give (about 30 ms of CPU each), 23 are not.
+LIVE_TRACKER = TrackerOptions(mode=VIDEO, workers=LIVE_POSE_WORKERS, processes=True, model_every=2)
+
 
 def _serve(conn: Any, reasoner_config: Any, context: dict[str, Any]) -> None:
     """The reasoner process: build the backend, then answer prompts until ``None`` comes."""
@@ -188,8 +194,8 @@ class LivePipeline:
         max_pending: prompts waiting or in flight at most (the bounded queue).
         reasoner_process: answer in a :class:`ReasonerProcess` (``None``: for the ``local``
             backend built from ``config``, not for a ``reasoner`` passed in).
-        tracker: how raw frames are perceived (default: ``video`` mode, the graphs in
-            :data:`LIVE_POSE_WORKERS` processes of their own).
+        tracker: how raw frames are perceived (default :data:`LIVE_TRACKER`: ``video`` mode,
+            the graphs in processes of their own, the model on every second frame per person).
         reasoner, detector, memory: passed to :class:`Pipeline` (tests, notebooks).
     """
 
@@ -207,7 +213,7 @@ class LivePipeline:
         if reasoner_process is None:
             reasoner_process = components.get("reasoner") is None and config.reasoner.name == "local"
         self.reasoner_process = reasoner_process
-        self.tracker_options = tracker or TrackerOptions(mode=VIDEO, workers=LIVE_POSE_WORKERS, processes=True)
+        self.tracker_options = tracker or LIVE_TRACKER
         self._worker: ReasonerProcess | None = None
         self.pipeline = Pipeline(config, **components)
         self.config = self.pipeline.config
