@@ -46,6 +46,7 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -59,7 +60,7 @@ from bench_perception import loadavg  # noqa: E402
 from carma.config import Configuration, RunConfig  # noqa: E402
 from carma.datasets import CarmaScene, resolve_scene  # noqa: E402
 from carma.pipeline import Pipeline  # noqa: E402
-from carma.pipeline.live import LIVE_POSE_WORKERS, LivePipeline  # noqa: E402
+from carma.pipeline.live import LIVE_TRACKER, LivePipeline  # noqa: E402
 from carma.reasoner import get_reasoner  # noqa: E402
 from carma.types import Frame  # noqa: E402
 from fakes.openai_server import MODEL, FakeOpenAIServer, Reply, Stall  # noqa: E402
@@ -109,6 +110,7 @@ def run_local_camera(
     fps: float,
     pose_workers: int | None = None,
     pose_threads: bool = False,
+    model_every: int | None = None,
 ) -> dict[str, Any]:
     """The recording shown by a camera at ``fps`` in real time; the loop takes the newest frame."""
     from carma.perception.sources import open_source
@@ -117,11 +119,12 @@ def run_local_camera(
         recorded = [(f.timestamp, f.image) for f in source]
     times = [t for t, _ in recorded]
     duration = times[-1] - times[0] + float(np.median(np.diff(times)))
-    from carma.perception.tracker import TrackerOptions
-
-    tracker = None  # LivePipeline's own
-    if pose_workers or pose_threads:
-        tracker = TrackerOptions(mode="video", workers=pose_workers or LIVE_POSE_WORKERS, processes=not pose_threads)
+    tracker = replace(
+        LIVE_TRACKER,
+        workers=pose_workers or LIVE_TRACKER.workers,
+        processes=not pose_threads,
+        model_every=model_every or LIVE_TRACKER.model_every,
+    )
     live = LivePipeline(local_config(video, objects, out), max_pending=8, tracker=tracker)  # frames from step()
     try:
         live.start()  # the reasoner's process is up and ready before the camera starts
@@ -143,7 +146,10 @@ def run_local_camera(
     finally:
         live.close()
     offered = int(duration * fps)
-    return {"offered": offered, "kept": kept, "fps_kept": kept / duration, "prompts": len(result.prompts),
+    where = "processes" if tracker.processes else "threads"
+    pose = f"{tracker.workers} pose graphs in {where}, each person's model on 1 frame in {tracker.model_every}"
+    return {"tracker": pose, "offered": offered, "kept": kept, "fps_kept": kept / duration,
+            "prompts": len(result.prompts),
             "dropped": result.dropped, "late": result.late, "drain_s": drain, "repeated": live.repeated,
             "f1": event_f1(scene_dir, result.triplets), **live.latency_summary()}  # fmt: skip
 
@@ -282,6 +288,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the live tracker's pose graphs on threads of the loop's process, not in worker processes",
     )
+    parser.add_argument(
+        "--model-every",
+        type=int,
+        help=f"each person's pose model on one frame in N, optical flow between (default {LIVE_TRACKER.model_every})",
+    )
     parser.add_argument("--fake-vlm-fps", default="", help="also the fake-VLM runs at these camera rates (4,8)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "live.md"))
     args = parser.parse_args(argv)
@@ -295,7 +306,14 @@ def main(argv: list[str] | None = None) -> int:
         video, _ = scene_as_video(scene_dir, Path(tmp) / "clip.mp4")
         blocking = run_local_blocking(video, objects, Path(tmp) / "blocking", scene_dir)
         camera = run_local_camera(
-            video, objects, Path(tmp) / "camera", scene_dir, args.camera_fps, args.pose_workers, args.pose_threads
+            video,
+            objects,
+            Path(tmp) / "camera",
+            scene_dir,
+            args.camera_fps,
+            args.pose_workers,
+            args.pose_threads,
+            args.model_every,
         )
         rates = [float(r) for r in args.fake_vlm_fps.split(",") if r]
         extra = fake_vlm_rows(scene_dir, objects, rates, Path(tmp)) if rates else []
@@ -331,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         "# Live-loop benchmark\n\n"
         f"`benchmarks/bench_live.py` on {machine}; scene {scene_dir.name}'s recording as an MP4 (148 frames, "
         f"its own rate), MediaPipe pose (`static` blocking, `video` live) + tracker + `pose` detector, configuration "
-        f"`trigger`, the `local` reasoner (live: in its own process); {note}.\n\n" + table
+        f"`trigger`, the `local` reasoner (live: in its own process; {camera['tracker']}); {note}.\n\n" + table
     )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

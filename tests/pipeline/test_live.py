@@ -243,6 +243,7 @@ def test_live_loop_tracks_raw_frames_in_video_mode(clip: Path, scene_dir: Path, 
     # the live path's pose graphs in worker processes, one per person of a table of three
     assert live.tracker_options.mode == VIDEO and live.tracker_options.processes
     assert live.tracker_options.workers == LIVE_POSE_WORKERS >= 3
+    assert live.tracker_options.model_every == 2  # the flow carries every second frame's poses
     assert not live.reasoner_process  # replay is no local reasoner
     live.close()
     live = LivePipeline(config, tracker=TrackerOptions(mode=STATIC))
