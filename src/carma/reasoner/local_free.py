@@ -38,6 +38,7 @@ from carma.perception.crops import (
     HandContent,
 )
 from carma.perception.crops_types import distance
+from carma.reasoner.local_grip import gripped
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
@@ -68,9 +69,11 @@ HIDDEN_SHARE = 0.5
 STILL_THERE_SHARE = 0.3
 
 #: Confidences: a grasp inferred from an emptied place (the object never seen in the hand);
+#: a hand closed on an object still on the table (:func:`~carma.reasoner.local_grip.gripped`);
 #: a taking from another person's hand; waiting while both hands are on it; an answer while
 #: the person moves (no carry judged) and one when nothing moved.
 LEFT_REST_CONFIDENCE = 0.6
+GRIP_CONFIDENCE = 0.5
 RECEIVED_CONFIDENCE = 0.55
 HANDING_CONFIDENCE = 0.3
 MOVING_CONFIDENCE = 0.2
@@ -179,12 +182,14 @@ def while_free(
     body = body_scale_change(analyses)
     evidence["body_scale_change"] = round(body, 3)
     moving = body > BODY_SCALE_CHANGE
-    for obj in [] if moving else ids:  # the person turns or moves: the shoulders are no frame
-        if world is not None and world.holder(obj) not in (None, prompt.person_id):
-            continue
-        # Crops from before this person last put the object down show the old carry.
-        cut = released.get(obj)
-        usable = [not (cut is not None and times and times[i] <= cut + SAME_TIME) for i in range(n)]
+    # Crops from before this person last put an object down show its old carry.
+    usable_of = {
+        obj: [not (obj in released and times and times[i] <= released[obj] + SAME_TIME) for i in range(n)]
+        for obj in ids
+    }
+    free = [o for o in ids if world is None or world.holder(o) in (None, prompt.person_id)]
+    for obj in [] if moving else free:  # the person turns or moves: the shoulders are no frame
+        usable = usable_of[obj]
         for side, track in hand_tracks(analyses, obj, usable).items():
             idx = [i for i, _ in track]
             if n - 1 not in idx or len(idx) < 2:
@@ -203,6 +208,12 @@ def while_free(
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
+    grip = None if moving else gripped(analyses, free, usable_of, state.last_place.object if state.last_place else "")
+    if grip is not None:
+        obj, _share, ev = grip
+        evidence.update(ev)
+        evidence["reason"] = f"the {ev['hand']} hand closed on {obj} on the table"
+        return Triplet(action=Action.GRASP.value, object=obj), GRIP_CONFIDENCE, evidence
     taken = None if moving else left_rest(measurer, state, analyses, ids, world, prompt.person_id)
     if taken is not None:
         obj, ev = taken
