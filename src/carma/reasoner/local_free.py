@@ -195,6 +195,10 @@ def while_free(
             if n - 1 not in idx or len(idx) < 2:
                 continue  # must be in the hand now and before
             carried = _carry(analyses, obj, side, track, usable, state)
+            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track):
+                # What moved is the hand (skin has the colours of fruit): the object still
+                # lies where the carry began.
+                carried = "still shows where the carry began"
             if isinstance(carried, str):
                 passed[obj] = carried
                 continue
@@ -227,6 +231,12 @@ def while_free(
     )
     confidence = MOVING_CONFIDENCE if moving else NOTHING_CONFIDENCE
     placed = state.last_place
+    if placed is not None and n >= 2 and not analyses[-1].contents and not analyses[-2].contents:
+        # No hand of the person in view in the newest two crops (turned away, leaving, a
+        # failed pose): the placement is over, and nothing is known of what they do now.
+        state.last_place = state.placed_at = None
+        evidence["reason"] = f"{why}; no hand in view: {placed.object}'s placement is over"
+        return Triplet.idle(), MOVING_CONFIDENCE, evidence
     if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
         # Nothing new: the last placement still describes what this person did (the answer
         # repeats, so nothing is written twice).
@@ -234,6 +244,20 @@ def while_free(
         return placed, confidence, evidence
     evidence["reason"] = why
     return Triplet.idle(), confidence, evidence
+
+
+def still_there(
+    measurer: CropMeasurer, analyses: Sequence[CropMeasurement], obj: str, track: list[tuple[int, HandContent]]
+) -> bool:
+    """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
+    the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
+    hand gone from it: a carried object leaves its place empty."""
+    first_i, first = track[0]
+    start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
+    last = analyses[-1]
+    if first_i == len(analyses) - 1 or nearest_reach(last, start) <= REACH_DISTANCE:
+        return False
+    return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
 
 
 def receiving(

@@ -24,7 +24,7 @@ goes on to its other rules.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from carma.perception.crops import IN_HAND_SHARE, REST_BELOW_SHOULDERS, CropMeasurement
@@ -64,7 +64,7 @@ def _grip_share(a: CropMeasurement, side: str, obj: str) -> tuple[float, tuple[f
 
 
 def gripped(
-    analyses: Sequence[CropMeasurement], ids: Sequence[str], usable: dict[str, Sequence[bool]], last_placed: str
+    analyses: Sequence[CropMeasurement], ids: Sequence[str], usable: Mapping[str, Sequence[bool]], last_placed: str
 ) -> tuple[str, float, dict[str, Any]] | None:
     """The object a hand of this person closed on in the newest crops (see the module
     docstring): (object, mean colour share, evidence), the best by share, or ``None``.
