@@ -234,7 +234,7 @@ def while_free(
     if placed is not None and n >= 2 and not analyses[-1].contents and not analyses[-2].contents:
         # No hand of the person in view in the newest two crops (turned away, leaving, a
         # failed pose): the placement is over, and nothing is known of what they do now.
-        state.last_place = state.placed_at = None
+        state.last_place = None
         evidence["reason"] = f"{why}; no hand in view: {placed.object}'s placement is over"
         return Triplet.idle(), MOVING_CONFIDENCE, evidence
     if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
