@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from carma.config import Configuration
@@ -15,13 +16,20 @@ from carma.datasets import CarmaScene
 from carma.evaluation.prompts import recorded_prompts, score_prompts, slice_mosaic
 from carma.reasoner import ObjectGallery, Prompt, build_prompt, encode_image
 from carma.reasoner.local import LocalReasoner
-from carma.types import Triplet
+from carma.types import TimedTriplet, Triplet
 
 pytestmark = pytest.mark.dataset
 
 
-def _mosaic_prompt(scene_dir: Path, folder: str, t: float) -> Prompt:
-    """The recorded prompt of ``folder`` at ``t`` as a first prompt (no history, no label)."""
+def _mosaic_prompt(
+    scene_dir: Path,
+    folder: str,
+    t: float,
+    extra: tuple[tuple[str, np.ndarray], ...] = (),
+    history: tuple[TimedTriplet, ...] = (),
+) -> Prompt:
+    """The recorded prompt of ``folder`` at ``t`` as a first prompt (no label), with ``extra``
+    reference crops and the record ``history``."""
     scene = CarmaScene.open(scene_dir, need_frames=False)
     recorded = next(p for p in recorded_prompts(scene, folder) if abs(p.t - t) < 1e-3)
     tiles = slice_mosaic(cv2.imread(str(recorded.mosaic)), str(recorded.mosaic))
@@ -30,11 +38,11 @@ def _mosaic_prompt(scene_dir: Path, folder: str, t: float) -> Prompt:
         person_id=recorded.person,
         timestamp=recorded.t,
         configuration=Configuration.TRIGGER,
-        gallery=ObjectGallery(list(zip(ids, tiles[: len(ids)], strict=True))),
+        gallery=ObjectGallery([*zip(ids, tiles[: len(ids)], strict=True), *extra]),
         person_images=[encode_image(tile, 256, "image") for tile in tiles[len(ids) :]],
         previous=None,
         label=None,
-        context={"history": ()},
+        context={"history": history},
     )
 
 
@@ -58,6 +66,24 @@ def test_a_hand_closed_on_an_object_on_the_table_grasps_it(
         reasoner.close()
     assert answer.triplet == expected, answer.evidence
     assert why in answer.evidence["reason"]
+
+
+def test_a_grasp_of_another_object_supersedes_a_hold_never_seen_released(scene_dir: Path) -> None:
+    """The record says the person holds a (purple) cup that is nowhere in view; the right
+    hand carries the yellow apple off the table: the cup was let go unseen, the apple is
+    taken (before, the cup stayed "held" at every prompt while the hands did other things)."""
+    cup = np.full((117, 128, 3), 235, np.uint8)
+    cup[25:95, 40:90] = (160, 40, 120)
+    person = "67bc6c24b50c035c485bbf56"
+    held = (TimedTriplet(t=1742756700.0, actor=person, triplet=Triplet("grasp", "object_9")),)
+    prompt = _mosaic_prompt(scene_dir, "True-True-True", 1742756709.610319, (("object_9", cup),), held)
+    reasoner = LocalReasoner()
+    try:
+        answer = reasoner.answer(prompt)
+    finally:
+        reasoner.close()
+    assert answer.triplet == Triplet("grasp", "object_2"), answer.evidence
+    assert "let go unseen" in answer.evidence["reason"]
 
 
 @pytest.mark.slow  # the 22 prompts of configuration 4, in order

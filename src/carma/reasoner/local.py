@@ -196,7 +196,10 @@ class LocalReasoner(Reasoner):
         actor = prompt.person_id
         world = replay_world(history) if history else None
         held_world = [o for o in world.held_by(actor) if o in ids] if world is not None else []
-        held = held_world[0] if held_world else (state.held if state.held in ids else "")
+        # Of what the record says this person holds, what this reasoner saw last (a grasp of
+        # another object supersedes one whose release was missed).
+        held = (state.held if state.held in held_world else held_world[0]) if held_world else ""
+        held = held or (state.held if state.held in ids else "")
         if world is not None and state.held and state.held not in held_world and history:
             # The record (what was written) wins over our own memory.
             held = held_world[0] if held_world else ""

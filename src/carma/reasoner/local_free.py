@@ -158,6 +158,39 @@ def _carry(
     }
 
 
+def best_carry(
+    measurer: CropMeasurer,
+    analyses: Sequence[CropMeasurement],
+    objects: Sequence[str],
+    usable_of: Mapping[str, Sequence[bool]],
+    state: PersonState,
+    passed: dict[str, str],
+) -> tuple[float, str, str, dict[str, Any]] | None:
+    """The object of ``objects`` best carried by a hand in the window (rule 2): (score,
+    object, hand side, evidence), or ``None``; why the others are not taken goes to
+    ``passed``. ``usable_of[obj]`` marks the crops from after this person last released it."""
+    n = len(analyses)
+    best: tuple[float, str, str, dict[str, Any]] | None = None
+    for obj in objects:
+        usable = usable_of[obj]
+        for side, track in hand_tracks(analyses, obj, usable).items():
+            idx = [i for i, _ in track]
+            if n - 1 not in idx or len(idx) < 2:
+                continue  # must be in the hand now and before
+            carried = _carry(analyses, obj, side, track, usable, state)
+            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track):
+                # What moved is the hand (skin has the colours of fruit): the object still
+                # lies where the carry began.
+                carried = "still shows where the carry began"
+            if isinstance(carried, str):
+                passed[obj] = carried
+                continue
+            score, ev = carried
+            if best is None or score > best[0]:
+                best = (score, obj, side, ev)
+    return best
+
+
 def while_free(
     measurer: CropMeasurer,
     people: Mapping[str, PersonState],
@@ -176,7 +209,6 @@ def while_free(
     taking = receiving(people, prompt, analyses, ids, world, times)
     if taking is not None:
         return taking
-    best: tuple[float, str, str, dict[str, Any]] | None = None
     #: Objects seen in a hand but not taken, and why (evidence).
     passed: dict[str, str] = {}
     body = body_scale_change(analyses)
@@ -188,23 +220,8 @@ def while_free(
         for obj in ids
     }
     free = [o for o in ids if world is None or world.holder(o) in (None, prompt.person_id)]
-    for obj in [] if moving else free:  # the person turns or moves: the shoulders are no frame
-        usable = usable_of[obj]
-        for side, track in hand_tracks(analyses, obj, usable).items():
-            idx = [i for i, _ in track]
-            if n - 1 not in idx or len(idx) < 2:
-                continue  # must be in the hand now and before
-            carried = _carry(analyses, obj, side, track, usable, state)
-            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track):
-                # What moved is the hand (skin has the colours of fruit): the object still
-                # lies where the carry began.
-                carried = "still shows where the carry began"
-            if isinstance(carried, str):
-                passed[obj] = carried
-                continue
-            score, ev = carried
-            if best is None or score > best[0]:
-                best = (score, obj, side, ev)
+    # The person turns or moves: the shoulders are no frame.
+    best = None if moving else best_carry(measurer, analyses, free, usable_of, state, passed)
     if passed:
         evidence["not_taken"] = passed
     if best is not None:
