@@ -8,13 +8,18 @@
    (:data:`~carma.reasoner.local_state.CARRY_DISTANCE`, relative to the shoulders), or from
    where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`; held still
    above the table only once a hand was seen where it lay: in front of the body the colour
-   may be the clothes'), and that is not still seen lying where it was;
-3. **left its resting place** (:func:`left_rest`): seen lying there earlier in the window,
-   gone from there in the last two crops once a hand reached it and left again, seen
-   nowhere else, and the place emptied, not hidden (:data:`HIDDEN_SHARE`) nor still showing
-   its colour (:data:`STILL_THERE_SHARE`);
-4. otherwise the last placement still describes the person (repeated, so nothing is written
-   twice), or idle.
+   may be the clothes'), and that is not still seen lying where it was, nor still showing
+   where the carry began (:func:`~carma.reasoner.local_grip.still_there`: then the hand
+   moved, not the object);
+3. **a grip** (:func:`~carma.reasoner.local_grip.gripped`): a hand closed on an object still
+   on the table, for three crops;
+4. **left its resting place** (:func:`~carma.reasoner.local_grip.left_rest`): seen lying
+   there earlier in the window, gone from there in the last two crops once a hand reached
+   it and left again, seen nowhere else, and the place emptied, not hidden nor still
+   showing its colour;
+5. otherwise the last placement still describes the person (repeated, so nothing is written
+   twice) until no hand of theirs is in view in the newest two crops (turned away, leaving:
+   then idle with low confidence, and the placement is over), or idle.
 
 What fails and how: while the person turns or moves in depth
 (:data:`~carma.reasoner.local_state.BODY_SCALE_CHANGE`) no carry is judged and the answer
@@ -30,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from carma.perception.crops import (
-    ELSEWHERE_DISTANCE,
     ELSEWHERE_SCORE,
     IN_HAND_SHARE,
     CropMeasurement,
@@ -38,7 +42,7 @@ from carma.perception.crops import (
     HandContent,
 )
 from carma.perception.crops_types import distance
-from carma.reasoner.local_grip import gripped
+from carma.reasoner.local_grip import gripped, left_rest, still_there
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
@@ -47,7 +51,6 @@ from carma.reasoner.local_state import (
     Decision,
     PersonState,
     body_scale_change,
-    nearest_hand_px,
     nearest_reach,
     others_seen,
     still_at_rest,
@@ -58,15 +61,6 @@ from carma.types import ROBOT_HAND, Action, Triplet
 #: An object whose centre is at most this far (shoulder widths) below the shoulder line is
 #: off the table (lifted): the table is about a shoulder width below the shoulders.
 LIFTED_DEPTH = 0.95
-
-#: An object's resting place counts as hidden, not emptied, when someone's body covers at
-#: least this share of a disc of this radius (shoulder widths: a fruit's size) about it:
-#: an arm reaching over the table hides what lies under it.
-HIDDEN_RADIUS = 0.15
-HIDDEN_SHARE = 0.5
-#: ... and still occupied when this share of that disc shows the object's own colour (a
-#: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
-STILL_THERE_SHARE = 0.3
 
 #: Confidences: a grasp inferred from an emptied place (the object never seen in the hand);
 #: a hand closed on an object still on the table (:func:`~carma.reasoner.local_grip.gripped`);
@@ -263,20 +257,6 @@ def while_free(
     return Triplet.idle(), confidence, evidence
 
 
-def still_there(
-    measurer: CropMeasurer, analyses: Sequence[CropMeasurement], obj: str, track: list[tuple[int, HandContent]]
-) -> bool:
-    """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
-    the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
-    hand gone from it: a carried object leaves its place empty."""
-    first_i, first = track[0]
-    start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
-    last = analyses[-1]
-    if first_i == len(analyses) - 1 or nearest_reach(last, start) <= REACH_DISTANCE:
-        return False
-    return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
-
-
 def receiving(
     people: Mapping[str, PersonState],
     prompt: Prompt,
@@ -313,62 +293,4 @@ def receiving(
     return None
 
 
-def left_rest(
-    measurer: CropMeasurer,
-    state: PersonState,
-    analyses: Sequence[CropMeasurement],
-    ids: Sequence[str],
-    world: Any,
-    actor: str,
-) -> tuple[str, dict[str, Any]] | None:
-    """An object seen lying at its resting place earlier in the window, gone from there in
-    the last two crops and seen nowhere else, after a hand of this person reached it and
-    left again: taken.
-
-    Needs no view of the object in the hand, which a hand covers and a small or distant
-    crop blurs; objects lying on a table are easy to see."""
-    n = len(analyses)
-    if n < 3:
-        return None
-    for obj in ids:
-        rest = state.rest.get(obj)
-        if rest is None or (world is not None and world.holder(obj) not in (None, actor)):
-            continue
-        seen = [still_at_rest(state, a, obj) is not None for a in analyses]
-        if not any(seen[: n - 2]) or seen[-1] or seen[-2]:
-            continue
-        lying = False
-        for a in analyses[-2:]:
-            loc = a.locations.get(obj)
-            if (
-                loc is not None
-                and loc.score >= ELSEWHERE_SCORE
-                and nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale
-            ):
-                lying = True  # seen lying elsewhere, away from the hands
-        if lying:
-            continue
-        # Gone means the place is empty: not hidden under an arm (this person's or
-        # another's), and not still showing the object's colour (a neighbour's arm next
-        # to it spoils its appearance, not its colour).
-        if measurer.covered(analyses[-1], rest, HIDDEN_RADIUS) >= HIDDEN_SHARE:
-            continue
-        if (measurer.colour_at(analyses[-1], obj, rest, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
-            continue
-        reach = [(distance(a.rel(c.grasp), rest), c.side) for a in analyses[n - 3 :] for c in a.contents]
-        if not reach:
-            continue
-        dist, side = min(reach)
-        # The hand must have left the place again: a hand still there may only hide it.
-        gone = nearest_reach(analyses[-1], rest) > REACH_DISTANCE
-        if dist <= REACH_DISTANCE and gone:
-            return obj, {
-                "hand": side,
-                "rest_sw": [round(v, 3) for v in rest],
-                "reach_sw": round(dist, 3),
-                "at_rest": seen,
-            }
-    return None
-
-
-__all__ = ["left_rest", "receiving", "while_free"]
+__all__ = ["best_carry", "receiving", "while_free"]

@@ -1,4 +1,11 @@
-"""The ``local`` reasoner's rule for a hand closed on an object that still lies on the table.
+"""The ``local`` reasoner's rules on objects lying on the table and the hands at them.
+
+* :func:`gripped`: a hand closed on an object that still lies there (below);
+* :func:`still_there`: a carry whose starting place still shows the object is the hand
+  moving, not the object (skin has the colours of fruit);
+* :func:`left_rest`: an object gone from its resting place after a hand reached it, the
+  place emptied, not hidden (:data:`HIDDEN_SHARE`) nor still showing its colour
+  (:data:`STILL_THERE_SHARE`).
 
 A grasp begins before the object moves: the hand reaches it, closes on it and stays, and
 only then lifts it. :func:`gripped` answers that moment, which the carry rule (the object
@@ -27,9 +34,34 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from carma.perception.crops import IN_HAND_SHARE, REST_BELOW_SHOULDERS, CropMeasurement
+from carma.perception.crops import (
+    ELSEWHERE_DISTANCE,
+    ELSEWHERE_SCORE,
+    IN_HAND_SHARE,
+    REST_BELOW_SHOULDERS,
+    CropMeasurement,
+    CropMeasurer,
+    HandContent,
+)
 from carma.perception.crops_types import distance
-from carma.reasoner.local_state import CARRY_DISTANCE, REST_SCORE
+from carma.reasoner.local_state import (
+    CARRY_DISTANCE,
+    REACH_DISTANCE,
+    REST_SCORE,
+    PersonState,
+    nearest_hand_px,
+    nearest_reach,
+    still_at_rest,
+)
+
+#: An object's resting place counts as hidden, not emptied, when someone's body covers at
+#: least this share of a disc of this radius (shoulder widths: a fruit's size) about it:
+#: an arm reaching over the table hides what lies under it.
+HIDDEN_RADIUS = 0.15
+HIDDEN_SHARE = 0.5
+#: ... and still occupied when this share of that disc shows the object's own colour (a
+#: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
+STILL_THERE_SHARE = 0.3
 
 #: Consecutive newest crops (about 0.27 s apart at the dataset's rate: most of a second) the
 #: hand must stay closed on the object.
@@ -91,4 +123,76 @@ def gripped(
     return best
 
 
-__all__ = ["GRIP_CROPS", "GRIP_OFFSET", "GRIP_VISIBLE", "gripped"]
+def still_there(
+    measurer: CropMeasurer, analyses: Sequence[CropMeasurement], obj: str, track: list[tuple[int, HandContent]]
+) -> bool:
+    """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
+    the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
+    hand gone from it: a carried object leaves its place empty."""
+    first_i, first = track[0]
+    start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
+    last = analyses[-1]
+    if first_i == len(analyses) - 1 or nearest_reach(last, start) <= REACH_DISTANCE:
+        return False
+    return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
+
+
+def left_rest(
+    measurer: CropMeasurer,
+    state: PersonState,
+    analyses: Sequence[CropMeasurement],
+    ids: Sequence[str],
+    world: Any,
+    actor: str,
+) -> tuple[str, dict[str, Any]] | None:
+    """An object seen lying at its resting place earlier in the window, gone from there in
+    the last two crops and seen nowhere else, after a hand of this person reached it and
+    left again: taken.
+
+    Needs no view of the object in the hand, which a hand covers and a small or distant
+    crop blurs; objects lying on a table are easy to see."""
+    n = len(analyses)
+    if n < 3:
+        return None
+    for obj in ids:
+        rest = state.rest.get(obj)
+        if rest is None or (world is not None and world.holder(obj) not in (None, actor)):
+            continue
+        seen = [still_at_rest(state, a, obj) is not None for a in analyses]
+        if not any(seen[: n - 2]) or seen[-1] or seen[-2]:
+            continue
+        lying = False
+        for a in analyses[-2:]:
+            loc = a.locations.get(obj)
+            if (
+                loc is not None
+                and loc.score >= ELSEWHERE_SCORE
+                and nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale
+            ):
+                lying = True  # seen lying elsewhere, away from the hands
+        if lying:
+            continue
+        # Gone means the place is empty: not hidden under an arm (this person's or
+        # another's), and not still showing the object's colour (a neighbour's arm next
+        # to it spoils its appearance, not its colour).
+        if measurer.covered(analyses[-1], rest, HIDDEN_RADIUS) >= HIDDEN_SHARE:
+            continue
+        if (measurer.colour_at(analyses[-1], obj, rest, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
+            continue
+        reach = [(distance(a.rel(c.grasp), rest), c.side) for a in analyses[n - 3 :] for c in a.contents]
+        if not reach:
+            continue
+        dist, side = min(reach)
+        # The hand must have left the place again: a hand still there may only hide it.
+        gone = nearest_reach(analyses[-1], rest) > REACH_DISTANCE
+        if dist <= REACH_DISTANCE and gone:
+            return obj, {
+                "hand": side,
+                "rest_sw": [round(v, 3) for v in rest],
+                "reach_sw": round(dist, 3),
+                "at_rest": seen,
+            }
+    return None
+
+
+__all__ = ["GRIP_CROPS", "GRIP_OFFSET", "GRIP_VISIBLE", "HIDDEN_RADIUS", "gripped", "left_rest", "still_there"]
