@@ -16,6 +16,12 @@ physical rules, per person:
   gone from there once a hand reached it and left again, and seen nowhere else; gone means
   emptied: no body (this person's or another's arm, found by the person segmentation and
   the hand landmarker) covers the place, and it no longer shows the object's colour;
+* **grip**: a hand closed on an object still lying on the table for three crops (its
+  colour in the grasp disc, part of it hidden by the fingers), before it moves; a carry whose
+  starting place still shows the object is the hand moving (skin read as fruit), no grasp;
+* **another object taken**: while holding one object, another carried by a hand that does
+  not hold it is a new grasp (the first one's release was missed, or its hold was read from
+  clothes of its colour);
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
   held; the support is the larger object whose colour surrounds it, else the table;
@@ -23,7 +29,8 @@ physical rules, per person:
   hand; belief decays: not seen in any hand for
   :data:`~carma.reasoner.local_holding.HOLD_DECAY_S` while the hands are in view, it is no
   longer held (one missed release does not freeze the person);
-* after a placement, the answer repeats it until the next grasp (nothing is written twice);
+* after a placement, the answer repeats it until the next grasp (nothing is written twice),
+  or until no hand of the person is in view in the newest two crops (then idle, unsure);
 * **robot**: where the scene has a ``robot_hand`` reference, the robot's hand seen next to
   the person's hand sets ``robot_interaction``;
 * **world state** (:func:`carma.memory.replay_world` over ``prompt.context["history"]``): an
@@ -80,8 +87,9 @@ What it assumes about a scene, and what happens when an assumption fails:
 * a placement's support is read in the newest crop (an older one shows the object on its
   way); a released object not seen clearly anywhere is looked for where it was last held.
 
-The rules live in :mod:`carma.reasoner.local_free` (free hands: carry, emptied resting
-place, receiving), :mod:`carma.reasoner.local_holding` (a held object: release, handover,
+The rules live in :mod:`carma.reasoner.local_free` (free hands: carry, receiving),
+:mod:`carma.reasoner.local_grip` (objects on the table: grip, emptied resting place),
+:mod:`carma.reasoner.local_holding` (a held object: release, handover,
 pour, placement, belief decay) and :mod:`carma.reasoner.local_state` (per-person memory,
 pose checks); the measurement in :mod:`carma.perception.crops`. The numbers there are
 physical (lengths in shoulder widths, times in seconds) and were checked on scene_009
@@ -196,7 +204,10 @@ class LocalReasoner(Reasoner):
         actor = prompt.person_id
         world = replay_world(history) if history else None
         held_world = [o for o in world.held_by(actor) if o in ids] if world is not None else []
-        held = held_world[0] if held_world else (state.held if state.held in ids else "")
+        # Of what the record says this person holds, what this reasoner saw last (a grasp of
+        # another object supersedes one whose release was missed).
+        held = (state.held if state.held in held_world else held_world[0]) if held_world else ""
+        held = held or (state.held if state.held in ids else "")
         if world is not None and state.held and state.held not in held_world and history:
             # The record (what was written) wins over our own memory.
             held = held_world[0] if held_world else ""

@@ -8,13 +8,18 @@
    (:data:`~carma.reasoner.local_state.CARRY_DISTANCE`, relative to the shoulders), or from
    where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`; held still
    above the table only once a hand was seen where it lay: in front of the body the colour
-   may be the clothes'), and that is not still seen lying where it was;
-3. **left its resting place** (:func:`left_rest`): seen lying there earlier in the window,
-   gone from there in the last two crops once a hand reached it and left again, seen
-   nowhere else, and the place emptied, not hidden (:data:`HIDDEN_SHARE`) nor still showing
-   its colour (:data:`STILL_THERE_SHARE`);
-4. otherwise the last placement still describes the person (repeated, so nothing is written
-   twice), or idle.
+   may be the clothes'), and that is not still seen lying where it was, nor still showing
+   where the carry began (:func:`~carma.reasoner.local_grip.still_there`: then the hand
+   moved, not the object);
+3. **a grip** (:func:`~carma.reasoner.local_grip.gripped`): a hand closed on an object still
+   on the table, for three crops;
+4. **left its resting place** (:func:`~carma.reasoner.local_grip.left_rest`): seen lying
+   there earlier in the window, gone from there in the last two crops once a hand reached
+   it and left again, seen nowhere else, and the place emptied, not hidden nor still
+   showing its colour;
+5. otherwise the last placement still describes the person (repeated, so nothing is written
+   twice) until no hand of theirs is in view in the newest two crops (turned away, leaving:
+   then idle with low confidence, and the placement is over), or idle.
 
 What fails and how: while the person turns or moves in depth
 (:data:`~carma.reasoner.local_state.BODY_SCALE_CHANGE`) no carry is judged and the answer
@@ -30,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from carma.perception.crops import (
-    ELSEWHERE_DISTANCE,
     ELSEWHERE_SCORE,
     IN_HAND_SHARE,
     CropMeasurement,
@@ -38,6 +42,7 @@ from carma.perception.crops import (
     HandContent,
 )
 from carma.perception.crops_types import distance
+from carma.reasoner.local_grip import gripped, left_rest, still_there
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
@@ -46,7 +51,6 @@ from carma.reasoner.local_state import (
     Decision,
     PersonState,
     body_scale_change,
-    nearest_hand_px,
     nearest_reach,
     others_seen,
     still_at_rest,
@@ -58,19 +62,12 @@ from carma.types import ROBOT_HAND, Action, Triplet
 #: off the table (lifted): the table is about a shoulder width below the shoulders.
 LIFTED_DEPTH = 0.95
 
-#: An object's resting place counts as hidden, not emptied, when someone's body covers at
-#: least this share of a disc of this radius (shoulder widths: a fruit's size) about it:
-#: an arm reaching over the table hides what lies under it.
-HIDDEN_RADIUS = 0.15
-HIDDEN_SHARE = 0.5
-#: ... and still occupied when this share of that disc shows the object's own colour (a
-#: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
-STILL_THERE_SHARE = 0.3
-
 #: Confidences: a grasp inferred from an emptied place (the object never seen in the hand);
+#: a hand closed on an object still on the table (:func:`~carma.reasoner.local_grip.gripped`);
 #: a taking from another person's hand; waiting while both hands are on it; an answer while
 #: the person moves (no carry judged) and one when nothing moved.
 LEFT_REST_CONFIDENCE = 0.6
+GRIP_CONFIDENCE = 0.5
 RECEIVED_CONFIDENCE = 0.55
 HANDING_CONFIDENCE = 0.3
 MOVING_CONFIDENCE = 0.2
@@ -155,6 +152,39 @@ def _carry(
     }
 
 
+def best_carry(
+    measurer: CropMeasurer,
+    analyses: Sequence[CropMeasurement],
+    objects: Sequence[str],
+    usable_of: Mapping[str, Sequence[bool]],
+    state: PersonState,
+    passed: dict[str, str],
+) -> tuple[float, str, str, dict[str, Any]] | None:
+    """The object of ``objects`` best carried by a hand in the window (rule 2): (score,
+    object, hand side, evidence), or ``None``; why the others are not taken goes to
+    ``passed``. ``usable_of[obj]`` marks the crops from after this person last released it."""
+    n = len(analyses)
+    best: tuple[float, str, str, dict[str, Any]] | None = None
+    for obj in objects:
+        usable = usable_of[obj]
+        for side, track in hand_tracks(analyses, obj, usable).items():
+            idx = [i for i, _ in track]
+            if n - 1 not in idx or len(idx) < 2:
+                continue  # must be in the hand now and before
+            carried = _carry(analyses, obj, side, track, usable, state)
+            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track):
+                # What moved is the hand (skin has the colours of fruit): the object still
+                # lies where the carry began.
+                carried = "still shows where the carry began"
+            if isinstance(carried, str):
+                passed[obj] = carried
+                continue
+            score, ev = carried
+            if best is None or score > best[0]:
+                best = (score, obj, side, ev)
+    return best
+
+
 def while_free(
     measurer: CropMeasurer,
     people: Mapping[str, PersonState],
@@ -173,29 +203,19 @@ def while_free(
     taking = receiving(people, prompt, analyses, ids, world, times)
     if taking is not None:
         return taking
-    best: tuple[float, str, str, dict[str, Any]] | None = None
     #: Objects seen in a hand but not taken, and why (evidence).
     passed: dict[str, str] = {}
     body = body_scale_change(analyses)
     evidence["body_scale_change"] = round(body, 3)
     moving = body > BODY_SCALE_CHANGE
-    for obj in [] if moving else ids:  # the person turns or moves: the shoulders are no frame
-        if world is not None and world.holder(obj) not in (None, prompt.person_id):
-            continue
-        # Crops from before this person last put the object down show the old carry.
-        cut = released.get(obj)
-        usable = [not (cut is not None and times and times[i] <= cut + SAME_TIME) for i in range(n)]
-        for side, track in hand_tracks(analyses, obj, usable).items():
-            idx = [i for i, _ in track]
-            if n - 1 not in idx or len(idx) < 2:
-                continue  # must be in the hand now and before
-            carried = _carry(analyses, obj, side, track, usable, state)
-            if isinstance(carried, str):
-                passed[obj] = carried
-                continue
-            score, ev = carried
-            if best is None or score > best[0]:
-                best = (score, obj, side, ev)
+    # Crops from before this person last put an object down show its old carry.
+    usable_of = {
+        obj: [not (obj in released and times and times[i] <= released[obj] + SAME_TIME) for i in range(n)]
+        for obj in ids
+    }
+    free = [o for o in ids if world is None or world.holder(o) in (None, prompt.person_id)]
+    # The person turns or moves: the shoulders are no frame.
+    best = None if moving else best_carry(measurer, analyses, free, usable_of, state, passed)
     if passed:
         evidence["not_taken"] = passed
     if best is not None:
@@ -203,6 +223,12 @@ def while_free(
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
+    grip = None if moving else gripped(analyses, free, usable_of, state.last_place.object if state.last_place else "")
+    if grip is not None:
+        obj, _share, ev = grip
+        evidence.update(ev)
+        evidence["reason"] = f"the {ev['hand']} hand closed on {obj} on the table"
+        return Triplet(action=Action.GRASP.value, object=obj), GRIP_CONFIDENCE, evidence
     taken = None if moving else left_rest(measurer, state, analyses, ids, world, prompt.person_id)
     if taken is not None:
         obj, ev = taken
@@ -216,6 +242,12 @@ def while_free(
     )
     confidence = MOVING_CONFIDENCE if moving else NOTHING_CONFIDENCE
     placed = state.last_place
+    if placed is not None and n >= 2 and not analyses[-1].contents and not analyses[-2].contents:
+        # No hand of the person in view in the newest two crops (turned away, leaving, a
+        # failed pose): the placement is over, and nothing is known of what they do now.
+        state.last_place = None
+        evidence["reason"] = f"{why}; no hand in view: {placed.object}'s placement is over"
+        return Triplet.idle(), MOVING_CONFIDENCE, evidence
     if placed is not None and placed.object in ids and (world is None or world.holder(placed.object) is None):
         # Nothing new: the last placement still describes what this person did (the answer
         # repeats, so nothing is written twice).
@@ -261,62 +293,4 @@ def receiving(
     return None
 
 
-def left_rest(
-    measurer: CropMeasurer,
-    state: PersonState,
-    analyses: Sequence[CropMeasurement],
-    ids: Sequence[str],
-    world: Any,
-    actor: str,
-) -> tuple[str, dict[str, Any]] | None:
-    """An object seen lying at its resting place earlier in the window, gone from there in
-    the last two crops and seen nowhere else, after a hand of this person reached it and
-    left again: taken.
-
-    Needs no view of the object in the hand, which a hand covers and a small or distant
-    crop blurs; objects lying on a table are easy to see."""
-    n = len(analyses)
-    if n < 3:
-        return None
-    for obj in ids:
-        rest = state.rest.get(obj)
-        if rest is None or (world is not None and world.holder(obj) not in (None, actor)):
-            continue
-        seen = [still_at_rest(state, a, obj) is not None for a in analyses]
-        if not any(seen[: n - 2]) or seen[-1] or seen[-2]:
-            continue
-        lying = False
-        for a in analyses[-2:]:
-            loc = a.locations.get(obj)
-            if (
-                loc is not None
-                and loc.score >= ELSEWHERE_SCORE
-                and nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale
-            ):
-                lying = True  # seen lying elsewhere, away from the hands
-        if lying:
-            continue
-        # Gone means the place is empty: not hidden under an arm (this person's or
-        # another's), and not still showing the object's colour (a neighbour's arm next
-        # to it spoils its appearance, not its colour).
-        if measurer.covered(analyses[-1], rest, HIDDEN_RADIUS) >= HIDDEN_SHARE:
-            continue
-        if (measurer.colour_at(analyses[-1], obj, rest, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
-            continue
-        reach = [(distance(a.rel(c.grasp), rest), c.side) for a in analyses[n - 3 :] for c in a.contents]
-        if not reach:
-            continue
-        dist, side = min(reach)
-        # The hand must have left the place again: a hand still there may only hide it.
-        gone = nearest_reach(analyses[-1], rest) > REACH_DISTANCE
-        if dist <= REACH_DISTANCE and gone:
-            return obj, {
-                "hand": side,
-                "rest_sw": [round(v, 3) for v in rest],
-                "reach_sw": round(dist, 3),
-                "at_rest": seen,
-            }
-    return None
-
-
-__all__ = ["left_rest", "receiving", "while_free"]
+__all__ = ["best_carry", "receiving", "while_free"]

@@ -25,11 +25,15 @@ from typing import Any
 
 from carma.perception.crops import HAND_VISIBILITY, IN_HAND_SHARE, CropMeasurement, CropMeasurer
 from carma.perception.crops_types import distance
+from carma.reasoner.local_free import best_carry
 from carma.reasoner.local_state import (
+    BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
     REST_SCORE,
+    SAME_TIME,
     Decision,
     PersonState,
+    body_scale_change,
     nearest_hand_px,
     others_seen,
 )
@@ -72,6 +76,8 @@ TABLE_PLACE_CONFIDENCE = 0.5
 HANDOVER_CONFIDENCE = 0.6
 POUR_CONFIDENCE = 0.6
 HOLD_CONFIDENCE = 0.7
+#: A grasp of another object that supersedes the held one (its release not seen).
+SUPERSEDED_CONFIDENCE = 0.6
 LOW_HOLD_CONFIDENCE = 0.5
 UNSEEN_HOLD_CONFIDENCE = 0.4
 DECAY_CONFIDENCE = 0.3
@@ -199,6 +205,42 @@ def _released(
     return None
 
 
+def _took_another(
+    measurer: CropMeasurer,
+    people: Mapping[str, PersonState],
+    prompt: Prompt,
+    analyses: Sequence[CropMeasurement],
+    held: str,
+    ids: Sequence[str],
+    state: PersonState,
+    times: Sequence[float],
+) -> tuple[str, str, dict[str, Any]] | None:
+    """Another object carried (the free hands' carry rule) by a hand that does not hold
+    ``held`` in the newest crop: the person took it, so ``held`` was let go unseen (a
+    missed release, or a hold read from the clothes' colour). ``None`` while the person
+    turns or moves in depth, or when no other object is carried."""
+    n = len(analyses)
+    if body_scale_change(analyses) > BODY_SCALE_CHANGE:
+        return None
+    others = [
+        o
+        for o in ids
+        if o not in (held, ROBOT_HAND) and not any(p != prompt.person_id and s.held == o for p, s in people.items())
+    ]
+    cut = state.released
+    usable_of = {
+        o: [not (o in cut and len(times) == n and times[i] <= cut[o] + SAME_TIME) for i in range(n)] for o in others
+    }
+    best = best_carry(measurer, analyses, others, usable_of, state, {})
+    if best is None:
+        return None
+    _, obj, side, ev = best
+    hand = next((c for c in analyses[-1].contents if c.side == side), None)
+    if hand is not None and hand.share_of(held) >= IN_HAND_SHARE:
+        return None  # the same hand has the held object's colour too: one of the two is wrong
+    return obj, side, ev
+
+
 def while_holding(
     measurer: CropMeasurer,
     people: Mapping[str, PersonState],
@@ -244,6 +286,13 @@ def while_holding(
         state.pouring = [held, target]
         evidence["reason"] = f"{held} tilted {ev['tilt_deg']:.0f} deg over {target}"
         return Triplet(action=Action.POUR.value, object=held, on=target), POUR_CONFIDENCE, evidence
+    taken = _took_another(measurer, people, prompt, analyses, held, ids, state, times)
+    if taken is not None:
+        obj, side, ev = taken
+        evidence.update(ev)
+        state.let_go[held] = prompt.timestamp
+        evidence["reason"] = f"{obj} carried in the {side} hand, which does not hold {held}: {held} was let go unseen"
+        return Triplet(action=Action.GRASP.value, object=obj), SUPERSEDED_CONFIDENCE, evidence
     # Where is the held object now? In whichever hand has most of its colour.
     for i in range(n - 1, max(-1, n - 3), -1):
         a = analyses[i]
