@@ -21,7 +21,8 @@ physical rules, per person:
   starting place still shows the object is the hand moving (skin read as fruit), no grasp;
 * **another object taken**: while holding one object, another carried by a hand that does
   not hold it is a new grasp (the first one's release was missed, or its hold was read from
-  clothes of its colour);
+  clothes of its colour), but not within a second of the first one's grasp (too soon to
+  have put it down and taken another: it is the same object, misread);
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
   held; the support is the larger object whose colour surrounds it, else the table;
@@ -161,7 +162,7 @@ class LocalReasoner(Reasoner):
             )
             if eval_action(triplet.action) == "hold":
                 if state.held != triplet.object:
-                    state.seen_held = prompt.timestamp
+                    state.seen_held = state.held_since = prompt.timestamp
                 state.held = triplet.object
                 state.last_place = None
                 state.rest.pop(triplet.object, None)  # it rests there no more
@@ -234,6 +235,16 @@ class LocalReasoner(Reasoner):
         if held:
             if state.held != held:
                 state.seen_held = prompt.timestamp  # a hold we learn of now starts the clock
+                state.held_since = max(
+                    (
+                        row.t
+                        for row in history
+                        if row.actor == actor
+                        and row.triplet.object == held
+                        and eval_action(row.triplet.action) == "hold"
+                    ),
+                    default=0.0,
+                )
             return while_holding(self.measurer, self._state, prompt, analyses, held, ids, evidence, state, times)
         # Resting places are learnt before deciding (the window's first crops show them).
         update_rest(state, analyses[:-1])

@@ -78,6 +78,11 @@ POUR_CONFIDENCE = 0.6
 HOLD_CONFIDENCE = 0.7
 #: A grasp of another object that supersedes the held one (its release not seen).
 SUPERSEDED_CONFIDENCE = 0.6
+#: A hold answered less than this long ago (seconds) is not superseded: putting one object
+#: down unseen, reaching for another and carrying it takes longer (two reaches and a lift,
+#: each a few tenths of a second); within it, "another object" in a hand is the one just
+#: taken, misread (its colour dropped as the clothes', another person's arm beside it).
+SUPERSEDE_AFTER_S = 1.0
 LOW_HOLD_CONFIDENCE = 0.5
 UNSEEN_HOLD_CONFIDENCE = 0.4
 DECAY_CONFIDENCE = 0.3
@@ -218,10 +223,13 @@ def _took_another(
     """Another object carried (the free hands' carry rule) by a hand that does not hold
     ``held`` in the newest crop: the person took it, so ``held`` was let go unseen (a
     missed release, or a hold read from the clothes' colour). ``None`` while the person
-    turns or moves in depth, or when no other object is carried."""
+    turns or moves in depth, within :data:`SUPERSEDE_AFTER_S` of the hold's grasp, or when
+    no other object is carried."""
     n = len(analyses)
     if body_scale_change(analyses) > BODY_SCALE_CHANGE:
         return None
+    if state.held_since and prompt.timestamp - state.held_since < SUPERSEDE_AFTER_S:
+        return None  # just taken: too soon to have put it down and taken another
     others = [
         o
         for o in ids

@@ -92,6 +92,9 @@ class PersonState:
     rest: dict[str, tuple[float, float]] = field(default_factory=dict)
     #: When the held object was last seen in a hand.
     seen_held: float = 0.0
+    #: When the held object was taken: this reasoner's grasp answer, else the record's
+    #: latest grasp of it (0: not known).
+    held_since: float = 0.0
     #: Per object, when this person was judged to hold it no longer (not seen in a hand
     #: for HOLD_DECAY_S): a hold in the record from before then no longer counts.
     let_go: dict[str, float] = field(default_factory=dict)
