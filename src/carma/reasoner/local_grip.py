@@ -128,12 +128,18 @@ def still_there(
 ) -> bool:
     """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
     the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
-    hand gone from it: a carried object leaves its place empty."""
+    hand gone from it: a carried object leaves its place empty. Only for a carry that began
+    at table height (below
+    :data:`~carma.perception.crops_types.REST_BELOW_SHOULDERS`): above it, in front of the
+    body, clothes of the object's colour would keep the place "full"."""
     first_i, first = track[0]
     start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
     last = analyses[-1]
     if first_i == len(analyses) - 1 or nearest_reach(last, start) <= REACH_DISTANCE:
         return False
+    if start[1] < REST_BELOW_SHOULDERS:
+        return False  # began in front of the body: the colour there may be the clothes'
+
     return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
 
 
