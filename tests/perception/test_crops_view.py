@@ -142,3 +142,23 @@ def test_covered_and_colour_at_tell_a_hidden_place_from_an_empty_one(
         assert measurer.colour_at(plain, "object_3", orange, 0.15) is None
     finally:
         measurer.close()
+
+
+def test_another_persons_hand_is_told_from_the_owners(scene_dir: Path) -> None:
+    """A second arm composed in at the right while the person's left hand is out of view:
+    the pose puts the left wrist on that hand, whose forearm does not continue the pose's."""
+    scene = CarmaScene.open(scene_dir)
+    crop = next(f.persons[0].crop for f in scene.iter_frames() if f.persons and abs(f.timestamp - 1742756712.29) < 0.05)
+    measurer = CropMeasurer()
+    try:
+        measurer.set_references(_references(scene_dir))
+        plain = measurer.measure(crop)
+        armed = measurer.measure(arm_from_scene("right")(scene_dir)(crop))
+        for a in (plain, armed):
+            right = next(c for c in a.contents if c.side == "right")
+            assert not measurer.bodies.foreign_hand_near(a, a.rel(right.grasp), 0.15)  # the owner's own
+        left = next(c for c in armed.contents if c.side == "left")
+        assert left.grasp[0] > 0.8 * crop.shape[1] * armed.resample  # on the composed hand
+        assert measurer.bodies.foreign_hand_near(armed, armed.rel(left.grasp), 0.15)
+    finally:
+        measurer.close()

@@ -36,6 +36,16 @@ HAND_MARGIN = 0.15
 FOREARM_HANDS = 1.4
 #: ... and about this share of a hand span wide.
 FOREARM_WIDTH = 0.8
+#: A landmarked hand whose wrist lies farther than this (shoulder widths) from both of the
+#: crop owner's pose wrists is someone else's: the pose's wrist and the hand model's wrist
+#: are the same joint, a few centimetres apart at most, while another person's hand
+#: reaching into the crop comes from outside the owner's reach.
+OWN_WRIST = 0.25
+#: A hand continues its forearm: seen from the camera, the wrist bends sideways by a few
+#: tens of degrees at most when a hand reaches for the table, so the hand model's
+#: wrist-to-knuckle line of the owner's hand lies within this angle of the pose's
+#: elbow-to-wrist line.
+FOREARM_AGREEMENT_DEG = 45.0
 #: Landmark indices (MediaPipe's hand model) of the wrist and the middle finger's knuckle:
 #: the forearm continues the line from the knuckle through the wrist.
 WRIST_POINT, MIDDLE_KNUCKLE_POINT = 0, 9
@@ -98,6 +108,39 @@ class BodyMap:
             return 0.0
         rows, cols, inside = where
         return float(self._bodies.get(analysis.image, self.body)[rows, cols][inside].mean())
+
+    def foreign_hand_near(self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float) -> bool:
+        """Whether a hand that is not the crop owner's has a landmark within ``radius_sw``
+        shoulder widths of ``point`` (shoulder-relative): another person's hand there.
+
+        Not the owner's: its wrist farther than :data:`OWN_WRIST` from both of the owner's
+        pose wrists, or at one of them but not continuing that arm's forearm (its
+        wrist-to-knuckle line off the pose's elbow-to-wrist line by more than
+        :data:`FOREARM_AGREEMENT_DEG`: the pose put the owner's wrist on a hand whose arm
+        lies elsewhere). ``False`` without the crop's image or the owner's pose."""
+        from carma.perception.hands import L_ELBOW, L_WRIST, R_ELBOW, R_WRIST
+
+        kp = analysis.hands.keypoints
+        if analysis.image is None or not analysis.hands.found or kp is None:
+            return False
+        sw = analysis.hands.scale
+        arms = [
+            (np.asarray(kp[e, :2], np.float64), np.asarray(kp[w, :2], np.float64))
+            for e, w in ((L_ELBOW, L_WRIST), (R_ELBOW, R_WRIST))
+        ]
+        x, y = analysis.pixel(point)
+        for pts in self.landmarker.hands(analysis.image):
+            if float(np.hypot(pts[:, 0] - x, pts[:, 1] - y).min()) > radius_sw * sw:
+                continue
+            wrist, knuckle = pts[WRIST_POINT], pts[MIDDLE_KNUCKLE_POINT]
+            elbow, own = min(arms, key=lambda arm: float(np.hypot(*(wrist - arm[1]))))
+            if float(np.hypot(*(wrist - own))) > OWN_WRIST * sw:
+                return True  # no wrist of the owner's there
+            hand, forearm = knuckle - wrist, own - elbow
+            norms = float(np.linalg.norm(hand) * np.linalg.norm(forearm))
+            if norms > 0 and float(hand @ forearm) / norms < np.cos(np.radians(FOREARM_AGREEMENT_DEG)):
+                return True  # the owner's wrist put on a hand that does not continue their forearm
+        return False
 
     def body(self, crop: np.ndarray) -> np.ndarray:
         """Someone's body in ``crop``: segmented person pixels darker than the table

@@ -223,7 +223,11 @@ def while_free(
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
-    grip = None if moving else gripped(analyses, free, usable_of, state.last_place.object if state.last_place else "")
+    grip = (
+        None
+        if moving
+        else gripped(measurer, analyses, free, usable_of, state.last_place.object if state.last_place else "")
+    )
     if grip is not None:
         obj, _share, ev = grip
         evidence.update(ev)

@@ -19,9 +19,16 @@ does not), the same hand
   :data:`~carma.perception.crops_types.IN_HAND_SHARE` of its expected area, the person's
   skin and clothes left out, and more than any other object's) but not all of it (less
   than :data:`GRIP_VISIBLE`: fingers closed around it hide part of it, a hand lying beside
-  it hides none; for the same reason its whole appearance is not asked for),
+  it hides none; for the same reason its whole appearance is not asked for, but no other
+  object's appearance may have won the hand: a red-cheeked apple has an orange's colours),
 * and the object not seen whole beside the hand (localised with its centre farther than
-  :data:`GRIP_OFFSET` from the grasp point: the hand lies next to it, not on it).
+  :data:`GRIP_OFFSET` from the grasp point: the hand lies next to it, not on it),
+* and no other person's hand (a landmarked hand with no wrist of the owner's at it, or
+  one that does not continue the owner's forearm: the pose can put the owner's wrist on
+  another person's hand; see
+  :meth:`~carma.perception.crops_bodies.BodyMap.foreign_hand_near`) within
+  :data:`HIDDEN_RADIUS` of the grasp point: an arm reaching in over the object hides part
+  of it as closed fingers do, and a grasp is only the crop owner's.
 
 Not for the object this person put down last (a hand resting on what it just put down is
 letting go of it, not taking it), for an object another person holds, or while the person
@@ -76,9 +83,12 @@ GRIP_VISIBLE = 0.8
 GRIP_OFFSET = 0.15
 
 
-def _grip_share(a: CropMeasurement, side: str, obj: str) -> tuple[float, tuple[float, float]] | None:
+def _grip_share(
+    measurer: CropMeasurer, a: CropMeasurement, side: str, obj: str
+) -> tuple[float, tuple[float, float]] | None:
     """The colour share of ``obj`` in the ``side`` hand of crop ``a`` and the hand's grasp
-    point (shoulder-relative) when the hand is on the table with that colour dominant in it."""
+    point (shoulder-relative) when the hand is on the table with that colour dominant in it
+    and no other person's hand is there."""
     c = next((c for c in a.contents if c.side == side), None)
     if c is None:
         return None
@@ -86,17 +96,25 @@ def _grip_share(a: CropMeasurement, side: str, obj: str) -> tuple[float, tuple[f
     share = colour.get(obj, 0.0)
     if not IN_HAND_SHARE <= share < GRIP_VISIBLE or any(v >= share for o, v in colour.items() if o != obj):
         return None
+    if c.shares.get(obj, 0.0) < IN_HAND_SHARE <= max(c.shares.values(), default=0.0):
+        return None  # another object's appearance won this hand: its colours only resemble obj's
     g = a.rel(c.grasp)
     if g[1] < REST_BELOW_SHOULDERS:
         return None  # above the table: in front of the body, where the colour may be the clothes'
     loc = a.locations.get(obj)
     if loc is not None and loc.score >= REST_SCORE and distance(a.rel(loc.centre), g) > GRIP_OFFSET:
         return None  # seen whole beside the hand
+    if measurer.bodies.foreign_hand_near(a, g, HIDDEN_RADIUS):
+        return None  # another person's hand over it hides part of it, not this hand's fingers
     return share, g
 
 
 def gripped(
-    analyses: Sequence[CropMeasurement], ids: Sequence[str], usable: Mapping[str, Sequence[bool]], last_placed: str
+    measurer: CropMeasurer,
+    analyses: Sequence[CropMeasurement],
+    ids: Sequence[str],
+    usable: Mapping[str, Sequence[bool]],
+    last_placed: str,
 ) -> tuple[str, float, dict[str, Any]] | None:
     """The object a hand of this person closed on in the newest crops (see the module
     docstring): (object, mean colour share, evidence), the best by share, or ``None``.
@@ -110,7 +128,7 @@ def gripped(
         if obj == last_placed or not all(usable[obj][i] for i in window):
             continue
         for side in ("left", "right"):
-            seen = [_grip_share(analyses[i], side, obj) for i in window]
+            seen = [_grip_share(measurer, analyses[i], side, obj) for i in window]
             if any(s is None for s in seen):
                 continue
             shares = [s[0] for s in seen if s is not None]
