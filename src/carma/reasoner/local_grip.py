@@ -50,6 +50,7 @@ from carma.perception.crops import (
     CropMeasurer,
     HandContent,
 )
+from carma.perception.crops_clothes import CHEST_BOTTOM, CHEST_TOP
 from carma.perception.crops_types import distance
 from carma.reasoner.local_state import (
     CARRY_DISTANCE,
@@ -69,6 +70,10 @@ HIDDEN_SHARE = 0.5
 #: ... and still occupied when this share of that disc shows the object's own colour (a
 #: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
 STILL_THERE_SHARE = 0.3
+
+#: The middle of the person's chest (shoulder widths from the shoulders: on the body's
+#: axis, below the collar, above the table): where the clothes show in every crop.
+CHEST = (0.0, (CHEST_TOP + CHEST_BOTTOM) / 2.0)
 
 #: Consecutive newest crops (about 0.27 s apart at the dataset's rate: most of a second) the
 #: hand must stay closed on the object.
@@ -149,7 +154,9 @@ def still_there(
     hand gone from it: a carried object leaves its place empty. Only for a carry that began
     at table height (below
     :data:`~carma.perception.crops_types.REST_BELOW_SHOULDERS`): above it, in front of the
-    body, clothes of the object's colour would keep the place "full"."""
+    body, clothes of the object's colour would keep the place "full"; and not when the
+    person's chest (:data:`CHEST`) shows the object's colour as much (they wear it: a jacket
+    hanging down to the table fills the place in that colour too)."""
     first_i, first = track[0]
     start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
     last = analyses[-1]
@@ -157,6 +164,8 @@ def still_there(
         return False
     if start[1] < REST_BELOW_SHOULDERS:
         return False  # began in front of the body: the colour there may be the clothes'
+    if (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
+        return False  # the person wears the object's colour: colour cannot tell it from them
 
     return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
 
