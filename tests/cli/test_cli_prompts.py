@@ -79,6 +79,20 @@ def test_bad_input_is_one_line_and_exit_2(
         assert first.name in line
 
 
+def test_a_variant_changes_the_tiles_and_an_unknown_one_is_one_line(
+    scene_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["eval", "prompts", str(scene_dir), "--config", "4", "--reasoner", "replay:runs/True-True-True", "--json"]
+    # Replay answers from the files, whatever the tiles show: the count is the run's own.
+    assert cli([*base, "--variant", "mirrored"]) == 0
+    assert json.loads(capsys.readouterr().out)["correct"] == 11
+    assert cli([*base, "--variant", "turned 31"]) == 2
+    err = capsys.readouterr().err
+    [line] = [ln for ln in err.splitlines() if ln.startswith("carma: error:")]
+    assert "unknown variant 'turned 31'" in line and "'turned 30'" in line
+    assert "Traceback" not in err
+
+
 def test_a_dead_endpoint_is_checked_before_the_first_prompt(
     scene_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

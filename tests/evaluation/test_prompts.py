@@ -203,6 +203,26 @@ def test_prompts_are_built_as_the_pipeline_builds_them(scene_dir: Path, folder: 
 
 
 @pytest.mark.dataset
+def test_tile_transforms_change_what_is_asked(scene_dir: Path) -> None:
+    # The person tiles and the object tiles each get their own transform, nothing else does.
+    scene = CarmaScene.open(scene_dir)
+    recorded = recorded_prompts(scene, "True-True-True")
+    plain = _Oracle({p.t: IDLE for p in recorded})
+    score_prompts(scene, "True-True-True", plain)
+    turned = _Oracle({p.t: IDLE for p in recorded})
+    score_prompts(scene, "True-True-True", turned, person_transform=lambda im: im[::-1].copy())
+    flipped = _Oracle({p.t: IDLE for p in recorded})
+    score_prompts(scene, "True-True-True", flipped, reference_transform=lambda im: 255 - im)
+    for a, b, c in zip(plain.prompts, turned.prompts, flipped.prompts, strict=True):
+        assert all(
+            np.array_equal(x.source, y.source[::-1]) for x, y in zip(a.person_images, b.person_images, strict=True)
+        )
+        assert all(np.array_equal(x.source, y.source) for x, y in zip(a.objects, b.objects, strict=True))
+        assert all(np.array_equal(255 - x.source, y.source) for x, y in zip(a.objects, c.objects, strict=True))
+        assert all(np.array_equal(x.source, y.source) for x, y in zip(a.person_images, c.person_images, strict=True))
+
+
+@pytest.mark.dataset
 @pytest.mark.parametrize(
     ("folder", "correct"),
     [

@@ -20,7 +20,7 @@ from carma.evaluation import flatten_timeline, score_events, sequence_accuracy
 from carma.reasoner import ObjectGallery, build_prompt, encode_image, get_reasoner
 from carma.reasoner.local import LocalReasoner
 from carma.reasoner.prompt import Prompt
-from carma.testing.variants import VARIANTS, Variant, variant_pipeline
+from carma.testing.variants import VARIANTS, Variant, variant_pipeline, variant_prompts
 from carma.types import PersonView, TimedTriplet, Triplet
 from runs import LocalRun
 
@@ -114,6 +114,44 @@ KNOWN_WEAK: dict[str, str] = {
 def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, original_f1: float, name: str) -> None:
     """The same recording as another camera or room would give it: within 0.1 of the F1."""
     assert _f1(scene_dir, _run(scene_dir, tmp_path / "v", variant=VARIANTS[name])) >= original_f1 - 0.1
+
+
+#: The paper's own prompts (configuration 4's recorded mosaics, 128 px tiles) with their
+#: person tiles changed as another person, room or camera would show them
+#: (:func:`carma.testing.variants.variant_prompts`): each within 2 of the unchanged prompts'
+#: count (0.1 of 22).
+PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like object 1", "turned 30")
+
+#: Prompt variants known to lose more (measured; strict, so a fix shows up as an unexpected
+#: pass). Each recorded mosaic carries its own JPEG copy of the reference tiles, so the
+#: measurer takes every prompt for a new scene and forgets the sizes, clothes and roll it
+#: learnt: colour alone then reads clothes as the object, and a roll never reaches its quorum.
+KNOWN_WEAK_PROMPTS: dict[str, str] = {
+    "jacket like object 1 over a black shirt": "10 of 22 (unchanged: 16): the jacket read as the dark red apple held",
+    "clothing like object 1": "9 of 22 (unchanged: 16): the clothes read as the dark red apple held",
+    "turned 30": "5 of 22 (unchanged: 16): a roll needs 5 crops to agree, a prompt has 4",
+}
+
+
+@pytest.fixture(scope="module")
+def original_prompts(scene_dir: Path) -> int:
+    return variant_prompts(scene_dir, 4, "local").correct
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("prompt_variants")
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(n, marks=pytest.mark.xfail(reason=KNOWN_WEAK_PROMPTS[n], strict=True))
+        if n in KNOWN_WEAK_PROMPTS
+        else n
+        for n in PROMPT_VARIANTS
+    ],
+)
+def test_the_papers_prompts_as_another_room_shows_them(scene_dir: Path, original_prompts: int, name: str) -> None:
+    assert original_prompts >= 11  # published GPT-4o: 11
+    assert variant_prompts(scene_dir, 4, "local", VARIANTS[name]).correct >= original_prompts - 2
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:

@@ -14,11 +14,13 @@ import argparse
 import json
 import sys
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from carma.cli.common import add_reasoner_settings, console, progress, reasoner_config
 from carma.datasets import resolve_scene
+from carma.errors import ConfigError
 from carma.reasoner.base import REASONERS
 
 
@@ -54,6 +56,12 @@ def add_eval_parser(ev_sub: Any) -> None:
     add_reasoner_settings(p)
     p.add_argument("--cache", type=Path, metavar="DIR", help="response cache folder for model backends")
     p.add_argument("--image-width", type=int, default=256, help="prompt images are downscaled to this width (256)")
+    p.add_argument(
+        "--variant",
+        metavar="NAME",
+        help="change the tiles as another camera or room would show them: a name of "
+        "carma.testing.variants.VARIANTS (e.g. 'turned 30', 'jacket like object 1 over a black shirt')",
+    )
     p.add_argument("--data", type=Path, help="data root (default: $CARMA_DATA)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_prompts)
@@ -63,6 +71,13 @@ def cmd_prompts(args: argparse.Namespace) -> int:
     from carma.evaluation.prompts import PromptRow, score_prompts
 
     scene = resolve_scene(args.scene, args.data)
+    score_fn: Any = score_prompts
+    if args.variant is not None:
+        from carma.testing.variants import VARIANTS, variant_prompts
+
+        if args.variant not in VARIANTS:
+            raise ConfigError(f"unknown variant {args.variant!r}; one of: {', '.join(map(repr, VARIANTS))}")
+        score_fn = partial(variant_prompts, variant=VARIANTS[args.variant])
     reasoner = reasoner_config(args)
     if args.cache:  # no --out here, so no default cache folder
         reasoner = replace(reasoner, options={"cache_dir": args.cache, **reasoner.options})
@@ -75,7 +90,7 @@ def cmd_prompts(args: argparse.Namespace) -> int:
         def advance(row: PromptRow) -> None:
             bar.update(task, advance=1, status=f"{row.t:.2f} {'ok' if row.correct else 'miss'}")
 
-        score = score_prompts(
+        score = score_fn(
             scene,
             args.config,
             reasoner,

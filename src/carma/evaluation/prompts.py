@@ -454,8 +454,14 @@ def score_prompts(
     image_width: int = 256,
     on_prompt: Callable[[PromptRow], None] | None = None,
     on_start: Callable[[int], None] | None = None,
+    person_transform: Callable[[np.ndarray], np.ndarray] | None = None,
+    reference_transform: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> PromptScore:
     """Ask ``reasoner`` every recorded prompt of ``configuration`` and score the answers.
+
+    ``person_transform`` and ``reference_transform`` change each mosaic's person tiles and
+    object tiles (BGR uint8 -> BGR uint8) before they are asked: the same prompts as another
+    camera or room would give them (:func:`carma.testing.variants.variant_prompts`).
 
     ``reasoner`` is a backend, or a :class:`~carma.config.ReasonerConfig` or a spec string
     (``local``, ``replay:DIR``, ``openai:MODEL``…) built through the backend registry; a
@@ -497,6 +503,10 @@ def score_prompts(
                     f"{recorded.mosaic}: {len(tiles)} tiles, expected {len(object_ids)} objects "
                     f"({', '.join(object_ids)}) + 1..{_WINDOW} person images"
                 )
+            if reference_transform is not None:
+                tiles[: len(object_ids)] = [reference_transform(t) for t in tiles[: len(object_ids)]]
+            if person_transform is not None:
+                tiles[len(object_ids) :] = [person_transform(t) for t in tiles[len(object_ids) :]]
             state = persons.setdefault(recorded.person, _Person())
             prompt = _prompt(recorded, cfg, tiles, object_ids, n_person, info, state, history, image_width)
             row = _ask(backend, prompt, recorded, state, match, published)

@@ -522,6 +522,27 @@ VARIANTS: dict[str, Variant] = _variants(
 )
 
 
+def variant_prompts(
+    scene: Any, configuration: Any, reasoner: Any, variant: Variant | None = None, **options: Any
+) -> Any:
+    """:func:`carma.evaluation.prompts.score_prompts` over a scene's recorded prompt mosaics
+    whose person tiles (and optionally object tiles) ``variant`` changes: the paper's own
+    prompts as another camera or room would give them."""
+    from carma.datasets import CarmaScene
+    from carma.evaluation.prompts import score_prompts
+
+    opened = scene if isinstance(scene, CarmaScene) else CarmaScene.open(scene, need_frames=False)
+    variant = (variant or Variant("original")).for_scene(opened.root)
+    return score_prompts(
+        opened,
+        configuration,
+        reasoner,
+        person_transform=variant.crops,
+        reference_transform=variant.references,
+        **options,
+    )
+
+
 def variant_pipeline(config: RunConfig, variant: Variant | None = None, **components: Any) -> Pipeline:
     """The real pipeline over a scene whose crops (and optionally references) ``variant``
     changes: its transform is one more stage of the frame stream, nothing else differs."""
