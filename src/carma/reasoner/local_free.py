@@ -47,9 +47,9 @@ from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
     REACH_DISTANCE,
-    SAME_TIME,
     Decision,
     PersonState,
+    after_release,
     body_scale_change,
     nearest_reach,
     others_seen,
@@ -209,10 +209,7 @@ def while_free(
     evidence["body_scale_change"] = round(body, 3)
     moving = body > BODY_SCALE_CHANGE
     # Crops from before this person last put an object down show its old carry.
-    usable_of = {
-        obj: [not (obj in released and times and times[i] <= released[obj] + SAME_TIME) for i in range(n)]
-        for obj in ids
-    }
+    usable_of = after_release(ids, released, times, n)
     free = [o for o in ids if world is None or world.holder(o) in (None, prompt.person_id)]
     # The person turns or moves: the shoulders are no frame.
     best = None if moving else best_carry(measurer, analyses, free, usable_of, state, passed)

@@ -30,9 +30,9 @@ from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
     REST_SCORE,
-    SAME_TIME,
     Decision,
     PersonState,
+    after_release,
     body_scale_change,
     nearest_hand_px,
     others_seen,
@@ -235,10 +235,7 @@ def _took_another(
         for o in ids
         if o not in (held, ROBOT_HAND) and not any(p != prompt.person_id and s.held == o for p, s in people.items())
     ]
-    cut = state.released
-    usable_of = {
-        o: [not (o in cut and len(times) == n and times[i] <= cut[o] + SAME_TIME) for i in range(n)] for o in others
-    }
+    usable_of = after_release(others, state.released, times, n)
     best = best_carry(measurer, analyses, others, usable_of, state, {})
     if best is None:
         return None

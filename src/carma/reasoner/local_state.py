@@ -206,12 +206,25 @@ def still_at_rest(state: PersonState, a: CropMeasurement, obj: str) -> float | N
     return d if d <= REST_TOLERANCE else None
 
 
+def after_release(
+    objects: Sequence[str], released: Mapping[str, float], times: Sequence[float], n: int
+) -> dict[str, list[bool]]:
+    """Per object, which of the window's ``n`` crops come after this person last put it down
+    (``released``: object -> time); an older crop shows its old carry. Without crop times
+    every crop counts."""
+    return {
+        o: [not (o in released and len(times) == n and times[i] <= released[o] + SAME_TIME) for i in range(n)]
+        for o in objects
+    }
+
+
 __all__ = [
     "BODY_SCALE_CHANGE",
     "CARRY_DISTANCE",
     "REACH_SPAN",
     "Decision",
     "PersonState",
+    "after_release",
     "body_scale_change",
     "consistent_poses",
 ]
