@@ -4,7 +4,8 @@
 #   make test       creates .venv if missing, installs carma with every extra and the dev tools, starts
 #                   PostgreSQL and installs Chromium where possible (root), runs the default test tier
 #                   on two xdist workers
-#   make test-all   the same set-up, then every test (the full tier) on two xdist workers
+#   make test-all   the same set-up, then every test (the full tier) on two xdist workers; prints
+#                   the 25 slowest (CI must stay well under its 90 minutes)
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
@@ -47,7 +48,7 @@ test: install
 
 test-all: install
 	@$(services); \
-	CARMA_TEST_TIER=all $(PYTEST) -q -n $(WORKERS) --dist loadgroup
+	CARMA_TEST_TIER=all $(PYTEST) -q -n $(WORKERS) --dist loadgroup --durations=25
 
 lint: install
 	$(BIN)/ruff format --check src tests benchmarks

@@ -6,9 +6,9 @@ and Memory equal those of a run that was never interrupted.
   every 4th on PostgreSQL. Its answers are a function of the whole prompt, so a resumed
   prompt that lost its previous triplet would get another answer.
 * ``local`` (stateful: its beliefs come from earlier prompts): killed once the journal has
-  k lines, at every 4th line on SQLite and at three on PostgreSQL (each case is a whole
-  scene of MediaPipe work, about 30 s). ``CARMA_EXHAUSTIVE=1`` takes every line on both
-  (about 40 minutes on 2 cores).
+  k lines, at five lines on SQLite (the first prompt's, three in the middle, the last) and
+  at two on PostgreSQL (each case is a whole scene of MediaPipe work, about 25 s).
+  ``CARMA_EXHAUSTIVE=1`` takes every line on both (about 40 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from fakes.openai_server import FAKE_KEY, MODEL, FakeOpenAIServer, RecordedReque
 
 TRIGGER_PROMPTS = 32  # scene_009, configurations with the trigger
 EXHAUSTIVE = os.environ.get("CARMA_EXHAUSTIVE") == "1"
-LOCAL_SQLITE = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (1, 4, 8, 12, 16, 20, 24, 28, 31)
-LOCAL_POSTGRES = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (2, 15, 30)
+LOCAL_SQLITE = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (1, 8, 16, 24, 31)
+LOCAL_POSTGRES = range(TRIGGER_PROMPTS) if EXHAUSTIVE else (2, 30)
 #: The thin slice the default tier keeps (the first line, one in the middle, the last, one on
 #: PostgreSQL; the local cases, each two whole scenes of MediaPipe, only in the full tier);
 #: the full tier (make test-all) takes every case above.

@@ -4,8 +4,9 @@ Each instance is known by one reference crop (the dataset's ``object_images/``, 
 crops). Two cues are combined per pixel and scale, because each fails where the other
 works:
 
-* **shape/context**: normalised cross-correlation (``TM_CCOEFF_NORMED``) of the reference
-  crop over the image. Finds achromatic objects (a black bowl, a pale plate) and any object
+* **shape/context**: normalised cross-correlation (``TM_CCOEFF_NORMED``, masked to the
+  object's silhouette) of the reference crop over the image, by spectra shared by every
+  template on a pyramid level (:mod:`carma.perception.correlate`). Finds achromatic objects (a black bowl, a pale plate) and any object
   lying on the table as it was photographed; invariant to gain and offset of the
   brightness, so lighting changes matter little.
 * **colour**: the share of the object's silhouette whose hue/saturation is typical of this
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carma.errors import PerceptionError
+from carma.perception.correlate import ImageSpectra, MaskedTemplate
 
 logger = logging.getLogger(__name__)
 
@@ -134,13 +136,6 @@ def foreground_mask(reference: np.ndarray) -> np.ndarray:
     return out
 
 
-def _finite(values: np.ndarray) -> np.ndarray:
-    """``values`` with NaN and infinities set to 0, in place (a masked correlation over a
-    flat window divides by zero)."""
-    values[~np.isfinite(values)] = 0.0
-    return values
-
-
 def _hue_is_noise(hsv: np.ndarray) -> np.ndarray:
     """Where a pixel's hue says nothing: low saturation or dark."""
     return (hsv[..., 1] < MIN_SATURATION) | (hsv[..., 2] < MIN_VALUE)
@@ -211,8 +206,8 @@ class ObjectLocalizer:
         # template/mask/ring at that level.
         self._levels: tuple[float, ...] = tuple(float(LEVEL_RATIO**-k) for k in range(12))
         self._scaled: dict[tuple[str, float], tuple[int, np.ndarray, np.ndarray]] = {}
-        self._shape_masks: dict[tuple[str, float], np.ndarray] = {}
-        self._half_masks: dict[tuple[str, float], list[np.ndarray]] = {}
+        self._shape_masks: dict[tuple[str, float], MaskedTemplate] = {}
+        self._half_masks: dict[tuple[str, float], list[MaskedTemplate]] = {}
         for t in templates:
             side = max(t.image.shape[:2])
             for s in self.scales:
@@ -237,7 +232,7 @@ class ObjectLocalizer:
                 if rsum > 0:
                     kernel = kernel - RING_PENALTY * ring / rsum
                 self._scaled[(t.object_id, s)] = (level, gray, kernel.astype(np.float32))
-                self._shape_masks[(t.object_id, s)] = shape_mask
+                self._shape_masks[(t.object_id, s)] = MaskedTemplate.of(gray, shape_mask)
                 if not t.chromatic:
                     # Achromatic objects are found by shape alone; a hand over one half of
                     # them ruins a whole-template correlation, so halves are tried as well.
@@ -252,7 +247,7 @@ class ObjectLocalizer:
                             half[:, : tw // 2] = 0
                         else:
                             half[:, tw // 2 :] = 0
-                        halves.append(half)
+                        halves.append(MaskedTemplate.of(gray, half))
                     self._half_masks[(t.object_id, s)] = halves
 
     @property
@@ -349,11 +344,10 @@ class ObjectLocalizer:
                 if th >= gray.shape[0] or tw >= gray.shape[1]:
                     continue  # (OpenCV's masked matching also fails on equal sizes)
                 prob = prepared.probability(k, t.object_id)
-                ncc = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=self._shape_masks[(t.object_id, s)])
-                _finite(ncc)
+                spectra = prepared.spectra(k)
+                ncc = spectra.ncc(self._shape_masks[(t.object_id, s)])
                 for half in self._half_masks.get((t.object_id, s), ()):
-                    part = cv2.matchTemplate(gray, gray_t, cv2.TM_CCOEFF_NORMED, mask=half)
-                    ncc = np.maximum(ncc, HALF_WEIGHT * _finite(part))
+                    ncc = np.maximum(ncc, HALF_WEIGHT * spectra.ncc(half))
                 col = cv2.matchTemplate(prob, colour_kernel, cv2.TM_CCORR)
                 combined = (1.0 - w_col) * np.maximum(ncc, 0) + w_col * np.maximum(col, 0)
                 if block is not None:
@@ -404,6 +398,7 @@ class PreparedImage:
             )
         self._levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self._probs: dict[tuple[int, str], np.ndarray] = {}
+        self._spectra: dict[int, ImageSpectra] = {}
         self._bins: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def level(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -420,6 +415,12 @@ class PreparedImage:
                 block = blocked if f == 1.0 else cv2.resize(blocked, size, interpolation=cv2.INTER_NEAREST)
             self._levels[k] = (cv2.cvtColor(small, cv2.COLOR_BGR2GRAY), cv2.cvtColor(small, cv2.COLOR_BGR2HSV), block)
         return self._levels[k]
+
+    def spectra(self, k: int) -> ImageSpectra:
+        """The grey image's spectra at level ``k``, shared by every template matched there."""
+        if k not in self._spectra:
+            self._spectra[k] = ImageSpectra(self.level(k)[0])
+        return self._spectra[k]
 
     def probability(self, k: int, object_id: str) -> np.ndarray:
         """``object_id``'s colour back-projection at level ``k``."""
