@@ -15,7 +15,8 @@ camera's frames are), the same frames through, in ONE run on this machine:
 each as frames/s, person crops/s and the ratio to the sequential path. Then scene_009's
 recording (its 148-frame MP4, ``tests/pipeline/raw_clips.scene_as_video``) static, video, and
 with the live path's tracker: whether the tracks and the ``pose`` detector's triggers equal
-the static path's. Then
+the static path's, and whether the tracker's pose (static, and the live path's) could stand
+for the pose model run on each crop by ``local`` (shoulder widths, wrists). Then
 RGB-D object detection on synthetic 640x480 table scenes. Prints a table, writes
 ``benchmarks/results/perception.md``; the load average is printed with it (the machine may
 be shared).
@@ -117,19 +118,24 @@ def bench_pose(jpegs: list[bytes], options: TrackerOptions, stages: bool, detect
             "detections_per_frame": detections / (n + 1), "flowed_per_frame": flowed / n, "ids": ids}  # fmt: skip
 
 
-def tracks_and_triggers(scene_dir: Path, paths: dict[str, TrackerOptions]) -> dict[str, Any]:
-    """scene_009's recording through each of ``paths`` (sequentially): per frame the ids, and
-    the ``pose`` detector's triggers."""
+def recording_frames(scene_dir: Path) -> list[Any]:
+    """scene_009's recording as its MP4 gives it (``raw_clips.scene_as_video``), decoded."""
     from raw_clips import scene_as_video
 
-    from carma.perception.action import get_detector
     from carma.perception.sources import open_source
-    from carma.perception.tracker import PersonTracker
 
     with tempfile.TemporaryDirectory() as tmp:
         video, _ = scene_as_video(scene_dir, Path(tmp) / "scene.mp4")
         with open_source(str(video)) as source:
-            frames = list(source)
+            return list(source)
+
+
+def tracks_and_triggers(frames: list[Any], paths: dict[str, TrackerOptions]) -> dict[str, Any]:
+    """The recording's ``frames`` through each of ``paths`` (sequentially): per frame the ids,
+    and the ``pose`` detector's triggers."""
+    from carma.perception.action import get_detector
+    from carma.perception.tracker import PersonTracker
+
     out: dict[str, Any] = {"frames": len(frames)}
     for name, options in paths.items():
         detector = get_detector("pose")
@@ -141,6 +147,32 @@ def tracks_and_triggers(scene_dir: Path, paths: dict[str, TrackerOptions]) -> di
                 triggers += [(i, v.person_id) for v in views if v.trigger]
         out[name] = {"ids": ids, "triggers": triggers}
     return out
+
+
+def tracker_pose_against_crop_pose(frames: list[Any], options: TrackerOptions) -> dict[str, float]:
+    """Whether ``local`` could take the tracker's pose instead of running the pose model on
+    each crop itself: on every view with a pose, the tracker's shoulder width over the crop
+    pose's, and how far the wrists lie apart (in the crop pose's shoulder widths; the
+    reasoner's hand rules work at 0.15-0.3 of one)."""
+    from carma.perception.hands import pose_array
+    from carma.perception.posemodel import PoseModel
+    from carma.perception.tracker import PersonTracker
+
+    crop_pose = PoseModel(min_detection_confidence=0.3)  # as local's HandDetector
+    ratios, wrists = [], []
+    with PersonTracker(options=options) as tracker:
+        for frame in frames:
+            for view in tracker.update(frame).persons:
+                tracked, own = pose_array(view.keypoints), crop_pose.landmarks(view.crop)
+                if tracked is None or own is None:
+                    continue
+                width = float(np.linalg.norm(own[11, :2] - own[12, :2]))
+                ratios.append(float(np.linalg.norm(tracked[11, :2] - tracked[12, :2])) / width)
+                wrists += [float(np.linalg.norm(tracked[k, :2] - own[k, :2])) / width for k in (15, 16)]
+    crop_pose.close()
+    return {"views": len(ratios), "ratio_median": float(np.median(ratios)),
+            "ratio_p10": float(np.percentile(ratios, 10)), "ratio_p90": float(np.percentile(ratios, 90)),
+            "wrist_median": float(np.median(wrists)), "wrist_p90": float(np.percentile(wrists, 90))}  # fmt: skip
 
 
 def trigger_match(a: list[tuple[int, str]], b: list[tuple[int, str]], slack: int = 1) -> int:
@@ -228,7 +260,12 @@ def main(argv: list[str] | None = None) -> int:
         "video": TrackerOptions(mode=video),
         "live": replace(LIVE_TRACKER, workers=1, processes=False),
     }
-    modes = tracks_and_triggers(scene_dir, {"static": TrackerOptions(mode=static), **compared})
+    recording = recording_frames(scene_dir)
+    modes = tracks_and_triggers(recording, {"static": TrackerOptions(mode=static), **compared})
+    agreement = {
+        "static": tracker_pose_against_crop_pose(recording, TrackerOptions(mode=static)),
+        "live": tracker_pose_against_crop_pose(recording, compared["live"]),
+    }
     objects = bench_objects(list(range(args.object_frames)))
     load_after = loadavg()
 
@@ -256,6 +293,12 @@ def main(argv: list[str] | None = None) -> int:
                      f"{exact} at the same frame, {near} within ±1 frame; static-only frames "
                      f"{[i for i, _ in st['triggers'] if (i, _) not in set(vi['triggers'])]}, {key}-only "
                      f"{[i for i, _ in vi['triggers'] if (i, _) not in set(st['triggers'])]}", ""))  # fmt: skip
+    for key, ag in agreement.items():
+        rows.append((f"{scene.name} recording: the {key} tracker's pose against the pose model on the crop",
+                     f"shoulder width ×{ag['ratio_median']:.2f} (median)",
+                     f"p10 ×{ag['ratio_p10']:.2f}, p90 ×{ag['ratio_p90']:.2f} over {ag['views']} views; "
+                     f"wrists {ag['wrist_median']:.2f} shoulder widths apart (median), "
+                     f"p90 {ag['wrist_p90']:.2f}", ""))  # fmt: skip
     rows.append(("object detection, 640x480 RGB-D", f"{objects['median_ms']:.0f} ms/frame (median)",
                  f"p95 {objects['p95_ms']:.0f} ms, max {objects['max_ms']:.0f} ms, "
                  f"{objects['objects_per_frame']:.1f} objects/frame, {objects['frames']} frames",

@@ -6,9 +6,10 @@ works:
 
 * **shape/context**: normalised cross-correlation (``TM_CCOEFF_NORMED``, masked to the
   object's silhouette) of the reference crop over the image, by spectra shared by every
-  template on a pyramid level (:mod:`carma.perception.correlate`). Finds achromatic objects (a black bowl, a pale plate) and any object
-  lying on the table as it was photographed; invariant to gain and offset of the
-  brightness, so lighting changes matter little.
+  template on a pyramid level (:mod:`carma.perception.correlate`). Finds achromatic
+  objects (a black bowl, a pale plate) and any object lying on the table as it was
+  photographed; invariant to gain and offset of the brightness, so lighting changes
+  matter little.
 * **colour**: the share of the object's silhouette whose hue/saturation is typical of this
   object and of no other known one (histogram back-projection of a discriminative colour
   model, hue and saturation only, so brightness does not matter), minus the share of the
