@@ -8,11 +8,14 @@ priority, so the live path (``TrackerOptions(processes=True)``) hosts its pose g
 graphs, one call at a time per process.
 
 Measured on a 2-core machine (``benchmarks/bench_live.py``, ``local`` at a 15 frames/s
-camera, with one core busy with other work): trigger -> triplet median 560 ms, p95 860 ms,
-4 prompts late with the graphs in worker processes; median 1000 ms, p95 1200 ms, 10 late
-with the same graphs on threads. Throughput is the same either way (three persons per
-frame, ``bench_perception.py``: 34-35 against 33-36 person crops/s): MediaPipe releases the
-GIL, so two graphs on two threads already run on two cores (27 ms a call each).
+camera, with one core busy with other work, workers at nice 5): trigger -> triplet median
+560 ms, p95 860 ms, 4 prompts late with the graphs in worker processes; median 1000 ms, p95
+1200 ms, 10 late with the same graphs on threads. On a slower machine of the same kind (one
+pose call 55-68 ms), two runs each, cores otherwise idle: p95 1399 and 1596 ms at nice 10,
+1990 and 2045 ms at nice 5, the frames kept about the same (8.8-9.9 frames/s). Throughput
+is the same either way (three persons per frame, ``bench_perception.py``: 34-35 against
+33-36 person crops/s): MediaPipe releases the GIL, so two graphs on two threads already run
+on two cores (27 ms a call each).
 
 :class:`RemotePoseModel` is a :class:`~carma.perception.posemodel.PoseModel` that lives in a
 worker: the same ``check``/``landmarks``/``forget``/``close``, the same ``calls`` and
@@ -47,9 +50,10 @@ _REQUEST = struct.Struct("<cIBIIII")
 _LANDMARKS = (33, 3)
 _FOUND, _NOBODY, _FAILED = b"\x01", b"\x00", b"\x02"
 
-#: How much nicer than their parent the workers run (see the module docstring): at 5 a busy
-#: worker gets about a third of the CPU time of a busy reasoner on the same core.
-NICE = 5
+#: How much nicer than their parent the workers run (see the module docstring): at 10 a busy
+#: worker gets about a ninth of the CPU time of a busy reasoner on the same core (Linux's
+#: weights: 1024 at nice 0, 110 at 10), so an answer is not shared out with three graphs.
+NICE = 10
 
 
 def _serve(conn: Any, min_detection_confidence: float) -> None:
