@@ -160,16 +160,18 @@ def tracker_pose_against_crop_pose(frames: list[Any], options: TrackerOptions) -
 
     crop_pose = PoseModel(min_detection_confidence=0.3)  # as local's HandDetector
     ratios, wrists = [], []
-    with PersonTracker(options=options) as tracker:
-        for frame in frames:
-            for view in tracker.update(frame).persons:
-                tracked, own = pose_array(view.keypoints), crop_pose.landmarks(view.crop)
-                if tracked is None or own is None:
-                    continue
-                width = float(np.linalg.norm(own[11, :2] - own[12, :2]))
-                ratios.append(float(np.linalg.norm(tracked[11, :2] - tracked[12, :2])) / width)
-                wrists += [float(np.linalg.norm(tracked[k, :2] - own[k, :2])) / width for k in (15, 16)]
-    crop_pose.close()
+    try:
+        with PersonTracker(options=options) as tracker:
+            for frame in frames:
+                for view in tracker.update(frame).persons:
+                    tracked, own = pose_array(view.keypoints), crop_pose.landmarks(view.crop)
+                    if tracked is None or own is None:
+                        continue
+                    width = float(np.linalg.norm(own[11, :2] - own[12, :2]))
+                    ratios.append(float(np.linalg.norm(tracked[11, :2] - tracked[12, :2])) / width)
+                    wrists += [float(np.linalg.norm(tracked[k, :2] - own[k, :2])) / width for k in (15, 16)]
+    finally:
+        crop_pose.close()
     return {"views": len(ratios), "ratio_median": float(np.median(ratios)),
             "ratio_p10": float(np.percentile(ratios, 10)), "ratio_p90": float(np.percentile(ratios, 90)),
             "wrist_median": float(np.median(wrists)), "wrist_p90": float(np.percentile(wrists, 90))}  # fmt: skip

@@ -184,6 +184,7 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
     """The live loop over a camera (at its rate) or a recording (played at its own clock)."""
     import time
 
+    from carma.cli.interrupt import FrameEdgeInterrupt
     from carma.pipeline.live import LivePipeline
     from carma.publish import open_publisher
 
@@ -199,18 +200,19 @@ def _cmd_live(args: argparse.Namespace, config: RunConfig) -> int:
             task = bar.add_task(f"{live.pipeline.scene.name} [live]", total=total, status="")
             wall0, first = 0.0, None
             try:
-                for frame in source:
-                    if not camera:  # a recording plays at its own clock, as the camera did
-                        now = time.monotonic()
-                        if first is None:
-                            wall0, first = now, frame.timestamp
-                        time.sleep(max(0.0, (frame.timestamp - first) - (now - wall0)))
-                    for tt in live.step(frame):
-                        for publisher in publishers:
-                            publisher.publish(tt, live.crop_of(tt.actor))
-                    r = live.result
-                    bar.update(task, advance=1, status=f"prompts {len(r.prompts)}  triplets {len(r.triplets)}  "
-                               f"dropped {r.dropped}")  # fmt: skip
+                with FrameEdgeInterrupt() as stop:  # Ctrl-C ends the run at a frame's edge
+                    for frame in stop.frames(source):
+                        if not camera:  # a recording plays at its own clock, as the camera did
+                            now = time.monotonic()
+                            if first is None:
+                                wall0, first = now, frame.timestamp
+                            time.sleep(max(0.0, (frame.timestamp - first) - (now - wall0)))
+                        for tt in live.step(frame):
+                            for publisher in publishers:
+                                publisher.publish(tt, live.crop_of(tt.actor))
+                        r = live.result
+                        bar.update(task, advance=1, status=f"prompts {len(r.prompts)}  triplets {len(r.triplets)}  "
+                                   f"dropped {r.dropped}")  # fmt: skip
             except KeyboardInterrupt:  # stopping a camera: the answers still out are waited for
                 pass
             finally:

@@ -82,6 +82,9 @@ class ImageSpectra:
         oh, ow = self.height - th + 1, self.width - tw + 1
         if oh < 1 or ow < 1:
             raise ValueError(f"template {template.shape} larger than the image {(self.height, self.width)}")
+        out = np.zeros((oh, ow), np.float32)
+        if template.energy <= FLAT_VARIANCE * template.n:
+            return out  # a flat template matches nothing
         kernel = np.zeros(self._size, np.float64)
         # Only the kernel's first th rows are non-zero: the row pass skips the others.
         kernel[:th, :tw] = template.mask
@@ -97,9 +100,6 @@ class ImageSpectra:
         num = correlate(self._image, centred_spectrum)
         sums = correlate(self._image, mask_spectrum)
         variance = correlate(self._squares, mask_spectrum) - sums * sums / max(template.n, 1.0)
-        out = np.zeros((oh, ow), np.float32)
-        if template.energy <= FLAT_VARIANCE * template.n:
-            return out  # a flat template matches nothing
         ok = variance > FLAT_VARIANCE * template.n
         np.divide(num, np.sqrt(np.maximum(variance, 0.0) * template.energy), out=out, where=ok, casting="same_kind")
         return out
