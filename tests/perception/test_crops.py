@@ -9,7 +9,7 @@ import pytest
 
 from carma.datasets import CarmaScene
 from carma.errors import PerceptionError
-from carma.perception.crops import CANONICAL_SCALE, CropMeasurer
+from carma.perception.crops import CANONICAL_SCALE, REENCODED_GREY, CropMeasurer
 from carma.testing.variants import farther, resolution
 
 pytestmark = pytest.mark.dataset
@@ -133,6 +133,46 @@ def test_object_sizes_are_learnt_per_person(scene_dir: Path) -> None:
     assert shared, (near, far)
     for obj in shared:
         assert abs(np.log(far[obj][0] / near[obj][0])) <= 2 * np.log(1.25), (obj, near[obj], far[obj])
+
+
+def _reencoded(image: np.ndarray, quality: int) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
+
+
+def _warmer(image: np.ndarray) -> np.ndarray:
+    """Another camera's white balance: red up, blue down by a tenth."""
+    gains = np.array([0.9, 1.0, 1.1])  # BGR
+    return np.clip(image.astype(np.float64) * gains, 0, 255).astype(np.uint8)
+
+
+def test_the_people_learnt_outlive_the_references_reencoded(scene_dir: Path) -> None:
+    """Every recorded prompt mosaic carries its own JPEG copy of the reference tiles: the same
+    camera and people, whose clothes and rolls are kept (a roll needs more crops than one
+    prompt has); the objects' sizes are learnt afresh; other references start afresh."""
+    scene = CarmaScene.open(scene_dir)
+    refs = [(o.id, o.image) for o in scene.objects]
+    m = CropMeasurer()
+    m.set_references(refs)
+    for t in np.linspace(1742756700.0, 1742756716.0, 12):
+        m.measure(_crop(scene_dir, float(t)), "p")
+    clothes, rolls = len(m.clothes["p"].crops), list(m.rolls["p"])
+    assert clothes and len(rolls) == 12 and m.scale_of("p").calibration
+    m.set_references([(i, _reencoded(a, 50)) for i, a in refs])  # 1.6-2.7 grey levels apart
+    assert len(m.clothes["p"].crops) == clothes and m.rolls["p"] == rolls
+    assert m.scale_of("p").calibration == {}
+    m.measure(_crop(scene_dir, 1742756717.0), "p")
+    assert len(m.rolls["p"]) == 13  # the next crop adds to what was learnt
+    warm = [(i, _warmer(a)) for i, a in refs]
+    apart = [float(np.mean(np.abs(w.astype(int) - a.astype(int)))) for (_, w), (_, a) in zip(warm, refs, strict=True)]
+    assert min(apart) > REENCODED_GREY
+    m.set_references(warm)
+    assert m.clothes == {} and m.rolls == {}
+    m.measure(_crop(scene_dir, 1742756717.0), "p")
+    assert len(m.rolls["p"]) == 1
+    m.set_references([(i, _warmer(a)) for i, a in refs[:-1]])  # one object fewer: another scene
+    assert m.rolls == {}
 
 
 @pytest.mark.slow

@@ -123,13 +123,13 @@ def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, orig
 PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like object 1", "turned 30")
 
 #: Prompt variants known to lose more (measured; strict, so a fix shows up as an unexpected
-#: pass). Each recorded mosaic carries its own JPEG copy of the reference tiles, so the
-#: measurer takes every prompt for a new scene and forgets the sizes, clothes and roll it
-#: learnt: colour alone then reads clothes as the object, and a roll never reaches its quorum.
+#: pass). Each recorded mosaic carries its own JPEG copy of the reference tiles: the measurer
+#: keeps the persons' clothes and rolls across them, but learns the objects' sizes afresh, so
+#: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "jacket like object 1 over a black shirt": "10 of 22 (unchanged: 16): the jacket read as the dark red apple held",
     "clothing like object 1": "9 of 22 (unchanged: 16): the clothes read as the dark red apple held",
-    "turned 30": "5 of 22 (unchanged: 16): a roll needs 5 crops to agree, a prompt has 4",
+    "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
 }
 
 

@@ -87,6 +87,13 @@ FACE_RADIUS = 0.7
 ROBOT_SCORE = 0.6
 ROBOT_NEAR = 0.5
 
+#: Reference crops whose pixels differ by at most this many grey levels on average are the
+#: same references re-encoded: each recorded prompt mosaic carries its own JPEG copy of the
+#: tiles (0.00-0.03 apart from one mosaic to the next), and a re-encoding at JPEG quality 50
+#: or better moves scene_009's references by 0.7-2.7; another camera's white balance,
+#: lighting or objects move them by tens.
+REENCODED_GREY = 3.0
+
 #: An object whose size is not known yet is taken as a disc of this radius (shoulder widths:
 #: a fruit's).
 DEFAULT_OBJECT_RADIUS = 0.15
@@ -100,6 +107,7 @@ class CropMeasurer:
         self.bodies = BodyMap(segmenter)
         self._localizer: ObjectLocalizer | None = None
         self._localizer_key = ""
+        self._references: list[tuple[str, np.ndarray]] = []
         #: Per reference: median colour, silhouette area, its table's lightness.
         self.ref_colours: dict[str, tuple[np.ndarray, float, float]] = {}
         self._cache: ImageCache[CropMeasurement] = ImageCache(64)
@@ -124,8 +132,15 @@ class CropMeasurer:
         self.bodies.close()
 
     def set_references(self, references: Sequence[tuple[str, np.ndarray]]) -> ObjectLocalizer:
-        """Use these reference crops (id, BGR image) from now on; a new set resets what was
-        learnt about the scene (its scale, the cache)."""
+        """Use these reference crops (id, BGR image) from now on.
+
+        Another set is another scene: what was learnt (the objects' sizes, the persons'
+        clothes and rolls, the cache) starts afresh. The same set re-encoded
+        (:data:`REENCODED_GREY`) is the same camera and the same people: their clothes and
+        rolls are kept (a roll needs :data:`~carma.perception.crops_view.ROLL_QUORUM` crops,
+        more than one prompt's four). The objects' sizes are learnt afresh even then: kept,
+        they let the hand rules judge a prompt mosaic's tiles by sizes matched in other
+        mosaics, and configuration 4 of scene_009's prompts fell from 16 to 14 of 22."""
         # References are white-balanced like the crops, so both speak of the same colours
         # whatever the camera's balance.
         key = hashlib.blake2b(
@@ -133,15 +148,31 @@ class CropMeasurer:
             digest_size=16,
         ).hexdigest()
         if self._localizer is None or key != self._localizer_key:
+            same_scene = self._same_references(references)
             self._localizer = ObjectLocalizer([(i, balance(a)) for i, a in references], scales=WIDE_SCALES)
             self._localizer_key = key
+            self._references = [(i, np.asarray(a)) for i, a in references]
             self._cache.clear()
             self._refs_keep_size = len({a.shape[:2] for _, a in references}) > 1
             self.scales = {}
-            self.clothes = {}
-            self.rolls = {}
+            if not same_scene:
+                self.clothes = {}
+                self.rolls = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
+
+    def _same_references(self, references: Sequence[tuple[str, np.ndarray]]) -> bool:
+        """Are these the references in use, up to a re-encoding (the same ids and sizes, the
+        pixels within :data:`REENCODED_GREY` on average)?"""
+        old = self._references
+        if not old or [i for i, _ in old] != [i for i, _ in references]:
+            return False
+        for (_, a), (_, b) in zip(old, references, strict=True):
+            if a.shape != b.shape:
+                return False
+            if float(np.mean(np.abs(a.astype(np.int16) - np.asarray(b).astype(np.int16)))) > REENCODED_GREY:
+                return False
+        return True
 
     def scale_of(self, person: str = "") -> SceneScale:
         """What is learnt about the objects' sizes relative to ``person``."""
@@ -166,8 +197,9 @@ class CropMeasurer:
         content: a crop is in up to four prompts).
 
         The pose is measured on the crop itself even where the person tracker has one: the
-        tracker's full-frame pose gives a shoulder width about a quarter narrower (83 vs
-        112 px on the live test clip), and every length here is in shoulder widths."""
+        tracker's shoulder width agrees (x1.00 at the median on scene_009's recording), but
+        its wrists lie 0.07 shoulder widths off at the median and 0.41 at p90
+        (``benchmarks/bench_perception.py``), as much as the hand rules' distances."""
         if self._localizer is None:
             raise PerceptionError("set_references() before measure()")
         return self._cache.get(crop, lambda c: self._measure(c, person))

@@ -64,7 +64,10 @@ What it assumes about a scene, and what happens when an assumption fails:
   sizes measured in the scene count); the objects' sizes are learnt per person, in that
   person's shoulder widths (an object on the table looks larger next to a person across
   the table than next to one near the camera); until a person's crops have shown them,
-  that person's hand contents are judged by colour alone;
+  that person's hand contents are judged by colour alone. References within
+  :data:`~carma.perception.crops.REENCODED_GREY` of the last ones (a prompt mosaic's own
+  JPEG copy of the tiles) are the same camera and people: each person's clothes and roll
+  are kept, the objects' sizes learnt afresh; other references are another scene;
 * the objects differ in colour or shape from each other and from skin; two objects of the
   same colour and size cannot be told apart;
 * one object per hand; a person's grasp is judged from that person's crops only;
