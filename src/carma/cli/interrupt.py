@@ -14,7 +14,6 @@ from __future__ import annotations
 import signal
 import threading
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from types import FrameType, TracebackType
 from typing import TypeVar
 
@@ -53,22 +52,16 @@ class FrameEdgeInterrupt:
             raise KeyboardInterrupt
         self.requested = True
 
-    @contextmanager
-    def _wait(self) -> Iterator[None]:
-        self._waiting = True
-        try:
-            yield
-        finally:
-            self._waiting = False
-
     def frames(self, source: Iterable[T]) -> Iterator[T]:
         """The source's frames until it ends or Ctrl-C asks to stop (``KeyboardInterrupt``
         while waiting for one)."""
         it = iter(source)
         while not self.requested:
-            with self._wait():
-                try:
-                    frame = next(it)
-                except StopIteration:
-                    return
+            self._waiting = True
+            try:
+                frame = next(it)
+            except StopIteration:
+                return
+            finally:
+                self._waiting = False
             yield frame

@@ -140,7 +140,7 @@ class CropMeasurer:
         rolls are kept (a roll needs :data:`~carma.perception.crops_view.ROLL_QUORUM` crops,
         more than one prompt's four). The objects' sizes are learnt afresh even then: kept,
         they let the hand rules judge a prompt mosaic's tiles by sizes matched in other
-        mosaics, and configuration 4 of scene_009's prompts fell from 16 to 14 of 22."""
+        mosaics, and configuration 4 of scene_009's prompts fell from 16 to 13 of 22."""
         # References are white-balanced like the crops, so both speak of the same colours
         # whatever the camera's balance.
         key = hashlib.blake2b(
