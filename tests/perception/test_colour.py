@@ -58,3 +58,17 @@ def test_gains_are_bounded_and_flat_images_pass_unchanged() -> None:
     assert np.array_equal(normalise_lighting(flat), flat)
     dark = np.full((30, 30, 3), 5, np.uint8)
     assert np.allclose(white_gains(dark), 1.0)
+
+
+def test_balance_scales_each_channel_by_its_gain_on_any_view() -> None:
+    """The gains are applied per channel and clipped, pixel for pixel, also to a strided view
+    of a larger image and with a mask for the statistics."""
+    cast = white_balance(0.8, 1.0, 1.3)(_table_scene())
+    view = cast[::2, 1::3]
+    mask = np.zeros(view.shape[:2], bool)
+    mask[5:, 3:] = True
+    for image, m in ((cast, None), (view, None), (view, mask)):
+        gains = white_gains(image, m)
+        assert not np.allclose(gains, 1.0, atol=0.01)
+        expected = np.clip(image.astype(np.float32) * gains, 0, 255).astype(np.uint8)
+        assert np.array_equal(balance(image, m), expected)

@@ -55,3 +55,39 @@ def test_a_flat_window_or_template_matches_nothing() -> None:
 def test_a_template_larger_than_the_image_is_refused() -> None:
     with pytest.raises(ValueError, match="larger than the image"):
         ImageSpectra(np.zeros((10, 10), np.uint8)).ncc(MaskedTemplate.of(np.zeros((12, 5)), np.ones((12, 5))))
+
+
+def test_the_halves_share_the_pieces_and_equal_each_half_on_its_own() -> None:
+    rng = np.random.default_rng(7)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (110, 130), dtype=np.uint8), (5, 5), 1.5)
+    template = image[20:43, 31:58].copy()
+    mask = _disc(23, 27)
+    th, tw = mask.shape
+    lower, upper, right, left = (mask.copy() for _ in range(4))
+    lower[: th // 2] = 0
+    upper[th // 2 :] = 0
+    right[:, : tw // 2] = 0
+    left[:, tw // 2 :] = 0
+    family = MaskedTemplate.with_halves(template, mask)
+    assert len(family.pieces) == 3  # three pieces' transforms serve five masks
+    spectra = ImageSpectra(image)
+    got = spectra.ncc_members(family)
+    assert len(got) == 5
+    for member, own_mask in zip(got, (mask, lower, upper, right, left), strict=True):
+        alone = spectra.ncc(MaskedTemplate.of(template, own_mask))
+        assert np.abs(member - alone).max() < 1e-6
+        expected = cv2.matchTemplate(image, template, cv2.TM_CCOEFF_NORMED, mask=own_mask)
+        assert np.abs(member - expected).max() < 1e-3
+    assert got[0][20, 31] == pytest.approx(1.0, abs=1e-5)
+    assert np.array_equal(got[0], spectra.ncc(family))  # ncc() is the whole mask's
+
+
+def test_a_flat_half_matches_nothing_while_the_rest_still_does() -> None:
+    rng = np.random.default_rng(5)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (80, 90), dtype=np.uint8), (3, 3), 1.0)
+    template = image[10:30, 12:36].copy()
+    template[:10] = 77  # the upper half one grey level
+    got = ImageSpectra(image).ncc_members(MaskedTemplate.with_halves(template, np.ones((20, 24), np.float32)))
+    assert not got[2].any()  # upper: flat
+    assert got[1][10, 12] == pytest.approx(1.0, abs=1e-5)  # lower: textured, at its own place
+    assert all(np.all(np.isfinite(g)) for g in got)

@@ -202,3 +202,17 @@ def test_a_colour_all_around_the_hand_is_no_held_object(scene_dir: Path) -> None
     after = m.measure(painted)
     right = next(c for c in after.contents if c.side == "right")
     assert right.shares.get("object_2", 0.0) == 0.0, right.shares
+
+
+def test_padding_rows_and_columns_are_found_in_any_shape() -> None:
+    from carma.perception.crops import content_mask
+
+    rng = np.random.default_rng(4)
+    scene = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    padded = np.concatenate([np.repeat(scene[:1], 6, axis=0), scene], axis=0)  # 6 replicated rows on top
+    padded = np.concatenate([padded, np.repeat(padded[:, -1:], 5, axis=1)], axis=1)  # 5 columns at the right
+    mask = content_mask(padded)
+    assert mask.shape == (46, 55)
+    assert not mask[:5].any() and mask[6:, :50].all() and not mask[:, 51:].any()
+    for shape in ((1, 5, 3), (5, 1, 3), (1, 1, 3)):  # nothing to compare: all scene
+        assert content_mask(rng.integers(0, 256, shape, dtype=np.uint8)).all()

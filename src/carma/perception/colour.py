@@ -30,12 +30,17 @@ MEDIAN_LEVEL = 0.38
 def white_gains(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Per-channel (B, G, R) gains that make the table in ``image`` neutral (read only where
     ``mask``, HxW bool, is true when given: padding is no surface)."""
-    f = (image[mask] if _usable(mask) else image.reshape(-1, 3)).astype(np.float32)
-    lum = f.mean(axis=1)
+    px = image.reshape(-1, 3)
+    # The channels' mean (their sum is exact in float32), then the pixels in the mask: the
+    # same values as the masked pixels' float32 mean, without copying the image twice.
+    lum = (px[:, 0].astype(np.float32) + px[:, 1] + px[:, 2]) / np.float32(3.0)
+    if mask is not None and _usable(mask):
+        inside = mask.reshape(-1)
+        px, lum = px[inside], lum[inside]
     # The white patch: pixels nearly as bright as the brightest surface in view (a few
     # highlights excluded). Clipped pixels stay in: a table burnt out to white is white.
     top = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
-    white = np.median(f[lum >= WHITE_LEVEL * top], axis=0)
+    white = np.median(px[lum >= WHITE_LEVEL * top].astype(np.float32), axis=0)
     if float(white.min()) < 20.0:
         return np.ones(3, np.float32)  # nothing bright in view: no estimate
     gains = float(white.mean()) / white
@@ -48,10 +53,14 @@ def _usable(mask: np.ndarray | None) -> bool:
 
 def balance(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """``image`` with its white balance corrected so that the table is neutral."""
+    import cv2
+
     gains = white_gains(image, mask)
     if np.allclose(gains, 1.0, atol=0.01):
         return image
-    return np.clip(image.astype(np.float32) * gains, 0, 255).astype(np.uint8)
+    # One look-up table per channel: the same float32 products as scaling every pixel.
+    lut = np.clip(np.arange(256, dtype=np.float32)[:, None] * gains, 0, 255).astype(np.uint8)
+    return cv2.LUT(image, lut.reshape(256, 1, 3))
 
 
 def normalise_lighting(

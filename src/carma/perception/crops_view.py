@@ -163,13 +163,27 @@ def _scene_span(same: np.ndarray) -> tuple[int, int]:
     return (first if first > 2 else 0), (last if last < n - 3 else n - 1)
 
 
+def _step_sums(image: np.ndarray, axis: int) -> np.ndarray:
+    """Per row (``axis`` 0) or column (1) but the last: the sum of the absolute differences
+    to the next one, over all its pixels and channels."""
+    import cv2
+
+    n = image.shape[axis] - 1
+    if n < 1 or image.size == 0:
+        return np.zeros(max(n, 0), np.int64)
+    steps = cv2.absdiff(image[1:], image[:-1]) if axis == 0 else cv2.absdiff(image[:, 1:], image[:, :-1])
+    if axis == 1:
+        steps = np.moveaxis(steps, 1, 0)
+    return steps.reshape(n, -1).sum(axis=1, dtype=np.int64)
+
+
 def content_mask(image: np.ndarray) -> np.ndarray:
     """HxW bool: false on the rows and columns at the border that are padding (each a copy of
     its inner neighbour, as edge replication or a flat fill gives), true elsewhere."""
     h, w = image.shape[:2]
-    img = image.astype(np.int16)
-    top, bottom = _scene_span(np.abs(np.diff(img, axis=0)).mean(axis=(1, 2)) < PADDING_DIFF)
-    left, right = _scene_span(np.abs(np.diff(img, axis=1)).mean(axis=(0, 2)) < PADDING_DIFF)
+    # Mean absolute step to the next row (column) below PADDING_DIFF, as exact integer sums.
+    top, bottom = _scene_span(_step_sums(image, 0) < PADDING_DIFF * (image.size // max(h, 1)))
+    left, right = _scene_span(_step_sums(image, 1) < PADDING_DIFF * (image.size // max(w, 1)))
     mask = np.zeros((h, w), bool)
     mask[top : bottom + 1, left : right + 1] = True
     return mask

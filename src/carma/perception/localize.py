@@ -208,7 +208,6 @@ class ObjectLocalizer:
         self._levels: tuple[float, ...] = tuple(float(LEVEL_RATIO**-k) for k in range(12))
         self._scaled: dict[tuple[str, float], tuple[int, np.ndarray, np.ndarray]] = {}
         self._shape_masks: dict[tuple[str, float], MaskedTemplate] = {}
-        self._half_masks: dict[tuple[str, float], list[MaskedTemplate]] = {}
         for t in templates:
             side = max(t.image.shape[:2])
             for s in self.scales:
@@ -233,23 +232,11 @@ class ObjectLocalizer:
                 if rsum > 0:
                     kernel = kernel - RING_PENALTY * ring / rsum
                 self._scaled[(t.object_id, s)] = (level, gray, kernel.astype(np.float32))
-                self._shape_masks[(t.object_id, s)] = MaskedTemplate.of(gray, shape_mask)
-                if not t.chromatic:
-                    # Achromatic objects are found by shape alone; a hand over one half of
-                    # them ruins a whole-template correlation, so halves are tried as well.
-                    halves = []
-                    for part in range(4):
-                        half = shape_mask.copy()
-                        if part == 0:
-                            half[: th // 2] = 0
-                        elif part == 1:
-                            half[th // 2 :] = 0
-                        elif part == 2:
-                            half[:, : tw // 2] = 0
-                        else:
-                            half[:, tw // 2 :] = 0
-                        halves.append(MaskedTemplate.of(gray, half))
-                    self._half_masks[(t.object_id, s)] = halves
+                # Achromatic objects are found by shape alone; a hand over one half of them
+                # ruins a whole-template correlation, so halves are tried as well.
+                self._shape_masks[(t.object_id, s)] = (
+                    MaskedTemplate.of(gray, shape_mask) if t.chromatic else MaskedTemplate.with_halves(gray, shape_mask)
+                )
 
     @property
     def object_ids(self) -> tuple[str, ...]:
@@ -346,9 +333,9 @@ class ObjectLocalizer:
                     continue  # (OpenCV's masked matching also fails on equal sizes)
                 prob = prepared.probability(k, t.object_id)
                 spectra = prepared.spectra(k)
-                ncc = spectra.ncc(self._shape_masks[(t.object_id, s)])
-                for half in self._half_masks.get((t.object_id, s), ()):
-                    ncc = np.maximum(ncc, HALF_WEIGHT * spectra.ncc(half))
+                ncc, *halves = spectra.ncc_members(self._shape_masks[(t.object_id, s)])
+                for half in halves:
+                    ncc = np.maximum(ncc, HALF_WEIGHT * half)
                 col = cv2.matchTemplate(prob, colour_kernel, cv2.TM_CCORR)
                 combined = (1.0 - w_col) * np.maximum(ncc, 0) + w_col * np.maximum(col, 0)
                 if block is not None:

@@ -4,7 +4,8 @@ re-entrant), counted, released by :meth:`LazyGraph.close` (a later call builds i
 
 :func:`import_mediapipe` is how carma imports MediaPipe: the package imports
 ``matplotlib.pyplot`` for its drawing helpers (about 0.7 s of CPU, a third of MediaPipe's
-import), which carma never calls; pyplot is then imported when one of them first uses it.
+import, and 0.2 s more for the ``matplotlib`` package under it), which carma never calls;
+both are then imported when one of them first uses pyplot.
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ from carma.errors import PerceptionError
 #: What to install for MediaPipe (the pose model, segmentation, hand landmarks).
 EXTRA_HINT = "pip install 'carma-hri[perception]'"
 
-#: The module MediaPipe imports at its own import and uses only in its plotting helpers.
+#: The module MediaPipe imports at its own import and uses only in its plotting helpers,
+#: and its package (imported by ``import matplotlib.pyplot`` first).
 PYPLOT = "matplotlib.pyplot"
+PLOTTING = "matplotlib"
 
 
 class _DeferredModule(types.ModuleType):
@@ -44,16 +47,23 @@ def import_mediapipe() -> Any:
     with it (see the module docstring); an ``ImportError`` when MediaPipe is not installed."""
     if "mediapipe" in sys.modules:
         return sys.modules["mediapipe"]
-    stand_in = None
+    stand_ins: dict[str, _DeferredModule] = {}
     if PYPLOT not in sys.modules:
-        stand_in = sys.modules[PYPLOT] = _DeferredModule(PYPLOT)
+        stand_ins[PYPLOT] = _DeferredModule(PYPLOT)
+        if PLOTTING not in sys.modules:
+            # `import matplotlib.pyplot as plt` reads `pyplot` off the package: the package's
+            # stand-in hands out pyplot's, and no other of its attributes is read meanwhile.
+            stand_ins[PLOTTING] = _DeferredModule(PLOTTING)
+            stand_ins[PLOTTING].pyplot = stand_ins[PYPLOT]  # type: ignore[attr-defined]
+    sys.modules.update(stand_ins)
     try:
         import mediapipe
     finally:
-        # Whoever imports pyplot from now on gets the real module; MediaPipe's drawing
-        # helpers keep the stand-in, which imports it on first use.
-        if stand_in is not None and sys.modules.get(PYPLOT) is stand_in:
-            del sys.modules[PYPLOT]
+        # Whoever imports matplotlib from now on gets the real modules; MediaPipe's drawing
+        # helpers keep pyplot's stand-in, which imports it on first use.
+        for name, stand_in in stand_ins.items():
+            if sys.modules.get(name) is stand_in:
+                del sys.modules[name]
     return mediapipe
 
 
