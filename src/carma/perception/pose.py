@@ -279,8 +279,11 @@ class MediaPipePose:
             lower priority (see that module); the results are the same to the bit.
         redetect_every: video mode: re-detect a tracked person at least this often (frames).
         model_every: video mode: a tracked person's pose graph runs on one frame in this many
-            (the persons take turns); on the frames between, their landmarks are carried from
-            the previous frame by optical flow (a millisecond against 30 ms a call). The model
+            (everyone on the same frames, their calls at once on the workers: a frame waits
+            for its slowest call, so persons taking turns would make every frame wait for
+            one; three persons on two cores, measured: 16.5 -> 18.5 frames/s); on the frames
+            between, their landmarks are carried from the previous frame by optical flow (a
+            millisecond against 30 ms a call). The model
             still runs whenever the flow loses the landmarks, the person is new or lost, or
             detection is due. 1: the model on every frame.
     """
@@ -526,8 +529,8 @@ class MediaPipePose:
         def follow(k: int) -> KeyPoints:
             slot, region = slots[k], regions[k]
             detect = slot.fresh or slot.age >= self.redetect_every
-            # the persons take turns: on another's frame, the flow carries this one's pose
-            if not detect and (self._frames + k) % self.model_every:
+            # between the model's frames (the same for everyone) the flow carries the pose
+            if not detect and self._frames % self.model_every:
                 kp = self._flow(slot)
                 if kp is not None and box_iou(self._extent(kp, reach=0.6), region) >= self.min_region_iou:
                     slot.age += 1  # the re-detection period counts frames, flowed or not

@@ -75,7 +75,7 @@ from carma.types import Frame, PersonView, TimedTriplet
 LIVE_POSE_WORKERS = min(TrackerOptions.max_persons, max(3, os.cpu_count() or 1))
 
 #: How the live path finds poses: video mode, the graphs in :data:`LIVE_POSE_WORKERS`
-#: processes, each person's model on every second frame (the persons taking turns) and the
+#: processes, each person's model on every second frame (everyone's on the same frames) and the
 #: landmarks carried by optical flow in between: three persons' 45 model calls a second at
 #: 15 frames/s are more than two cores give (about 30 ms of CPU each), 23 are not.
 LIVE_TRACKER = TrackerOptions(mode=VIDEO, workers=LIVE_POSE_WORKERS, processes=True, model_every=2)
