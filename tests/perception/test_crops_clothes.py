@@ -9,7 +9,7 @@ from carma.datasets import CarmaScene
 from carma.perception.crops import CropMeasurer
 from carma.perception.crops_clothes import ClothingModel, chest_mask
 from carma.perception.hands import NOSE, HandObservation
-from carma.testing.variants import clothing, object_colour
+from carma.testing.variants import clothing, object_colour, tile
 
 pytestmark = pytest.mark.dataset
 
@@ -59,3 +59,32 @@ def test_no_chest_without_a_face_above_the_shoulders(scene_crops: list[np.ndarra
     model = ClothingModel()
     model.learn(np.zeros((h, w), np.int64), np.zeros((h, w, 3), np.uint8), None)
     assert model.histogram() is None
+
+
+@pytest.mark.slow
+def test_a_jacket_open_over_a_black_shirt_is_told_from_an_apple_of_its_colour(  # type: ignore[no-untyped-def]
+    scene_dir, scene_crops: list[np.ndarray]
+) -> None:
+    """At the prompts' 128 px tiles, a jacket in the dark red apple's colour open over a
+    black shirt: a quarter of the chest has a hue. Weighed as shares of the whole chest, the
+    jacket outweighs the apple on a third of its colour; as a colour distribution
+    (``colours``), on most of it, while the black shirt outweighs none of the apple's."""
+    scene = CarmaScene.open(scene_dir)
+    small = tile(128)
+    m = CropMeasurer()
+    m.set_references([(o.id, small(o.image)) for o in scene.objects])
+    jacket = clothing(object_colour(next(o.image for o in scene.objects if o.id == "object_1")), shirt=True)
+    for crop in scene_crops[0:80:8]:
+        m.measure(jacket(small(crop)), "jacket")
+        m.measure(small(crop), "black")
+    assert m.localizer is not None
+    apple = m.localizer.histogram("object_1").reshape(-1)
+    worn, black = m.clothes["jacket"], m.clothes["black"]
+    shares, colours = worn.histogram(), worn.colours()
+    assert shares is not None and colours is not None
+    assert 0.1 < shares.sum() < 0.5  # the jacket: part of the chest
+    # measured: 0.32 of the jacket's colour left out of the apple's as shares, 0.80 as colours
+    assert colours[shares >= apple].sum() < 0.5
+    assert colours[colours >= apple].sum() > 0.6
+    shirt = black.colours()
+    assert shirt is not None and apple[shirt >= apple].sum() < 0.01  # measured: 0.0

@@ -127,7 +127,7 @@ PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like obj
 #: keeps the persons' clothes and rolls across them, but learns the objects' sizes afresh, so
 #: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
-    "jacket like object 1 over a black shirt": "10 of 22 (unchanged: 16): the jacket read as the dark red apple held",
+    "jacket like object 1 over a black shirt": "13 of 22 (unchanged: 16): the jacket read as the dark red apple held",
     "clothing like object 1": "9 of 22 (unchanged: 16): the clothes read as the dark red apple held",
     "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
 }

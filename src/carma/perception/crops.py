@@ -247,7 +247,7 @@ class CropMeasurer:
         with self._lock:
             model = self.clothes.setdefault(person, ClothingModel())
             model.learn(bins, hsv, chest)
-            clothes = model.histogram()
+            clothes = model.colours()
         contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations, clothes, bins)
         return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll)
 

@@ -7,10 +7,15 @@ held in front of the body. :class:`ClothingModel` learns, per person, the hue/sa
 histogram of the chest (:func:`chest_mask`: between the shoulders, from below the collar
 to above the table, the hands and what they hold left out) in every crop of that person
 measured so far. :meth:`ClothingModel.histogram` gives, per bin, the median over those
-crops of its share of all chest pixels, so a black or grey garment (whose pixels have no
-hue) weighs little, a coloured one a lot, and what passes one crop's chest nothing;
-:mod:`carma.perception.crops_hands` then drops, from a hand's colour evidence, the pixels
-whose colour is more typical of this person's clothes than of the object.
+crops of its share of all chest pixels, so what passes one crop's chest counts for nothing.
+:meth:`ClothingModel.colours` is that as a distribution over the hued pixels, comparable
+with an object's colour histogram: :mod:`carma.perception.crops_hands` drops, from a
+hand's colour evidence, the pixels whose colour is more typical of this person's clothes
+than of the object. Compared as shares of the whole chest, a jacket open over a black shirt
+(a quarter of the chest in a dark red apple's colour) never outweighed the apple in any bin,
+and the jacket was read as the apple held; a garment with almost no hue (a black shirt) is
+weighed as if :data:`MIN_HUED_SHARE` of its chest had one, so its few hued pixels
+(compression noise) are not blown up into a colour.
 
 Assumed: the person faces the camera with the chest in view below the shoulders (the
 pose's shoulder line, the face in view above it); nothing rests on the table above
@@ -47,6 +52,9 @@ CHEST_INSET = 0.1
 HAND_CLEARANCE = 0.35
 #: Fewest chest pixels in a crop for it to say what the person wears.
 MIN_CHEST_PIXELS = 30
+#: Clothes with a hue on less than this share of the chest count as colourless: their hued
+#: pixels (a black shirt's compression noise) weigh as that share's, not as a whole garment.
+MIN_HUED_SHARE = 0.05
 
 
 def chest_mask(obs: HandObservation, shape: tuple[int, int], content: np.ndarray | None = None) -> np.ndarray | None:
@@ -120,5 +128,14 @@ class ClothingModel:
             return None
         return np.median(np.stack(self.crops), axis=0)
 
+    def colours(self) -> np.ndarray | None:
+        """:meth:`histogram` over the chest's hued pixels only (at least
+        :data:`MIN_HUED_SHARE` of it): the clothes' colour distribution, like an object's
+        histogram, whatever share of the chest a black shirt under an open jacket takes."""
+        hist = self.histogram()
+        if hist is None:
+            return None
+        return hist / max(float(hist.sum()), MIN_HUED_SHARE)
 
-__all__ = ["CHEST_BOTTOM", "CHEST_TOP", "HAND_CLEARANCE", "ClothingModel", "chest_mask"]
+
+__all__ = ["CHEST_BOTTOM", "CHEST_TOP", "HAND_CLEARANCE", "MIN_HUED_SHARE", "ClothingModel", "chest_mask"]

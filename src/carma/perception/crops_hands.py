@@ -132,7 +132,7 @@ def hand_contents(
     bins: np.ndarray | None = None,
 ) -> list[HandContent]:
     """What each visible hand holds (see the module docstring); ``clothes`` is the person's
-    clothing histogram (:meth:`~carma.perception.crops_clothes.ClothingModel.histogram`),
+    clothing colours (:meth:`~carma.perception.crops_clothes.ClothingModel.colours`),
     ``bins`` the crop's hue/saturation bins when already computed."""
     h, w = crop.shape[:2]
     if bins is None:
