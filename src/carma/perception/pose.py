@@ -281,11 +281,11 @@ class MediaPipePose:
         model_every: video mode: a tracked person's pose graph runs on one frame in this many
             (everyone on the same frames, their calls at once on the workers: a frame waits
             for its slowest call, so persons taking turns would make every frame wait for
-            one; three persons on two cores, measured: 16.5 -> 18.5 frames/s); on the frames
-            between, their landmarks are carried from the previous frame by optical flow (a
-            millisecond against 30 ms a call). The model
-            still runs whenever the flow loses the landmarks, the person is new or lost, or
-            detection is due. 1: the model on every frame.
+            one; three persons on two cores, measured: 15-17 -> 18-21 frames/s); on the
+            frames between, their landmarks are carried from the previous frame by optical
+            flow (a millisecond against 30 ms a call). The model still runs whenever the flow
+            loses the landmarks, the person is new or lost, or detection is due. 1: the model
+            on every frame.
     """
 
     def __init__(
