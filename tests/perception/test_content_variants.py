@@ -17,6 +17,7 @@ from carma.testing.variants import (
     VARIANTS,
     arm_from_scene,
     clothing,
+    from_above,
     jacket_like,
     object_colour,
     shift,
@@ -114,6 +115,16 @@ def test_turn_shift_and_tile_put_the_table_elsewhere(scene_crops: list[np.ndarra
     up = shift(0.0, -0.3)(crop)
     assert up.shape == crop.shape and np.ptp(up[-5:].reshape(-1, 3), axis=0).max() == 0  # flat fill below
     assert tile(128)(crop).shape == (128, 128, 3)
+    # Seen from above: the table begins closer below the shoulders, the bottom flat grey.
+    top = from_above(0.6)(crop)
+    assert top.shape == crop.shape and np.ptp(top[-5:].reshape(-1, 3), axis=0).max() == 0
+
+    def table_top(im: np.ndarray) -> int:
+        rows = bright(im).mean(axis=1) > 0.5
+        return int(np.argmax(rows))
+
+    assert table_top(top) < table_top(crop) - 0.05 * h
+    assert np.array_equal(top[: int(0.1 * h)], crop[: int(0.1 * h)])  # above the shoulders as it was
 
 
 def test_second_arm_is_composed_at_the_side_only(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
@@ -130,7 +141,10 @@ def test_second_arm_is_composed_at_the_side_only(scene_dir: Path, scene_crops: l
 
 
 def test_content_variants_are_in_the_catalogue_and_build_from_the_scene(scene_dir: Path) -> None:
-    content = [n for n in VARIANTS if n.startswith(("clothing", "jacket", "turned", "shifted", "second arm", "128 px"))]
+    content = [
+        n for n in VARIANTS if n.startswith(("clothing", "jacket", "turned", "shifted", "seen", "second arm", "128 px"))
+    ]
+    assert "seen from above" in content
     assert "jacket like object 1 over a black shirt" in content and "128 px tiles + jacket like object 1" in content
     assert [n for n in content if n.startswith("clothing like object") and "+" not in n] == [
         f"clothing like object {i}" for i in range(1, 6)

@@ -13,10 +13,19 @@ from carma.datasets import CarmaScene
 from carma.datasets.carma import read_image
 from carma.perception.crops import CropMeasurer
 from carma.perception.crops_types import CropMeasurement, body_frame
-from carma.perception.crops_view import ROLL_NOISE, ROLL_QUORUM, person_roll, upright_view
+from carma.perception.crops_view import (
+    ROLL_NOISE,
+    ROLL_QUORUM,
+    TABLE_LINE,
+    VIEW_NOISE,
+    VIEW_QUORUM,
+    foreshortening,
+    person_roll,
+    upright_view,
+)
 from carma.perception.handmarks import HandLandmarker
 from carma.perception.hands import L_SHOULDER, R_SHOULDER, HandDetector
-from carma.testing.variants import arm_from_scene, turn
+from carma.testing.variants import arm_from_scene, from_above, turn
 
 
 def _references(scene_dir: Path) -> list[tuple[str, np.ndarray]]:
@@ -60,6 +69,40 @@ def test_body_frame_turns_an_offset_along_the_persons_down() -> None:
     a = CropMeasurement(obs, (), {}, np.zeros((1, 1, 3)), np.zeros((1, 1, 3)), roll=roll)
     assert np.allclose(a.rel((100.0 + 50.0 * down[0], 60.0 + 50.0 * down[1])), (0.0, 1.0))
     assert np.allclose(a.pixel(a.rel((37.0, 151.0))), (37.0, 151.0))
+    # A view from above shows depths shorter: rel gives them as the nominal view would.
+    short = CropMeasurement(obs, (), {}, np.zeros((1, 1, 3)), np.zeros((1, 1, 3)), roll=roll, depth_factor=0.5)
+    assert np.allclose(short.rel((100.0 + 50.0 * down[0], 60.0 + 50.0 * down[1])), (0.0, 2.0))
+    assert np.allclose(short.pixel(short.rel((37.0, 151.0))), (37.0, 151.0))
+
+
+def test_the_view_is_the_persons_typical_table_line() -> None:
+    assert foreshortening([0.6] * (VIEW_QUORUM - 1)) == 1.0  # too few crops yet
+    assert foreshortening([TABLE_LINE * 1.1] * VIEW_QUORUM) == 1.0  # within the pose's error
+    assert foreshortening([TABLE_LINE * 1.6] * VIEW_QUORUM) == 1.0  # never from below the table
+    lines = [0.2, 0.7, 0.7, 0.7, 0.7, 3.0]  # one table missed, one found far away: the median
+    assert foreshortening(lines) == pytest.approx(0.7 / TABLE_LINE)
+    assert 0.7 / TABLE_LINE < 1.0 / VIEW_NOISE
+
+
+@pytest.mark.slow
+def test_a_table_seen_from_above_is_learnt_from_where_it_begins(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
+    """On scene_009's crops the table begins about a shoulder width below the shoulders
+    (the nominal view: no correction); brought closer to them (a camera looking down, here
+    to 0.45 of the depths), the person's depth factor is learnt below 1."""
+    m = CropMeasurer()
+    m.set_references(_references(scene_dir))
+    above = from_above(0.45)
+    try:
+        for crop in scene_crops[20:80:6]:
+            front, top = m.measure(crop, "front"), m.measure(above(crop), "above")
+        lines, squashed = m.table_lines["front"], m.table_lines["above"]
+        assert len(lines) >= VIEW_QUORUM and len(squashed) >= VIEW_QUORUM
+        assert abs(np.log(np.median(lines) / TABLE_LINE)) < np.log(VIEW_NOISE)
+        assert front.depth_factor == 1.0
+        assert np.median(squashed) < 0.7 * np.median(lines)
+        assert 0.45 < top.depth_factor < 1.0 / VIEW_NOISE
+    finally:
+        m.close()
 
 
 @pytest.mark.slow

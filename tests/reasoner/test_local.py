@@ -120,7 +120,7 @@ def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, orig
 #: person tiles changed as another person, room or camera would show them
 #: (:func:`carma.testing.variants.variant_prompts`): each within 2 of the unchanged prompts'
 #: count (0.1 of 22).
-PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like object 1", "turned 30")
+PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like object 1", "turned 30", "seen from above")
 
 #: Prompt variants known to lose more (measured; strict, so a fix shows up as an unexpected
 #: pass). Each recorded mosaic carries its own JPEG copy of the reference tiles: the measurer
@@ -130,6 +130,8 @@ KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "jacket like object 1 over a black shirt": "13 of 22 (unchanged: 16): the jacket read as the dark red apple held",
     "clothing like object 1": "9 of 22 (unchanged: 16): the clothes read as the dark red apple held",
     "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
+    "seen from above": "9 of 22 (unchanged: 16; 3 before the view was learnt): a hand by the bowl read as "
+    "carrying the orange while the other hand takes the banana, and the apple taken for the orange later",
 }
 
 
@@ -152,6 +154,16 @@ def original_prompts(scene_dir: Path) -> int:
 def test_the_papers_prompts_as_another_room_shows_them(scene_dir: Path, original_prompts: int, name: str) -> None:
     assert original_prompts >= 11  # published GPT-4o: 11
     assert variant_prompts(scene_dir, 4, "local", VARIANTS[name]).correct >= original_prompts - 2
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("prompt_variants")
+def test_a_camera_looking_down_on_the_table_is_learnt_from_the_prompts(scene_dir: Path) -> None:
+    """Seen from above, the table begins closer below the shoulders: with every depth taken
+    as seen, hands at the table read as lifted in front of the body and no placement reached
+    table height (3 of 22); the person's depth factor, learnt from where the table begins in
+    their tiles, brings the depths back (9)."""
+    assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 8
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:

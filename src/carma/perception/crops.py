@@ -9,7 +9,9 @@ measurement is put together from these pieces, each its own module:
   shoulders are :data:`~carma.perception.crops_view.CANONICAL_SCALE` pixels wide, and its
   padding (rows and columns copied from the edge) marked as no scene; the roll that
   remains is learnt per person (:attr:`CropMeasurement.roll`, the median over their crops)
-  and positions are measured along the person's own "down";
+  and positions are measured along the person's own "down"; so is the view of the table
+  (:attr:`CropMeasurement.depth_factor`: a camera looking down on it shows it closer below
+  the shoulders, and depths are stretched back);
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
   and gamma (statistics from the scene pixels only), for the crop and the reference crops
   alike;
@@ -69,7 +71,9 @@ from carma.perception.crops_view import (
     ROLL_SPREAD,
     canonical_view,
     content_mask,
+    foreshortening,
     person_roll,
+    table_line,
     upright_view,
 )
 from carma.perception.hands import NOSE, HandDetector, HandObservation
@@ -120,6 +124,9 @@ class CropMeasurer:
         #: Per person, their roll (radians) in each of their crops so far: the camera's roll
         #: (or the side the table is on) is the person's typical one, not one crop's.
         self.rolls: dict[str, list[float]] = {}
+        #: Per person, where the table began below their shoulders in each crop so far
+        #: (shoulder widths): the camera's view of the table is the person's typical one.
+        self.table_lines: dict[str, list[float]] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
 
@@ -158,6 +165,7 @@ class CropMeasurer:
             if not same_scene:
                 self.clothes = {}
                 self.rolls = {}
+                self.table_lines = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
@@ -221,6 +229,7 @@ class CropMeasurer:
             cv2.circle(face, (int(nx), int(ny)), max(2, int(FACE_RADIUS * obs.scale)), (1,), -1)
         scale = self.scale_of(person)
         roll = self._roll(person, obs)
+        depth_factor = self._view(person, table_line(lab, content, obs, roll))
         # One padded pyramid of the crop serves every object and scale looked for in it.
         prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
@@ -249,7 +258,18 @@ class CropMeasurer:
             model.learn(bins, hsv, chest)
             clothes = model.colours()
         contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations, clothes, bins)
-        return CropMeasurement(obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll)
+        return CropMeasurement(
+            obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll, depth_factor
+        )
+
+    def _view(self, person: str, line: float | None) -> float:
+        """The person's foreshortening over their crops so far, this one's table ``line``
+        included (see :func:`~carma.perception.crops_view.foreshortening`)."""
+        with self._lock:
+            seen = self.table_lines.setdefault(person, [])
+            if line is not None:
+                seen.append(line)
+            return foreshortening(seen)
 
     def _roll(self, person: str, obs: HandObservation) -> float:
         """The person's typical roll (radians) over their crops so far, this one included;

@@ -11,9 +11,17 @@
 * **roll** (:func:`person_roll`): how far the person's "down" is turned from the crop's
   within the quarter turn; the measurer keeps the median per person and measures
   positions along it when it is beyond :data:`ROLL_NOISE` and the person's crops agree on
-  it (:data:`ROLL_QUORUM`, :data:`ROLL_SPREAD`).
+  it (:data:`ROLL_QUORUM`, :data:`ROLL_SPREAD`);
+* **the view of the table** (:func:`table_line`, :func:`foreshortening`): how far below the
+  shoulder line the table top begins (its bright, neutral surface, found along the person's
+  "down"); the measurer keeps the median per person, and a camera looking down on the table
+  shows it closer below the shoulders than :data:`TABLE_LINE` (beyond :data:`VIEW_NOISE`):
+  every depth below the shoulders is then stretched back by that factor
+  (:attr:`~carma.perception.crops_types.CropMeasurement.depth_factor`), so "lifted", "at
+  table height" and "in front of the body" mean what they mean in a view from the front.
 
-Assumed: the pose model finds the person's shoulders and nose. Without a pose the crop is
+Assumed: the pose model finds the person's shoulders and nose; the table top is the
+brightest neutral surface below them (else no table line: the view is the nominal one). Without a pose the crop is
 returned as it is (factor 1.0, ``found = False``); without a visible nose, or for a person
 seen from the side, it is not turned.
 """
@@ -60,6 +68,45 @@ ROLL_NOISE = 10.0
 ROLL_SPREAD = 5.0
 #: Fewest crops of a person whose rolls must agree before one is taken as the camera's.
 ROLL_QUORUM = 5
+
+#: How far below the shoulder line (shoulder widths, along the person's "down") the table
+#: top begins in a view from the front at a standing person's height: scene_009's crops,
+#: median 1.10 (p10-p90 1.05-1.20). A camera higher up, looking down on the table, sees it
+#: begin closer below the shoulders (foreshortened); every depth the hand rules measure
+#: (lifted, at table height, in front of the body) is taken relative to this.
+TABLE_LINE = 1.0
+#: A person's median table line within this factor of :data:`TABLE_LINE` is the nominal
+#: view: the line moves by 10-20 % with the pose's scale error alone (a person far away,
+#: 128 px tiles, a turned crop), no camera change.
+VIEW_NOISE = 1.3
+#: The foreshortening taken is kept within these bounds: a camera sees a table top from
+#: above or level with it, never from below, so a line deeper than the nominal one is the
+#: pose's scale error (a person seen small has their shoulders measured narrower, every
+#: depth in shoulder widths longer: "2x farther" gives 1.30), not the view; and a table
+#: seen from straight above is not a scene the rules know.
+VIEW_LIMITS = (0.5, 1.0)
+#: Fewest crops of a person with a table line before their view is learnt: more than one
+#: prompt's four, since a person leaning in to reach the table brings the shoulders closer
+#: to it in their first crops (scene_009's first crops: 0.75-0.8), and a view decided on
+#: those stretched a hand's jitter by the bowl into a carry (seen from above, the pose
+#: detector's triggers: 0.600 with six crops, 0.000 with three).
+VIEW_QUORUM = 6
+#: Table top pixels: at least this share of the lit table's lightness (the 95th percentile
+#: of the crop's lower half), of chroma (Lab) at most TABLE_CHROMA: white to light grey.
+TABLE_LIT_SHARE = 0.75
+TABLE_CHROMA = 15.0
+#: The line is searched within this many shoulder widths either side of the shoulders'
+#: mid-point, in steps of LINE_STEP, as the first depth from which at least
+#: TABLE_ROW_SHARE of every step's pixels, over LINE_RUN, are table top (the arms, the
+#: objects and their shadows cover the rest).
+LINE_BAND = 1.5
+LINE_STEP = 0.05
+LINE_RUN = 0.2
+TABLE_ROW_SHARE = 0.5
+#: Deepest line looked for (shoulder widths).
+LINE_MAX = 3.0
+#: Fewest pixels in a step for its share to count.
+LINE_MIN_PIXELS = 20
 
 
 def down_normal(obs: HandObservation) -> np.ndarray | None:
@@ -200,3 +247,51 @@ __all__ = [
     "person_roll",
     "upright_view",
 ]
+
+
+def table_line(lab: np.ndarray, content: np.ndarray | None, obs: HandObservation, roll: float) -> float | None:
+    """How far below the shoulder line (shoulder widths along the person's "down") the
+    table top begins in this crop (see :data:`LINE_BAND`); ``None`` without a pose or with
+    no table found (a crop of the person alone)."""
+    if not obs.found or obs.shoulders is None or obs.keypoints is None:
+        return None
+    h, w = lab.shape[:2]
+    inside = content if content is not None else np.ones((h, w), bool)
+    lightness = lab[..., 0].astype(np.float32)
+    lower = lightness[h // 2 :][inside[h // 2 :]]
+    if lower.size == 0:
+        return None
+    lit = float(np.percentile(lower, 95))
+    chroma = np.hypot(lab[..., 1].astype(np.float32) - 128.0, lab[..., 2].astype(np.float32) - 128.0)
+    table = (lightness >= TABLE_LIT_SHARE * lit) & (chroma <= TABLE_CHROMA) & inside
+    yy, xx = np.mgrid[0:h, 0:w]
+    sx, sy = obs.shoulders
+    dx, dy = (xx - sx) / obs.scale, (yy - sy) / obs.scale
+    c, si = float(np.cos(roll)), float(np.sin(roll))
+    across, depth = c * dx + si * dy, -si * dx + c * dy  # body_frame, on the whole grid
+    band = (np.abs(across) <= LINE_BAND) & inside
+    steps = np.floor(depth[band] / LINE_STEP).astype(np.int64)
+    keep = (steps >= 0) & (steps < int(LINE_MAX / LINE_STEP))
+    steps, on_table = steps[keep], table[band][keep]
+    n = int(LINE_MAX / LINE_STEP)
+    pixels = np.bincount(steps, minlength=n)
+    tabled = np.bincount(steps, weights=on_table.astype(np.float64), minlength=n)
+    share = np.where(pixels >= LINE_MIN_PIXELS, tabled / np.maximum(pixels, 1), 0.0)
+    run = max(1, round(LINE_RUN / LINE_STEP))
+    full = share >= TABLE_ROW_SHARE
+    for i in range(n - run + 1):
+        if full[i : i + run].all():
+            return float(i * LINE_STEP)
+    return None
+
+
+def foreshortening(lines: list[float]) -> float:
+    """A person's view from their crops' table lines: their median over :data:`TABLE_LINE`
+    (depths in the image are this factor of the nominal view's), 1 before
+    :data:`VIEW_QUORUM` lines or within :data:`VIEW_NOISE`."""
+    if len(lines) < VIEW_QUORUM:
+        return 1.0
+    factor = float(np.median(lines)) / TABLE_LINE
+    if abs(np.log(factor)) <= np.log(VIEW_NOISE):
+        return 1.0
+    return float(np.clip(factor, *VIEW_LIMITS))

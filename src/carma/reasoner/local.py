@@ -55,6 +55,13 @@ What it assumes about a scene, and what happens when an assumption fails:
   :data:`~carma.perception.crops_view.ROLL_NOISE` is a lean, not the camera, and rolls
   that scatter (:data:`~carma.perception.crops_view.ROLL_SPREAD`: a pose guessing a body it
   only partly sees) are no roll: both are taken as none;
+* the table's distance below the shoulders is learnt per person too: the median over their
+  crops of where its bright top begins; a camera looking down on the table shows it closer
+  than :data:`~carma.perception.crops_view.TABLE_LINE` (beyond
+  :data:`~carma.perception.crops_view.VIEW_NOISE`), and every depth below the shoulders is
+  stretched back by that factor (a table seen from the front needs none; a table top seen
+  from below is never taken: a line deeper than nominal is the pose's scale error). No
+  table found (a crop of the person alone, a dark table): the nominal view;
 * another person's arm or hand in this person's crop is no hand of this person (the pose
   model follows one body); it can hide an object lying still, which then is not taken;
 * a table whose top is the brightest surface in view (the white reference for colour):

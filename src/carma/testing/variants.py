@@ -18,7 +18,8 @@ pipeline opens it (:attr:`Variant.scene`, a ``scene folder -> Transform`` builde
   same with the shirt in the middle of the torso left black (a brown jacket open over a
   black shirt next to a dark red apple);
 * :func:`turn` rotates the crop (the table ends up at one side), :func:`shift` moves the
-  content so the table fills one side;
+  content so the table fills one side, :func:`from_above` brings everything below the
+  shoulders closer to them (a camera looking down on the table);
 * :func:`second_arm` composes a forearm and hand cut from one of the scene's own crops
   (mirrored) into every crop, reaching in from the side over the table: another person's
   arm in this person's crop;
@@ -191,6 +192,37 @@ def shift(dx: float, dy: float) -> Transform:
         m = np.array([[1.0, 0.0, dx * w], [0.0, 1.0, dy * h]], np.float64)
         grey = _border_grey(im)
         return cv2.warpAffine(im, m, (w, h), flags=cv2.INTER_NEAREST, borderValue=(grey, grey, grey))
+
+    return apply
+
+
+def from_above(factor: float) -> Transform:
+    """The camera higher, looking down on the table: everything below the person's shoulder
+    line (found by the pose; the crop's top quarter without one) brought ``factor`` times
+    as far below it, the uncovered bottom flat grey. The table and what lies on it then
+    start closer below the shoulders, as they do seen from above (``factor`` 0.6: a table
+    top about 1.1 shoulder widths below the shoulders seen at about 0.65)."""
+    import cv2
+
+    from carma.perception.hands import L_SHOULDER, R_SHOULDER
+
+    def apply(im: np.ndarray) -> np.ndarray:
+        h, w = im.shape[:2]
+        kp = _pose().landmarks(im)
+        top = float(kp[[L_SHOULDER, R_SHOULDER], 1].mean()) if kp is not None else 0.25 * h
+        top = float(np.clip(top, 0.0, h - 1.0))
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        # Output row y shows input row top + (y - top) / factor below the shoulders.
+        src_y = np.where(yy > top, top + (yy - top) / factor, yy).astype(np.float32)
+        grey = _border_grey(im)
+        return cv2.remap(
+            im,
+            xx,
+            src_y,
+            interpolation=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(grey, grey, grey),
+        )
 
     return apply
 
@@ -498,6 +530,7 @@ VARIANTS: dict[str, Variant] = _variants(
     Variant("turned -90 (table at the left)", turn(-90)),
     Variant("turned 30", turn(30)),
     Variant("shifted up 0.3", shift(0.0, -0.3)),
+    Variant("seen from above", from_above(0.6)),
     Variant("second arm from the right", scene=arm_from_scene("right")),
     Variant("second arm from the left", scene=arm_from_scene("left")),
     Variant("128 px tiles", tile(128), tile(128)),
