@@ -20,6 +20,7 @@ import numpy as np
 
 from carma.perception.crops_scale import SceneScale
 from carma.perception.crops_types import CropMeasurement
+from carma.perception.crops_view import lit_table
 from carma.perception.hands import L_ELBOW, L_INDEX, L_WRIST, R_ELBOW, R_INDEX, R_WRIST
 from carma.perception.localize import ObjectLocalizer
 
@@ -48,10 +49,6 @@ TABLE_LIGHTNESS = (100.0, 80.0, 60.0, 45.0)
 #: its lightness, so a pale, faintly tinted support in shadow (a grey-blue plate) looks
 #: like the table in shadow: such pixels are evidence for neither.
 TABLE_SHADOW = 60.0
-
-#: The table's lit level: this percentile of the lightness of the crop's lower half (the
-#: table side once the crop is upright; the top few percent are highlights).
-TABLE_PERCENTILE = 95
 
 #: Rows of a reference crop, at its top and bottom, that show the table it was cut from,
 #: and the percentile of their lightness taken as that table's lit level.
@@ -162,10 +159,7 @@ def support(
     total = int(ring.sum())
     if total < MIN_RING_PIXELS:
         return "", 0.0, {}
-    lower = lab[int(h * 0.5) :, :, 0]
-    if analysis.content is not None and analysis.content[int(h * 0.5) :].any():
-        lower = lower[analysis.content[int(h * 0.5) :]]
-    table_l = float(np.percentile(lower, TABLE_PERCENTILE)) if lower.size else 255.0
+    table_l = lit_table(lab, analysis.content)
     pix = lab[ring].astype(np.float32)
     feats = np.stack([pix[:, 0] / max(table_l, 1.0) * 100.0, pix[:, 1], pix[:, 2]], axis=1)
     # The table, lit or in shadow (neutral grey at any lightness a shadow gives), and

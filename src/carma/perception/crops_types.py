@@ -101,7 +101,7 @@ class CropMeasurement:
     roll: float = 0.0
     #: Depths below the shoulders in this crop over those of the nominal view (learnt per
     #: person from where the table begins, see :func:`~carma.perception.crops_view.table_line`):
-    #: a camera looking down on the table shows them shorter. :meth:`depth` undoes it.
+    #: a camera looking down on the table shows them shorter. :meth:`rel` undoes it.
     depth_factor: float = 1.0
 
     @property
@@ -111,14 +111,11 @@ class CropMeasurement:
 
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
         """``point`` in shoulder widths from the shoulders' mid-point, along the person's
-        shoulder line and their "down" (y grows towards the table; see :attr:`roll`)."""
+        shoulder line and their "down" (y grows towards the table; see :attr:`roll`), depths
+        as a view from the front would show them (:attr:`depth_factor`)."""
         sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
         x, y = body_frame((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale, self.roll)
         return x, y / self.depth_factor
-
-    def depth(self, rel: tuple[float, float]) -> float:
-        """How far below the shoulder line a shoulder-relative point (:meth:`rel`) lies."""
-        return rel[1]
 
     def pixel(self, point: tuple[float, float]) -> tuple[float, float]:
         """The inverse of :meth:`rel`: a shoulder-relative ``point`` in pixels of this crop."""

@@ -21,9 +21,9 @@
   table height" and "in front of the body" mean what they mean in a view from the front.
 
 Assumed: the pose model finds the person's shoulders and nose; the table top is the
-brightest neutral surface below them (else no table line: the view is the nominal one). Without a pose the crop is
-returned as it is (factor 1.0, ``found = False``); without a visible nose, or for a person
-seen from the side, it is not turned.
+brightest neutral surface below them (else no table line: the view is the nominal one).
+Without a pose the crop is returned as it is (factor 1.0, ``found = False``); without a
+visible nose, or for a person seen from the side, it is not turned.
 """
 
 from __future__ import annotations
@@ -70,8 +70,9 @@ ROLL_SPREAD = 5.0
 ROLL_QUORUM = 5
 
 #: How far below the shoulder line (shoulder widths, along the person's "down") the table
-#: top begins in a view from the front at a standing person's height: scene_009's crops,
-#: median 1.10 (p10-p90 1.05-1.20). A camera higher up, looking down on the table, sees it
+#: top begins in a view from the front at a standing person's height: scene_009's recorded
+#: crops give a median of 1.10 (p10-p90 1.05-1.20), its 128 px prompt tiles 0.95-1.0 (the
+#: pose's scale error at that size); this is between. A camera higher up, looking down on the table, sees it
 #: begin closer below the shoulders (foreshortened); every depth the hand rules measure
 #: (lifted, at table height, in front of the body) is taken relative to this.
 TABLE_LINE = 1.0
@@ -91,8 +92,11 @@ VIEW_LIMITS = (0.5, 1.0)
 #: those stretched a hand's jitter by the bowl into a carry (seen from above, the pose
 #: detector's triggers: 0.600 with six crops, 0.000 with three).
 VIEW_QUORUM = 6
-#: Table top pixels: at least this share of the lit table's lightness (the 95th percentile
-#: of the crop's lower half), of chroma (Lab) at most TABLE_CHROMA: white to light grey.
+#: The lit table's lightness: this percentile of the lightness of the crop's lower half (the
+#: table side once the crop is upright; the top few percent are highlights).
+TABLE_PERCENTILE = 95
+#: Table top pixels: at least this share of the lit table's lightness, of chroma (Lab) at
+#: most TABLE_CHROMA: white to light grey.
 TABLE_LIT_SHARE = 0.75
 TABLE_CHROMA = 15.0
 #: The line is searched within this many shoulder widths either side of the shoulders'
@@ -236,17 +240,14 @@ def content_mask(image: np.ndarray) -> np.ndarray:
     return mask
 
 
-__all__ = [
-    "CANONICAL_SCALE",
-    "ROLL_NOISE",
-    "ROLL_QUORUM",
-    "ROLL_SPREAD",
-    "canonical_view",
-    "content_mask",
-    "down_normal",
-    "person_roll",
-    "upright_view",
-]
+def lit_table(lab: np.ndarray, content: np.ndarray | None) -> float:
+    """The lit table top's lightness (Lab L, :data:`TABLE_PERCENTILE` of the crop's lower
+    half, its scene pixels where it has any); 255 for an empty crop."""
+    h = lab.shape[0]
+    lower = lab[h // 2 :, :, 0]
+    if content is not None and content[h // 2 :].any():
+        lower = lower[content[h // 2 :]]
+    return float(np.percentile(lower, TABLE_PERCENTILE)) if lower.size else 255.0
 
 
 def table_line(lab: np.ndarray, content: np.ndarray | None, obs: HandObservation, roll: float) -> float | None:
@@ -258,10 +259,7 @@ def table_line(lab: np.ndarray, content: np.ndarray | None, obs: HandObservation
     h, w = lab.shape[:2]
     inside = content if content is not None else np.ones((h, w), bool)
     lightness = lab[..., 0].astype(np.float32)
-    lower = lightness[h // 2 :][inside[h // 2 :]]
-    if lower.size == 0:
-        return None
-    lit = float(np.percentile(lower, 95))
+    lit = lit_table(lab, content)
     chroma = np.hypot(lab[..., 1].astype(np.float32) - 128.0, lab[..., 2].astype(np.float32) - 128.0)
     table = (lightness >= TABLE_LIT_SHARE * lit) & (chroma <= TABLE_CHROMA) & inside
     yy, xx = np.mgrid[0:h, 0:w]
@@ -295,3 +293,21 @@ def foreshortening(lines: list[float]) -> float:
     if abs(np.log(factor)) <= np.log(VIEW_NOISE):
         return 1.0
     return float(np.clip(factor, *VIEW_LIMITS))
+
+
+__all__ = [
+    "CANONICAL_SCALE",
+    "ROLL_NOISE",
+    "ROLL_QUORUM",
+    "ROLL_SPREAD",
+    "TABLE_LINE",
+    "VIEW_NOISE",
+    "canonical_view",
+    "content_mask",
+    "down_normal",
+    "foreshortening",
+    "lit_table",
+    "person_roll",
+    "table_line",
+    "upright_view",
+]

@@ -125,7 +125,7 @@ def _carry(
     rest = state.rest.get(obj)
     reach = min((nearest_reach(a, rest) for a in analyses), default=np.inf) if rest is not None else None
     from_rest = distance(p1, rest) if rest is not None and reach is not None and reach <= REACH_DISTANCE else 0.0
-    depth = analyses[-1].depth(p1)
+    depth = p1[1]
     lifted = depth <= LIFTED_DEPTH
     share = float(np.mean([c.shares[obj] for _, c in track]))
     carried = max(travel, from_rest) >= CARRY_DISTANCE

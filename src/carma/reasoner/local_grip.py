@@ -104,7 +104,7 @@ def _grip_share(
     if c.shares.get(obj, 0.0) < IN_HAND_SHARE <= max(c.shares.values(), default=0.0):
         return None  # another object's appearance won this hand: its colours only resemble obj's
     g = a.rel(c.grasp)
-    if a.depth(g) < REST_BELOW_SHOULDERS:
+    if g[1] < REST_BELOW_SHOULDERS:
         return None  # above the table: in front of the body, where the colour may be the clothes'
     loc = a.locations.get(obj)
     if loc is not None and loc.score >= REST_SCORE and distance(a.rel(loc.centre), g) > GRIP_OFFSET:
@@ -162,7 +162,7 @@ def still_there(
     last = analyses[-1]
     if first_i == len(analyses) - 1 or nearest_reach(last, start) <= REACH_DISTANCE:
         return False
-    if analyses[first_i].depth(start) < REST_BELOW_SHOULDERS:
+    if start[1] < REST_BELOW_SHOULDERS:
         return False  # began in front of the body: the colour there may be the clothes'
     if (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
         return False  # the person wears the object's colour: colour cannot tell it from them

@@ -190,7 +190,7 @@ def _released(
     if loc is None or loc.score < RELEASE_SCORE:
         return None
     far = nearest_hand_px(last, loc.centre) / last.hands.scale
-    depth = last.depth(last.rel(loc.centre))
+    depth = last.rel(loc.centre)[1]
     evidence.update(
         {
             "located": [round(v, 1) for v in loc.centre],
@@ -308,7 +308,7 @@ def while_holding(
         centre = c.centroids.get(held, c.grasp)
         state.last_pos = a.rel(centre)
         state.seen_held = max(state.seen_held, times[i] if len(times) == n else prompt.timestamp)
-        depth = a.depth(a.rel(centre))
+        depth = a.rel(centre)[1]
         evidence.update({"hand": c.side, "share": round(c.share_of(held), 3), "depth_sw": round(depth, 3), "crop": i})
         if depth < TABLE_DEPTH:
             evidence["reason"] = f"{held} still in the {c.side} hand above the table"

@@ -190,7 +190,7 @@ def update_rest(state: PersonState, analyses: Sequence[CropMeasurement]) -> None
     """Remember where each object lies when it is clearly seen away from every hand."""
     for a in analyses:
         for obj, loc in a.locations.items():
-            if loc.score < REST_SCORE or a.depth(a.rel(loc.centre)) < REST_BELOW_SHOULDERS:
+            if loc.score < REST_SCORE or a.rel(loc.centre)[1] < REST_BELOW_SHOULDERS:
                 continue  # things rest on the table, below the shoulders
             if nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale:
                 state.rest[obj] = a.rel(loc.centre)
