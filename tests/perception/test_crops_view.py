@@ -187,6 +187,36 @@ def test_covered_and_colour_at_tell_a_hidden_place_from_an_empty_one(
         measurer.close()
 
 
+def test_a_place_known_roughly_is_searched_and_weighed_by_the_objects_own_colour(
+    scene_dir: Path, scene_crops: list[np.ndarray]
+) -> None:
+    """Where a hand held an object is off its centre by up to its radius: the best disc
+    about it finds the object; the bare table stays bare however far one looks about it.
+    Shares are over what the object itself shows of its colour: a dark apple less than an
+    orange."""
+    measurer = CropMeasurer()
+    try:
+        localizer = measurer.set_references(_references(scene_dir))
+        own = {t.object_id: localizer.own_colour(t.object_id) for t in localizer.templates if t.chromatic}
+        assert all(0.0 < v <= 1.0 for v in own.values())
+        assert own["object_1"] < own["object_4"]  # the dark red apple shows its hue on less of itself
+        for earlier in scene_crops[25:40]:
+            measurer.measure(earlier)
+        plain = measurer.measure(scene_crops[40])
+        loc = plain.locations.get("object_4")
+        assert loc is not None
+        orange = plain.rel(loc.centre)
+        beside = (orange[0] + 0.12, orange[1] - 0.08)
+        at = measurer.colour_at(plain, "object_4", beside, 0.15) or 0.0
+        found = measurer.colour_at(plain, "object_4", beside, 0.15, search_sw=0.15) or 0.0
+        assert found >= 0.3 and found > at
+        assert found >= (measurer.colour_at(plain, "object_4", orange, 0.15) or 0.0) - 1e-6
+        table = (orange[0], orange[1] + 0.45)
+        assert (measurer.colour_at(plain, "object_4", table, 0.15, search_sw=0.1) or 0.0) < 0.05
+    finally:
+        measurer.close()
+
+
 def test_another_persons_hand_is_told_from_the_owners(scene_dir: Path) -> None:
     """A second arm composed in at the right while the person's left hand is out of view:
     the pose puts the left wrist on that hand, whose forearm does not continue the pose's."""

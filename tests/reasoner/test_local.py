@@ -127,8 +127,8 @@ PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like obj
 #: keeps the persons' clothes and rolls across them, but learns the objects' sizes afresh, so
 #: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
-    "jacket like object 1 over a black shirt": "13 of 22 (unchanged: 16): the jacket read as the dark red apple held",
-    "clothing like object 1": "9 of 22 (unchanged: 16): the clothes read as the dark red apple held",
+    "clothing like object 1": "10 of 22 (unchanged: 16): the clothes read as the dark red apple held, "
+    "a placement's support read as the orange beside it",
     "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
     "seen from above": "9 of 22 (unchanged: 16; 3 before the view was learnt): a hand by the bowl read as "
     "carrying the orange while the other hand takes the banana, and the apple taken for the orange later",

@@ -288,11 +288,16 @@ class CropMeasurer:
         return typical if abs(np.degrees(typical)) > ROLL_NOISE and spread <= ROLL_SPREAD else 0.0
 
     def colour_at(
-        self, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
+        self,
+        analysis: CropMeasurement,
+        obj: str,
+        point: tuple[float, float],
+        radius_sw: float,
+        search_sw: float = 0.0,
     ) -> float | None:
-        """The share of a disc about ``point`` in ``obj``'s colour (see
-        :func:`~carma.perception.crops_bodies.colour_at`)."""
-        return colour_at(self._localizer, analysis, obj, point, radius_sw)
+        """The share of a disc about ``point`` (or the best below it within ``search_sw``)
+        in ``obj``'s colour (see :func:`~carma.perception.crops_bodies.colour_at`)."""
+        return colour_at(self._localizer, analysis, obj, point, radius_sw, search_sw)
 
     def covered(self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float) -> float:
         """The share of a disc about ``point`` that someone's body covers (see

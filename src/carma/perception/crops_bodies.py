@@ -15,6 +15,7 @@ The two models run only when asked, once per crop (cached).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from carma.perception.colour import HIGHLIGHT_SHARE
@@ -49,6 +50,9 @@ FOREARM_AGREEMENT_DEG = 45.0
 #: Landmark indices (MediaPipe's hand model) of the wrist and the middle finger's knuckle:
 #: the forearm continues the line from the knuckle through the wrist.
 WRIST_POINT, MIDDLE_KNUCKLE_POINT = 0, 9
+#: An object's colour is taken to show on at least this share of it: a reference with less
+#: (glare, a tiny silhouette) would make any stray pixel of its colour a whole object.
+MIN_OWN_COLOUR = 0.5
 
 
 def disc(
@@ -70,18 +74,48 @@ def disc(
 
 
 def colour_at(
-    localizer: ObjectLocalizer | None, analysis: CropMeasurement, obj: str, point: tuple[float, float], radius_sw: float
+    localizer: ObjectLocalizer | None,
+    analysis: CropMeasurement,
+    obj: str,
+    point: tuple[float, float],
+    radius_sw: float,
+    search_sw: float = 0.0,
 ) -> float | None:
-    """The share of a disc about ``point`` in ``obj``'s colour (``None`` for an object
-    without a hue to look for, or off the crop): an object that lies there still shows
-    its colour even when a neighbour's arm spoils its whole appearance."""
+    """The share of a disc about ``point`` in ``obj``'s colour, over the share of the
+    object's own reference that shows it (:data:`MIN_OWN_COLOUR` at least): a dark apple
+    shows its hue on less of itself than an orange does, and lying there it fills the disc
+    as much (``None`` for an object without a hue to look for, or off the crop). An object
+    that lies there still shows its colour even when a neighbour's arm spoils its whole
+    appearance. With ``search_sw``, the best such disc whose centre lies within that many
+    shoulder widths of ``point``: a place known only roughly (where a hand held the object,
+    not its centre), and at or below it along the person's "down": a hand reaches an object
+    from the person's side and sits on its near half, so the object's centre lies beyond
+    the hand, not towards the body (where clothes of its colour may hang)."""
     ref = next((t for t in localizer.templates if t.object_id == obj), None) if localizer else None
-    where = disc(analysis, point, radius_sw)
+    where = disc(analysis, point, radius_sw + search_sw)
     if localizer is None or ref is None or not ref.chromatic or where is None:
         return None
     rows, cols, inside = where
-    colour = localizer.backproject(analysis.hsv[rows, cols], obj) > 0.5
-    return float(colour[inside].mean())
+    own = max(localizer.own_colour(obj), MIN_OWN_COLOUR)
+    colour = (localizer.backproject(analysis.hsv[rows, cols], obj) > 0.5).astype(np.float32)
+    if search_sw <= 0.0:
+        return min(1.0, float(colour[inside].mean()) / own)
+    # Each centre's share over the disc's pixels that lie in the crop (the box is clipped
+    # at the crop's edge), for the centres within ``search_sw`` of ``point``.
+    r = max(1.0, radius_sw * analysis.hands.scale)
+    k = int(np.ceil(r))
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    kernel = ((xx**2 + yy**2) <= r * r).astype(np.float32)
+    hits = cv2.filter2D(colour, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    area = cv2.filter2D(np.ones_like(colour), -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    x, y = analysis.pixel(point)
+    by, bx = np.mgrid[rows, cols]
+    centres = (bx - x) ** 2 + (by - y) ** 2 <= (search_sw * analysis.hands.scale) ** 2
+    centres &= -np.sin(analysis.roll) * (bx - x) + np.cos(analysis.roll) * (by - y) >= 0
+    if not centres.any():
+        return min(1.0, float(colour[inside].mean()) / own)
+    # Float filtering leaves rounding dust (1e-17) where no pixel has the colour.
+    return float(np.clip((hits[centres] / np.maximum(area[centres], 1.0)).max() / own, 0.0, 1.0))
 
 
 class BodyMap:

@@ -203,6 +203,12 @@ class ObjectLocalizer:
             smoothed = cv2.GaussianBlur(hist.astype(np.float32), (5, 5), 1.2).astype(np.float64)
             prob = smoothed / (smoothed + (everything - hist) + floor)
             self._prob_tables[object_id] = np.clip(prob, 0, 1).astype(np.float32)
+        # How much of each object shows its own colour in its reference (highlights, shadow
+        # and a dark skin's unhued pixels do not): what a place it fills can show at most.
+        self._own_colour: dict[str, float] = {}
+        for t in templates:
+            own = self.backproject(cv2.cvtColor(t.image, cv2.COLOR_BGR2HSV), t.object_id) > 0.5
+            self._own_colour[t.object_id] = float(own[t.mask > 0].mean())
         # Pyramid levels (image scale factors) and, per (object, scale), the level and the
         # template/mask/ring at that level.
         self._levels: tuple[float, ...] = tuple(float(LEVEL_RATIO**-k) for k in range(12))
@@ -268,6 +274,11 @@ class ObjectLocalizer:
         prob = self._prob_tables[object_id].reshape(-1)[bins]
         prob[noise] = 0.0
         return prob
+
+    def own_colour(self, object_id: str) -> float:
+        """The share of the object's reference silhouette that :meth:`backproject` finds in
+        its colour (above 0.5)."""
+        return self._own_colour[object_id]
 
     def histogram(self, object_id: str) -> np.ndarray:
         """The object's normalised hue/saturation histogram (H_BINS x S_BINS)."""

@@ -70,6 +70,10 @@ HIDDEN_SHARE = 0.5
 #: ... and still occupied when this share of that disc shows the object's own colour (a
 #: fruit of 0.15 shoulder widths' radius fills it; an emptied place shows table or plate).
 STILL_THERE_SHARE = 0.3
+#: Where a carry began is known only as the hand's grasp point on the object, which the
+#: hand on top of it pulls off the object's centre by up to its radius: the object is
+#: looked for that far (shoulder widths) about it.
+START_UNCERTAINTY = 0.15
 
 #: The middle of the person's chest (shoulder widths from the shoulders: on the body's
 #: axis, below the collar, above the table): where the clothes show in every crop.
@@ -151,12 +155,16 @@ def still_there(
 ) -> bool:
     """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
     the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
-    hand gone from it: a carried object leaves its place empty. Only for a carry that began
-    at table height (below
+    hand gone from it: a carried object leaves its place empty. The place is searched
+    :data:`START_UNCERTAINTY` beyond where the hand held the object. Only for a carry that
+    began at table height (below
     :data:`~carma.perception.crops_types.REST_BELOW_SHOULDERS`): above it, in front of the
     body, clothes of the object's colour would keep the place "full"; and not when the
-    person's chest (:data:`CHEST`) shows the object's colour as much (they wear it: a jacket
-    hanging down to the table fills the place in that colour too)."""
+    person's chest (:data:`CHEST`) shows the object's colour as much and their body
+    (person segmentation) covers the place (they wear it: a jacket hanging down to the
+    table fills the place in that colour too; a plate beyond the body's reach does not).
+    The place is searched only beyond the hand, away from the body (see
+    :func:`~carma.perception.crops_bodies.colour_at`)."""
     first_i, first = track[0]
     start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
     last = analyses[-1]
@@ -164,10 +172,13 @@ def still_there(
         return False
     if start[1] < REST_BELOW_SHOULDERS:
         return False  # began in front of the body: the colour there may be the clothes'
-    if (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE:
-        return False  # the person wears the object's colour: colour cannot tell it from them
+    if (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE and (
+        measurer.covered(last, start, HIDDEN_RADIUS + START_UNCERTAINTY) >= HIDDEN_SHARE
+    ):
+        return False  # they wear the object's colour, and their body is there: colour cannot tell
 
-    return (measurer.colour_at(last, obj, start, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
+    shows = measurer.colour_at(last, obj, start, HIDDEN_RADIUS, search_sw=START_UNCERTAINTY) or 0.0
+    return shows >= STILL_THERE_SHARE
 
 
 def left_rest(
