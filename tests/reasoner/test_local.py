@@ -99,6 +99,8 @@ KNOWN_WEAK: dict[str, str] = {
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
+    "jacket like object 1 + seen from above": "0.462: both hands read as holding the orange from 712.6 s on "
+    "(a carry 5.6 s early, then held)",
 }
 
 
@@ -120,7 +122,13 @@ def test_robust_to_other_cameras_and_rooms(scene_dir: Path, tmp_path: Path, orig
 #: person tiles changed as another person, room or camera would show them
 #: (:func:`carma.testing.variants.variant_prompts`): each within 2 of the unchanged prompts'
 #: count (0.1 of 22).
-PROMPT_VARIANTS = ("jacket like object 1 over a black shirt", "clothing like object 1", "turned 30", "seen from above")
+PROMPT_VARIANTS = (
+    "jacket like object 1 over a black shirt",
+    "clothing like object 1",
+    "turned 30",
+    "seen from above",
+    "jacket like object 1 + seen from above",
+)
 
 #: Prompt variants known to lose more (measured; strict, so a fix shows up as an unexpected
 #: pass). Each recorded mosaic carries its own JPEG copy of the reference tiles: the measurer
@@ -132,6 +140,8 @@ KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
     "seen from above": "9 of 22 (unchanged: 16; 3 before the view was learnt): a hand by the bowl read as "
     "carrying the orange while the other hand takes the banana, and the apple taken for the orange later",
+    "jacket like object 1 + seen from above": "6 of 22 (unchanged: 16): the yellow apple's pick missed, the orange "
+    "read in the hand from 710.4 s on",
 }
 
 

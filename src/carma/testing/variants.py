@@ -540,6 +540,8 @@ VARIANTS: dict[str, Variant] = _variants(
     # over a black shirt, alone and at the dataset's prompt tiles.
     Variant("jacket like object 1 over a black shirt", scene=jacket_like(0)),
     Variant("128 px tiles + jacket like object 1", tile(128), tile(128), scene=jacket_like(0)),
+    # That jacket with the table seen from above: a recording of another lab, as described.
+    Variant("jacket like object 1 + seen from above", from_above(0.6), scene=jacket_like(0)),
     Variant(
         "clothing like object 4 + second arm + warm",
         _WARM,
