@@ -15,7 +15,6 @@ The two models run only when asked, once per crop (cached).
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from carma.perception.colour import HIGHLIGHT_SHARE
@@ -100,6 +99,8 @@ def colour_at(
     colour = (localizer.backproject(analysis.hsv[rows, cols], obj) > 0.5).astype(np.float32)
     if search_sw <= 0.0:
         return min(1.0, float(colour[inside].mean()) / own)
+    import cv2
+
     # Each centre's share over the disc's pixels that lie in the crop (the box is clipped
     # at the crop's edge), for the centres within ``search_sw`` of ``point``.
     r = max(1.0, radius_sw * analysis.hands.scale)
@@ -113,7 +114,7 @@ def colour_at(
     centres = (bx - x) ** 2 + (by - y) ** 2 <= (search_sw * analysis.hands.scale) ** 2
     centres &= -np.sin(analysis.roll) * (bx - x) + np.cos(analysis.roll) * (by - y) >= 0
     if not centres.any():
-        return min(1.0, float(colour[inside].mean()) / own)
+        return colour_at(localizer, analysis, obj, point, radius_sw)  # the point off the crop: no search
     # Float filtering leaves rounding dust (1e-17) where no pixel has the colour.
     return float(np.clip((hits[centres] / np.maximum(area[centres], 1.0)).max() / own, 0.0, 1.0))
 
