@@ -93,14 +93,28 @@ def test_a_table_seen_from_above_is_learnt_from_where_it_begins(scene_dir: Path,
     m.set_references(_references(scene_dir))
     above = from_above(0.45)
     try:
+        tops = []
         for crop in scene_crops[20:80:6]:
             front, top = m.measure(crop, "front"), m.measure(above(crop), "above")
+            tops.append(top)
         lines, squashed = m.table_lines["front"], m.table_lines["above"]
         assert len(lines) >= VIEW_QUORUM and len(squashed) >= VIEW_QUORUM
         assert abs(np.log(np.median(lines) / TABLE_LINE)) < np.log(VIEW_NOISE)
         assert front.depth_factor == 1.0
         assert np.median(squashed) < 0.7 * np.median(lines)
         assert 0.45 < top.depth_factor < 1.0 / VIEW_NOISE
+        # The first crop was measured before the view was learnt; read in the view learnt
+        # since, its depths are stretched back as the newest crop's are.
+        first = tops[0]
+        assert first.depth_factor == 1.0
+        roll, depth = m.current_view("above")
+        assert roll == 0.0 and depth == top.depth_factor
+        again = first.in_view(roll, depth)
+        point = (first.hands.shoulders[0], first.hands.shoulders[1] + first.hands.scale)  # 1 sw below
+        assert first.rel(point)[1] == pytest.approx(1.0)
+        assert again.rel(point)[1] == pytest.approx(1.0 / depth)
+        assert again.pixel(again.rel(point)) == pytest.approx(point)
+        assert m.current_view("front") == (0.0, 1.0)
     finally:
         m.close()
 
@@ -129,6 +143,9 @@ def test_the_persons_roll_is_learnt_from_their_crops(scene_dir: Path, scene_crop
         assert a.roll == 0.0
         assert rolls[: ROLL_QUORUM - 1] == [0.0] * (ROLL_QUORUM - 1)  # too few crops yet
         assert abs(np.degrees(rolls[-1]) + 30.0) < 8.0
+        # What the crops measured first are read in at decision time: the roll learnt since.
+        assert m.current_view("rolled")[0] == rolls[-1]
+        assert m.current_view("upright")[0] == 0.0
         assert len(m.rolls["rolled"]) == 6
     finally:
         m.close()

@@ -99,7 +99,7 @@ KNOWN_WEAK: dict[str, str] = {
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
-    "jacket like object 1 + seen from above": "0.462: both hands read as holding the orange from 712.6 s on "
+    "jacket like object 1 + seen from above": "0.615: both hands read as holding the orange from 712.6 s on "
     "(a carry 5.6 s early, then held)",
 }
 
@@ -138,10 +138,10 @@ KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "clothing like object 1": "10 of 22 (unchanged: 16): the clothes read as the dark red apple held, "
     "a placement's support read as the orange beside it",
     "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
-    "seen from above": "9 of 22 (unchanged: 16; 3 before the view was learnt): a hand by the bowl read as "
-    "carrying the orange while the other hand takes the banana, and the apple taken for the orange later",
-    "jacket like object 1 + seen from above": "6 of 22 (unchanged: 16): the yellow apple's pick missed, the orange "
-    "read in the hand from 710.4 s on",
+    "seen from above": "7 of 22 (unchanged: 16): the yellow apple's pick-up missed (0.21 sw carried, its depth "
+    "read 1.20 sw: not lifted), and the orange's grip by the other hand (idle until 725 s)",
+    "jacket like object 1 + seen from above": "8 of 22 (unchanged: 16): the yellow apple put down read as on the "
+    "orange beside the plate, then the orange read in the hand from 710.9 s on",
 }
 
 

@@ -11,7 +11,8 @@ measurement is put together from these pieces, each its own module:
   remains is learnt per person (:attr:`CropMeasurement.roll`, the median over their crops)
   and positions are measured along the person's own "down"; so is the view of the table
   (:attr:`CropMeasurement.depth_factor`: a camera looking down on it shows it closer below
-  the shoulders, and depths are stretched back);
+  the shoulders, and depths are stretched back); a measurement keeps the view of the moment
+  it was made, :meth:`CropMeasurer.current_view` gives the one learnt since;
 * **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
   and gamma (statistics from the scene pixels only), for the crop and the reference crops
   alike;
@@ -262,6 +263,20 @@ class CropMeasurer:
             obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll, depth_factor
         )
 
+    def current_view(self, person: str) -> tuple[float, float]:
+        """The person's roll and foreshortening as learnt from all their crops so far.
+
+        A crop keeps the view learnt when it was measured (it is cached, and is in up to four
+        prompts); the view changes once enough crops agree on it (:data:`ROLL_QUORUM`,
+        :data:`~carma.perception.crops_view.VIEW_QUORUM`), and crops measured on either side
+        of that moment would disagree by the whole correction (a still hand read as moving
+        0.7 shoulder widths). The decision re-expresses every crop in this view
+        (:meth:`CropMeasurement.in_view`)."""
+        with self._lock:
+            rolls = self.rolls.get(person, [])
+            lines = self.table_lines.get(person, [])
+            return self._typical_roll(rolls), foreshortening(lines)
+
     def _view(self, person: str, line: float | None) -> float:
         """The person's foreshortening over their crops so far, this one's table ``line``
         included (see :func:`~carma.perception.crops_view.foreshortening`)."""
@@ -281,10 +296,14 @@ class CropMeasurer:
             now = person_roll(obs) if obs.found else None
             if now is not None:
                 seen.append(now)
-            if len(seen) < ROLL_QUORUM:
-                return 0.0
-            typical = float(np.median(seen))
-            spread = float(np.degrees(np.median(np.abs(np.array(seen) - typical))))
+            return self._typical_roll(seen)
+
+    @staticmethod
+    def _typical_roll(seen: list[float]) -> float:
+        if len(seen) < ROLL_QUORUM:
+            return 0.0
+        typical = float(np.median(seen))
+        spread = float(np.degrees(np.median(np.abs(np.array(seen) - typical))))
         return typical if abs(np.degrees(typical)) > ROLL_NOISE and spread <= ROLL_SPREAD else 0.0
 
     def colour_at(

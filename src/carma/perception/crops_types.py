@@ -10,7 +10,7 @@ The thresholds here are the ones both the measurement and the decision use.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -108,6 +108,13 @@ class CropMeasurement:
     def person_px(self) -> float | None:
         """The person's shoulder width in pixels of the crop as given (``None``: no pose)."""
         return self.hands.scale / self.resample if self.hands.found else None
+
+    def in_view(self, roll: float, depth_factor: float) -> CropMeasurement:
+        """This measurement with its positions read in another (later learnt) view of the
+        person; what was measured in the pixels stays."""
+        if roll == self.roll and depth_factor == self.depth_factor:
+            return self
+        return replace(self, roll=roll, depth_factor=depth_factor)
 
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
         """``point`` in shoulder widths from the shoulders' mid-point, along the person's

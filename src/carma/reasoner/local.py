@@ -61,7 +61,9 @@ What it assumes about a scene, and what happens when an assumption fails:
   :data:`~carma.perception.crops_view.VIEW_NOISE`), and every depth below the shoulders is
   stretched back by that factor (a table seen from the front needs none; a table top seen
   from below is never taken: a line deeper than nominal is the pose's scale error). No
-  table found (a crop of the person alone, a dark table): the nominal view;
+  table found (a crop of the person alone, a dark table): the nominal view; a prompt's
+  crops are all read in the roll and view learnt so far, also those measured before it was
+  learnt (a still hand is not read as moving by the correction);
 * another person's arm or hand in this person's crop is no hand of this person (the pose
   model follows one body); it can hide an object lying still, which then is not taken;
 * a table whose top is the brightest surface in view (the white reference for colour):
@@ -160,7 +162,11 @@ class LocalReasoner(Reasoner):
         ids = prompt.object_ids
         crops = [img.array for img in prompt.person_images]
         self.measurer.set_references([(img.caption, img.array) for img in prompt.objects])
-        analyses = consistent_poses([self.measurer.measure(c, prompt.person_id) for c in crops])
+        analyses = [self.measurer.measure(c, prompt.person_id) for c in crops]
+        # Every crop in the view learnt so far, so positions compare across crops measured
+        # before and after the view was learnt.
+        view = self.measurer.current_view(prompt.person_id)
+        analyses = consistent_poses([a.in_view(*view) for a in analyses])
         views = prompt.context.get("views") or ()
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())
