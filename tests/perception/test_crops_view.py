@@ -120,6 +120,33 @@ def test_a_table_seen_from_above_is_learnt_from_where_it_begins(scene_dir: Path,
 
 
 @pytest.mark.slow
+def test_the_persons_typical_size_is_their_median_over_their_crops(
+    scene_dir: Path, scene_crops: list[np.ndarray]
+) -> None:
+    """Per person, the shoulder width of every crop with a pose, measured once per crop;
+    no typical size before SIZE_QUORUM crops."""
+    from carma.perception.crops import SIZE_QUORUM
+    from carma.testing.variants import farther
+
+    crops = scene_crops[20 : 20 + 4 * (SIZE_QUORUM + 2) : 4]
+    m = CropMeasurer()
+    m.set_references(_references(scene_dir))
+    try:
+        for i, crop in enumerate(crops):
+            m.measure(crop, "near")
+            m.measure(crop, "near")  # the same crop again: counted once
+            m.measure(farther(0.5)(crop), "far")
+            if i < SIZE_QUORUM - 1:
+                assert m.typical_size("near") is None
+        near, far = m.typical_size("near"), m.typical_size("far")
+        assert near is not None and far is not None
+        assert len(m.sizes["near"]) <= len(crops)
+        assert far == pytest.approx(0.5 * near, rel=0.2)
+    finally:
+        m.close()
+
+
+@pytest.mark.slow
 def test_the_persons_roll_is_learnt_from_their_crops(scene_dir: Path, scene_crops: list[np.ndarray]) -> None:
     """The person's roll is their median over their crops: about -30 degrees (clockwise
     positive) for the crops turned 30 degrees counter-clockwise, none (within ROLL_NOISE, a

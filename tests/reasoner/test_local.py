@@ -99,8 +99,8 @@ KNOWN_WEAK: dict[str, str] = {
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
-    "jacket like object 1 + seen from above": "0.615: both hands read as holding the orange from 712.6 s on "
-    "(a carry 5.6 s early, then held)",
+    "jacket like object 1 + seen from above": "0.667: the dark red apple put on the plate read as left lying on "
+    "the table (no support named); the other five events as in the unchanged scene",
 }
 
 
@@ -330,3 +330,10 @@ def test_a_crop_whose_pose_has_another_size_is_measured_as_showing_nothing() -> 
     kept = consistent_poses(window)
     assert [bool(a.contents) for a in kept] == [True, True, False, True]
     assert consistent_poses(window[:2]) == window[:2]  # too few crops to judge
+    # A window of phantoms that agree with each other (the person leaving, the pose guessing
+    # small bodies) is told by the person's own size over their crops so far.
+    phantoms = [measured(v) for v in (30.0, 33.0, 44.0, 36.0)]
+    assert all(a.contents for a in consistent_poses(phantoms))
+    assert not any(a.contents for a in consistent_poses(phantoms, typical=110.0))
+    assert [bool(a.contents) for a in consistent_poses(window, typical=110.0)] == [True, True, False, True]
+    assert [bool(a.contents) for a in consistent_poses(window[:2], typical=40.0)] == [False, False]

@@ -99,6 +99,10 @@ ROBOT_NEAR = 0.5
 #: lighting or objects move them by tens.
 REENCODED_GREY = 3.0
 
+#: Fewest crops of a person with a pose for their median size to tell a phantom skeleton
+#: (the pose model's guess at a body it does not see) from the person: two prompts' crops.
+SIZE_QUORUM = 8
+
 #: An object whose size is not known yet is taken as a disc of this radius (shoulder widths:
 #: a fruit's).
 DEFAULT_OBJECT_RADIUS = 0.15
@@ -128,6 +132,9 @@ class CropMeasurer:
         #: Per person, where the table began below their shoulders in each crop so far
         #: (shoulder widths): the camera's view of the table is the person's typical one.
         self.table_lines: dict[str, list[float]] = {}
+        #: Per person, their shoulder width (pixels of the crop as given) in each crop with a
+        #: pose so far: one person's size changes slowly, a phantom skeleton's does not.
+        self.sizes: dict[str, list[float]] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
 
@@ -167,6 +174,7 @@ class CropMeasurer:
                 self.clothes = {}
                 self.rolls = {}
                 self.table_lines = {}
+                self.sizes = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
@@ -231,6 +239,9 @@ class CropMeasurer:
         scale = self.scale_of(person)
         roll = self._roll(person, obs)
         depth_factor = self._view(person, table_line(lab, content, obs, roll))
+        if obs.found:
+            with self._lock:
+                self.sizes.setdefault(person, []).append(obs.scale / factor)
         # One padded pyramid of the crop serves every object and scale looked for in it.
         prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
@@ -276,6 +287,13 @@ class CropMeasurer:
             rolls = self.rolls.get(person, [])
             lines = self.table_lines.get(person, [])
             return self._typical_roll(rolls), foreshortening(lines)
+
+    def typical_size(self, person: str) -> float | None:
+        """The person's median shoulder width (pixels of the crop as given) over their crops
+        with a pose so far; ``None`` before :data:`SIZE_QUORUM` of them."""
+        with self._lock:
+            seen = self.sizes.get(person, [])
+            return float(np.median(seen)) if len(seen) >= SIZE_QUORUM else None
 
     def _view(self, person: str, line: float | None) -> float:
         """The person's foreshortening over their crops so far, this one's table ``line``

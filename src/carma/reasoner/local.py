@@ -91,7 +91,10 @@ What it assumes about a scene, and what happens when an assumption fails:
   asked first); the receiver answers idle while both hands are on it, and holds it once the
   giver's hand is seen without it. With one person in view neither is ever answered;
 * a crop whose pose gives a shoulder width more than :data:`~carma.reasoner.local_state.POSE_SCALE_JUMP` off the
-  window's other crops is a failed pose and is measured as showing nothing;
+  window's other crops, or off the person's own median over their crops so far (from
+  :data:`~carma.perception.crops.SIZE_QUORUM` crops on: a window of phantom skeletons, as the
+  pose model guesses at a person leaving or cut off, agrees with itself), is a failed pose
+  and is measured as showing nothing;
 * the person stays in place while handling things: positions are relative to the
   shoulders, so while the person's size in the crop changes by more than
   :data:`~carma.reasoner.local_state.BODY_SCALE_CHANGE` (beyond the pose's pixel error) within a window (turning,
@@ -166,7 +169,8 @@ class LocalReasoner(Reasoner):
         # Every crop in the view learnt so far, so positions compare across crops measured
         # before and after the view was learnt.
         view = self.measurer.current_view(prompt.person_id)
-        analyses = consistent_poses([a.in_view(*view) for a in analyses])
+        typical = self.measurer.typical_size(prompt.person_id)
+        analyses = consistent_poses([a.in_view(*view) for a in analyses], typical)
         views = prompt.context.get("views") or ()
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())

@@ -107,18 +107,24 @@ class PersonState:
     sightings: list[tuple[float, float, list[str]]] = field(default_factory=list)
 
 
-def consistent_poses(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
-    """The measurements with those whose pose is implausible next to the others' (shoulder
-    width off by more than :data:`POSE_SCALE_JUMP` from the window's median) emptied: no hands,
-    no locations (their positions relative to a wrong skeleton mean nothing)."""
+def consistent_poses(analyses: list[CropMeasurement], typical: float | None = None) -> list[CropMeasurement]:
+    """The measurements with those whose pose is implausible emptied: no hands, no
+    locations (their positions relative to a wrong skeleton mean nothing). Implausible is a
+    shoulder width off by more than :data:`POSE_SCALE_JUMP` from the window's median, or
+    from ``typical``, the person's own over their crops so far
+    (:meth:`~carma.perception.crops.CropMeasurer.typical_size`): a person leaving the table,
+    whose pose the model then guesses at a body it hardly sees, can give a window of
+    phantoms that agree with each other."""
     sizes = [a.person_px for a in analyses]
     known = [v for v in sizes if v]
-    if len(known) < POSE_QUORUM:
+    references = [typical] if typical else []
+    if len(known) >= POSE_QUORUM:
+        references.append(float(np.median(known)))
+    if not references:
         return analyses
-    median = float(np.median(known))
     return [
         dataclasses.replace(a, contents=(), locations={})
-        if v and abs(np.log(v / median)) > np.log(POSE_SCALE_JUMP)
+        if v and any(abs(np.log(v / ref)) > np.log(POSE_SCALE_JUMP) for ref in references)
         else a
         for a, v in zip(analyses, sizes, strict=True)
     ]
