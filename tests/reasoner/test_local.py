@@ -172,8 +172,9 @@ def test_a_camera_looking_down_on_the_table_is_learnt_from_the_prompts(scene_dir
     """Seen from above, the table begins closer below the shoulders: with every depth taken
     as seen, hands at the table read as lifted in front of the body and no placement reached
     table height (3 of 22); the person's depth factor, learnt from where the table begins in
-    their tiles, brings the depths back (9)."""
-    assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 8
+    their tiles, brings the depths back (7; 9 when a prompt's first crop kept the view of
+    before it was learnt, two of them right by a hand read as carrying the orange)."""
+    assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 7
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:
