@@ -239,9 +239,6 @@ class CropMeasurer:
         scale = self.scale_of(person)
         roll = self._roll(person, obs)
         depth_factor = self._view(person, table_line(lab, content, obs, roll))
-        if obs.found:
-            with self._lock:
-                self.sizes.setdefault(person, []).append(obs.scale / factor)
         # One padded pyramid of the crop serves every object and scale looked for in it.
         prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
@@ -270,9 +267,13 @@ class CropMeasurer:
             model.learn(bins, hsv, chest)
             clothes = model.colours()
         contents = hand_contents(localizer, scale, crop, hsv, content, obs, locations, clothes, bins)
-        return CropMeasurement(
+        measured = CropMeasurement(
             obs, tuple(contents), locations, hsv, lab, crop, content, factor, person, roll, depth_factor
         )
+        if measured.person_px:
+            with self._lock:
+                self.sizes.setdefault(person, []).append(measured.person_px)
+        return measured
 
     def current_view(self, person: str) -> tuple[float, float]:
         """The person's roll and foreshortening as learnt from all their crops so far.
