@@ -10,7 +10,7 @@ import pytest
 from carma.datasets import CarmaScene
 from carma.errors import PerceptionError
 from carma.perception.crops import CANONICAL_SCALE, REENCODED_GREY, CropMeasurer
-from carma.testing.variants import farther, resolution
+from carma.testing.variants import clothing_like, farther, resolution
 
 pytestmark = pytest.mark.dataset
 
@@ -133,6 +133,38 @@ def test_object_sizes_are_learnt_per_person(scene_dir: Path) -> None:
     assert shared, (near, far)
     for obj in shared:
         assert abs(np.log(far[obj][0] / near[obj][0])) <= 2 * np.log(1.25), (obj, near[obj], far[obj])
+
+
+@pytest.mark.slow
+def test_clothes_of_an_objects_colour_do_not_set_its_size(scene_dir: Path) -> None:
+    """A shirt or sleeve of an object's colour matches that object's reference well, and lies
+    below the shoulders like the table: a size learnt there would be the clothes'. Clothes
+    recoloured to each object's colour in turn leave every learnt size within the factor of
+    the unchanged crops' (without telling the person apart, the black bowl learnt from an
+    orange person's crops measured 0.113 shoulder widths squared against 0.057)."""
+    scene = CarmaScene.open(scene_dir)
+    refs = [(o.id, o.image) for o in scene.objects]
+    times = [float(t) for t in np.linspace(1742756700.0, 1742756716.0, 12)]
+    crops = [_crop(scene_dir, t) for t in times]
+
+    def sizes(transform=None) -> dict[str, float]:
+        m = CropMeasurer()
+        try:
+            m.set_references(refs)
+            for c in crops:
+                m.measure(transform(c) if transform else c, "p")
+            return {o: c[0] for o, c in m.scale_of("p").calibration.items()}
+        finally:
+            m.close()
+
+    unchanged = sizes()
+    assert len(unchanged) >= 3, unchanged
+    for i in range(len(refs)):
+        recoloured = sizes(clothing_like(i)(scene_dir))
+        assert recoloured, i
+        for obj in set(recoloured) & set(unchanged):
+            ratio = recoloured[obj] / unchanged[obj]
+            assert abs(np.log(ratio)) <= 2 * np.log(1.25), (i, obj, recoloured[obj], unchanged[obj])
 
 
 def _reencoded(image: np.ndarray, quality: int) -> np.ndarray:

@@ -242,7 +242,7 @@ class CropMeasurer:
         # One padded pyramid of the crop serves every object and scale looked for in it.
         prepared = localizer.prepare(crop, suppress=face)
         with self._lock:
-            scale.calibrate(prepared, obs, localizer, roll)
+            scale.calibrate(prepared, obs, localizer, roll, body=lambda: self.bodies.person(crop))
         # Localise every fruit-like (chromatic) object at its known scale; one never seen
         # clearly enough to calibrate is searched at the scene's typical scale once the
         # calibration attempts are used up.

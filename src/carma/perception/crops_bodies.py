@@ -4,8 +4,10 @@
 person segmentation (:class:`~carma.perception.segmentation.PersonSegmenter`), darker than
 the table, and every hand the hand landmarker (:class:`~carma.perception.handmarks.HandLandmarker`)
 finds, with its forearm, whoever it belongs to: the segmentation misses an arm whose body
-is outside the crop, the hand model does not. :func:`colour_at` gives the share of a disc
-in an object's colour. Both tell an emptied place from a hidden one.
+is outside the crop, the hand model does not. :meth:`BodyMap.person` is the crop's person
+alone (the segmentation's largest part, without the dark objects it takes in on the table).
+:func:`colour_at` gives the share of a disc in an object's colour. Both tell an emptied
+place from a hidden one.
 
 Assumed: the table is brighter than clothes and skin (:data:`BODY_BELOW_WHITE`). The
 segmentation spills onto the table next to a person, so a dark object lying right there
@@ -126,6 +128,7 @@ class BodyMap:
         self.segmenter = segmenter or PersonSegmenter()
         self.landmarker = HandLandmarker()
         self._bodies: ImageCache[np.ndarray] = ImageCache(16)
+        self._persons: ImageCache[np.ndarray] = ImageCache(16)
 
     def close(self) -> None:
         self.segmenter.close()
@@ -142,7 +145,35 @@ class BodyMap:
         if where is None:
             return 0.0
         rows, cols, inside = where
-        return float(self._bodies.get(analysis.image, self.body)[rows, cols][inside].mean())
+        return float(self.of(analysis.image)[rows, cols][inside].mean())
+
+    def of(self, crop: np.ndarray) -> np.ndarray:
+        """:meth:`body` of ``crop``, measured once per crop (cached by its pixels)."""
+        return self._bodies.get(crop, self.body)
+
+    def person(self, crop: np.ndarray) -> np.ndarray:
+        """The crop's person alone (cached by the crop's pixels): the largest connected part
+        of the segmented pixels darker than the table (:data:`BODY_BELOW_WHITE`). The
+        segmentation also takes in dark objects lying apart on the table; those are other,
+        smaller parts."""
+        return self._persons.get(crop, self._person)
+
+    def _segmented(self, crop: np.ndarray) -> np.ndarray:
+        """Segmented person pixels darker than the table (:data:`BODY_BELOW_WHITE`)."""
+        person = self.segmenter.mask(crop)
+        lum = crop.mean(axis=2)
+        white = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
+        return person & (lum < BODY_BELOW_WHITE * white)
+
+    def _person(self, crop: np.ndarray) -> np.ndarray:
+        import cv2
+
+        body = self._segmented(crop).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(body, connectivity=8)
+        if n <= 1:
+            return body.astype(bool)
+        largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        return labels == largest
 
     def foreign_hand_near(self, analysis: CropMeasurement, point: tuple[float, float], radius_sw: float) -> bool:
         """Whether a hand that is not the crop owner's has a landmark within ``radius_sw``
@@ -183,10 +214,7 @@ class BodyMap:
         hull, widened by :data:`HAND_MARGIN`, and its forearm)."""
         import cv2
 
-        person = self.segmenter.mask(crop)
-        lum = crop.mean(axis=2)
-        white = float(np.quantile(lum, 1.0 - HIGHLIGHT_SHARE))
-        body = (person & (lum < BODY_BELOW_WHITE * white)).astype(np.uint8)
+        body = self._segmented(crop).astype(np.uint8)
         for pts in self.landmarker.hands(crop):
             hull = cv2.convexHull(pts.astype(np.int32))
             cv2.fillConvexPoly(body, hull, (1,))

@@ -3,10 +3,10 @@
 Scenes differ in zoom and camera distance, and reference crops need not share the scene's
 resolution, so :class:`SceneScale` learns, per object, its scale relative to its reference
 crop and its silhouette area in shoulder widths squared, from confident localisations on
-the table (below the shoulders, :data:`MIN_OBJECT_SW`-:data:`MAX_OBJECT_SW` shoulder widths
-across), two crops agreeing. Coloured objects set the scene's scale, plain ones are looked
-for near it; one never seen clearly is assumed at the scene's typical scale (one camera,
-one set of reference crops).
+the table (below the shoulders, off the person's segmented body, :data:`MIN_OBJECT_SW` to
+:data:`MAX_OBJECT_SW` shoulder widths across), two crops agreeing. Coloured objects set the
+scene's scale, plain ones are looked for near it; one never seen clearly is assumed at the
+scene's typical scale (one camera, one set of reference crops).
 
 Assumed: reference crops from the same camera, cut alike (scales within
 :data:`SCALE_SPREAD`). When no object is ever localised confidently, nothing is calibrated
@@ -16,6 +16,7 @@ and sizes stay unknown (``None``): callers then fall back to fixed sizes.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,10 @@ CALIBRATION_ATTEMPTS = 12
 #: How far (factor) one object's scale may be from the scene's typical one: reference
 #: crops from one camera, cut a little differently.
 SCALE_SPREAD = 1.4
+
+#: A localisation whose silhouette box is at least this share the person (their clothes,
+#: arms, hands) is not an object lying on the table: a sleeve or a shirt of a fruit's colour.
+ON_BODY_SHARE = 0.5
 
 #: Sizes (longer side, shoulder widths) of the things people handle at a table.
 MIN_OBJECT_SW = 0.1
@@ -114,13 +119,20 @@ class SceneScale:
         return [sc for sc in WIDE_SCALES if lo <= sc <= hi] or [min(WIDE_SCALES, key=lambda v: abs(v - lo))]
 
     def calibrate(
-        self, crop: PreparedImage, obs: HandObservation, localizer: ObjectLocalizer, roll: float = 0.0
+        self,
+        crop: PreparedImage,
+        obs: HandObservation,
+        localizer: ObjectLocalizer,
+        roll: float = 0.0,
+        body: Callable[[], np.ndarray] | None = None,
     ) -> None:
         """Learn each object's size relative to the person (scenes differ in zoom and
         distance) from confident localisations on the table, below the shoulders, at a
-        physically plausible size; two crops must agree on it, so one chance match (a dark
-        chair leg for a black bowl) does not decide. ``crop`` is prepared by ``localizer``
-        with the face suppressed (skin has the colours of fruit)."""
+        physically plausible size, and not on the person (``body`` gives the crop's person
+        mask, :meth:`~carma.perception.crops_bodies.BodyMap.person`, asked only for a
+        confident localisation); two crops must agree on it, so one chance match (a dark chair leg for
+        a black bowl, a shirt of an orange's colour) does not decide. ``crop`` is prepared by
+        ``localizer`` with the face suppressed (skin has the colours of fruit)."""
         todo = [
             t
             for t in localizer.templates
@@ -149,6 +161,8 @@ class SceneScale:
             dx, dy = loc.centre[0] - obs.shoulders[0], loc.centre[1] - obs.shoulders[1]
             if body_frame(dx, dy, roll)[1] / obs.scale < REST_BELOW_SHOULDERS:
                 continue  # not on the table
+            if body is not None and on_body(body(), loc.object_box):
+                continue  # clothes or an arm of the object's colour
             seen = self.candidates.setdefault(obj, [])
             agree = [v for v in seen if abs(np.log(v / loc.scale)) <= np.log(CALIBRATION_AGREE)]
             seen.append(loc.scale)
@@ -160,4 +174,14 @@ class SceneScale:
             logger.debug("calibrated %s: scale %.3f, area %.4f sw^2", obj, scale, area / obs.scale**2)
 
 
-__all__ = ["SceneScale", "probe_scales"]
+def on_body(body: np.ndarray, box: tuple[float, float, float, float]) -> bool:
+    """Whether at least :data:`ON_BODY_SHARE` of ``box`` (x0, y0, x1, y1 pixels) is body."""
+    h, w = body.shape[:2]
+    x0, y0 = max(0, int(box[0])), max(0, int(box[1]))
+    x1, y1 = min(w, int(np.ceil(box[2]))), min(h, int(np.ceil(box[3])))
+    if x1 <= x0 or y1 <= y0:
+        return False
+    return float(body[y0:y1, x0:x1].mean()) >= ON_BODY_SHARE
+
+
+__all__ = ["ON_BODY_SHARE", "SceneScale", "on_body", "probe_scales"]
