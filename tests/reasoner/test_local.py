@@ -135,13 +135,15 @@ PROMPT_VARIANTS = (
 #: keeps the persons' clothes and rolls across them, but learns the objects' sizes afresh, so
 #: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
-    "clothing like object 1": "10 of 22 (unchanged: 16): the clothes read as the dark red apple held, "
-    "a placement's support read as the orange beside it",
-    "turned 30": "8 of 22 (unchanged: 16): a hand resting by an object read as a grip, supports misread",
+    "clothing like object 1": "11 of 22 (unchanged: 16): the clothes read as the dark red apple held from "
+    "the orange's pick-up on, the apple's support (the plate) not read",
+    "turned 30": "12 of 22 (unchanged: 16): a hand resting by the orange read as a grip, the orange's "
+    "placement and pick-up missed, the dark red apple read in the hand before it was taken",
     "seen from above": "7 of 22 (unchanged: 16): the yellow apple's pick-up missed (0.21 sw carried, its depth "
     "read 1.20 sw: not lifted), and the orange's grip by the other hand (idle until 725 s)",
-    "jacket like object 1 + seen from above": "8 of 22 (unchanged: 16): the yellow apple put down read as on the "
-    "orange beside the plate, then the orange read in the hand from 710.9 s on",
+    "jacket like object 1 + seen from above": "6 of 22 (unchanged: 16): the yellow apple put down read as on the "
+    "orange beside the plate, then the orange read in the hand from 710.9 s on, the dark red apple from 724.5 s "
+    "to the last prompt (the jacket's colour behind the hand)",
 }
 
 
@@ -175,6 +177,28 @@ def test_a_camera_looking_down_on_the_table_is_learnt_from_the_prompts(scene_dir
     their tiles, brings the depths back (7; 9 when a prompt's first crop kept the view of
     before it was learnt, two of them right by a hand read as carrying the orange)."""
     assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 7
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("prompt_variants")
+def test_a_hold_misread_from_the_clothes_ends_where_the_fruit_lies_still_at_table_height(scene_dir: Path) -> None:
+    """Clothes of the dark red apple's colour: the apple is read in the hand from the orange's
+    pick-up on (the clothes behind the hand keep its colour there), and no support is read
+    where it is put down. Lifted, then still at table height over prompts spanning
+    ``TABLE_REST_S``, it is no longer held: idle with low confidence, and so on once the
+    hands leave (before, "held" to the last prompt, as on the held-out recording)."""
+    from carma.reasoner.local_holding import TABLE_REST_S
+
+    score = variant_prompts(scene_dir, 4, "local", VARIANTS["clothing like object 1"])
+    rows = sorted((r for r in score.rows if r.person.endswith("bf56")), key=lambda r: r.t)
+    rested = [r for r in rows if "at rest at table height" in str(r.evidence.get("reason", ""))]
+    assert rested, [(r.t, r.evidence.get("reason")) for r in rows]
+    first = rested[0]
+    assert first.answer is not None and first.answer.is_idle
+    assert first.confidence is not None and first.confidence < 0.5
+    assert float(str(first.evidence["reason"]).split(" for ")[1].split(" s")[0]) >= TABLE_REST_S
+    after = [r for r in rows if r.t > first.t]
+    assert after and all(r.answer is not None and r.answer.is_idle for r in after), [(r.t, r.answer) for r in after]
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:

@@ -183,6 +183,7 @@ class LocalReasoner(Reasoner):
             if eval_action(triplet.action) == "hold":
                 if state.held != triplet.object:
                     state.seen_held = state.held_since = prompt.timestamp
+                    state.lifted = False
                 state.held = triplet.object
                 state.last_place = None
                 state.rest.pop(triplet.object, None)  # it rests there no more

@@ -12,7 +12,9 @@
    :data:`POUR_TILT` in the last two crops over another known object; answered once per
    tilting;
 4. **in hand**: above the table it is still held; at table height and at rest with a
-   larger object's colour around it, placed on that object;
+   larger object's colour around it, placed on that object; lifted since it was taken and at
+   rest there with no such colour over prompts spanning :data:`TABLE_REST_S`, placed on the
+   table;
 5. **not seen**: still held, until it has been out of every visible hand for
    :data:`HOLD_DECAY_S`; then idle with low confidence (one missed release does not freeze
    the person).
@@ -62,6 +64,14 @@ POUR_TILT = 50.0
 #: ... with another known object below it, at most this far to the side (shoulder widths),
 #: is being poured into that object.
 POUR_OVER = 0.6
+
+#: A held object, seen lifted above the table since it was taken, then at rest at table
+#: height in the hand with no support seen under it for at least this long (seconds, over
+#: consecutive prompts), lies on the table: a hand brings a carried object back down and
+#: keeps it still there only to put it down (one just taken and not yet lifted is still being
+#: grasped). Its colour in the hand afterwards (the clothes behind the hand, the hand on it)
+#: is no longer a hold.
+TABLE_REST_S = 0.5
 
 #: A held object not seen in any hand for this long (seconds) while the hands are in view is
 #: no longer held (its release was missed).
@@ -261,6 +271,8 @@ def while_holding(
     keep = Triplet(action=Action.GRASP.value, object=held)
     n = len(analyses)
     last = analyses[-1]
+    # Kept only while this prompt again finds it at rest at table height (below).
+    table_rest, state.table_rest = state.table_rest, None
     # The object known to be held needs only to be there, not to beat its neighbours.
     in_hand = [any(c.share_of(held) >= IN_HAND_SHARE for c in a.contents) for a in analyses]
     released = _released(measurer, analyses, held, ids, evidence, state, in_hand)
@@ -311,6 +323,7 @@ def while_holding(
         depth = a.rel(centre)[1]
         evidence.update({"hand": c.side, "share": round(c.share_of(held), 3), "depth_sw": round(depth, 3), "crop": i})
         if depth < TABLE_DEPTH:
+            state.lifted = True
             evidence["reason"] = f"{held} still in the {c.side} hand above the table"
             return keep, HOLD_CONFIDENCE, evidence
         if i != n - 1 and not at_rest_in_hand(analyses, i, held, centre):
@@ -321,6 +334,17 @@ def while_holding(
         placed = place(measurer, a, centre, held, ids, evidence, "down at table height")
         if placed is not None:
             return placed
+        since = table_rest[1] if table_rest is not None and table_rest[0] == held else prompt.timestamp
+        if state.lifted and prompt.timestamp - since >= TABLE_REST_S:
+            # Put down where no support is read (the table, or one that is not seen): which,
+            # is not known, so no placement is claimed; the hold is over.
+            state.let_go[held] = prompt.timestamp
+            state.held = ""
+            evidence["reason"] = (
+                f"{held} at rest at table height for {prompt.timestamp - since:.1f} s, no support read: no longer held"
+            )
+            return Triplet.idle(), DECAY_CONFIDENCE, evidence
+        state.table_rest = (held, since)
         evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
         return keep, LOW_HOLD_CONFIDENCE, evidence
     unseen = prompt.timestamp - state.seen_held

@@ -100,6 +100,11 @@ class PersonState:
     let_go: dict[str, float] = field(default_factory=dict)
     #: The person's last placement, the state of the table it left until the next grasp.
     last_place: Triplet | None = None
+    #: Whether the held object has been seen in the hand above the table since it was taken.
+    lifted: bool = False
+    #: (object, since when) the held object has been at rest at table height in the hand with
+    #: no support seen under it, prompt after prompt (see ``local_holding.TABLE_REST_S``).
+    table_rest: tuple[str, float] | None = None
     #: [object, target] of the pour being answered (answered once per pouring).
     pouring: list[str] | None = None
     #: What this person's hands held, per crop: [crop time, time of the prompt that measured
