@@ -145,11 +145,7 @@ class BodyMap:
         if where is None:
             return 0.0
         rows, cols, inside = where
-        return float(self.of(analysis.image)[rows, cols][inside].mean())
-
-    def of(self, crop: np.ndarray) -> np.ndarray:
-        """:meth:`body` of ``crop``, measured once per crop (cached by its pixels)."""
-        return self._bodies.get(crop, self.body)
+        return float(self._bodies.get(analysis.image, self.body)[rows, cols][inside].mean())
 
     def person(self, crop: np.ndarray) -> np.ndarray:
         """The crop's person alone (cached by the crop's pixels): the largest connected part

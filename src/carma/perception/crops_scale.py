@@ -130,9 +130,10 @@ class SceneScale:
         distance) from confident localisations on the table, below the shoulders, at a
         physically plausible size, and not on the person (``body`` gives the crop's person
         mask, :meth:`~carma.perception.crops_bodies.BodyMap.person`, asked only for a
-        confident localisation); two crops must agree on it, so one chance match (a dark chair leg for
-        a black bowl, a shirt of an orange's colour) does not decide. ``crop`` is prepared by
-        ``localizer`` with the face suppressed (skin has the colours of fruit)."""
+        confident localisation); two crops must agree on it, so one chance match (a dark
+        chair leg for a black bowl, a shirt of an orange's colour) does not decide. ``crop``
+        is prepared by ``localizer`` with the face suppressed (skin has the colours of
+        fruit)."""
         todo = [
             t
             for t in localizer.templates

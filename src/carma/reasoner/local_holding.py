@@ -13,8 +13,8 @@
    tilting;
 4. **in hand**: above the table it is still held; at table height and at rest with a
    larger object's colour around it, placed on that object; lifted since it was taken and at
-   rest there with no such colour over prompts spanning :data:`TABLE_REST_S`, placed on the
-   table;
+   rest there with no such colour over prompts spanning :data:`TABLE_REST_S`, no longer held
+   (idle with low confidence: put down on the table or on a support not read);
 5. **not seen**: still held, until it has been out of every visible hand for
    :data:`HOLD_DECAY_S`; then idle with low confidence (one missed release does not freeze
    the person).
@@ -67,7 +67,7 @@ POUR_OVER = 0.6
 
 #: A held object, seen lifted above the table since it was taken, then at rest at table
 #: height in the hand with no support seen under it for at least this long (seconds, over
-#: consecutive prompts), lies on the table: a hand brings a carried object back down and
+#: consecutive prompts), has been put down: a hand brings a carried object back down and
 #: keeps it still there only to put it down (one just taken and not yet lifted is still being
 #: grasped). Its colour in the hand afterwards (the clothes behind the hand, the hand on it)
 #: is no longer a hold.
@@ -256,6 +256,14 @@ def _took_another(
     return obj, side, ev
 
 
+def _let_go(state: PersonState, held: str, now: float, evidence: dict[str, Any], why: str) -> Decision:
+    """``held`` no longer held, ``why``: idle with low confidence (where it went is unknown)."""
+    state.let_go[held] = now
+    state.held = ""
+    evidence["reason"] = f"{held} {why}: no longer held"
+    return Triplet.idle(), DECAY_CONFIDENCE, evidence
+
+
 def while_holding(
     measurer: CropMeasurer,
     people: Mapping[str, PersonState],
@@ -338,12 +346,10 @@ def while_holding(
         if state.lifted and prompt.timestamp - since >= TABLE_REST_S:
             # Put down where no support is read (the table, or one that is not seen): which,
             # is not known, so no placement is claimed; the hold is over.
-            state.let_go[held] = prompt.timestamp
-            state.held = ""
-            evidence["reason"] = (
-                f"{held} at rest at table height for {prompt.timestamp - since:.1f} s, no support read: no longer held"
+            rested = prompt.timestamp - since
+            return _let_go(
+                state, held, prompt.timestamp, evidence, f"at rest at table height for {rested:.1f} s, no support read"
             )
-            return Triplet.idle(), DECAY_CONFIDENCE, evidence
         state.table_rest = (held, since)
         evidence["reason"] = f"{held} at table height, in hand, no support under it yet"
         return keep, LOW_HOLD_CONFIDENCE, evidence
@@ -352,10 +358,7 @@ def while_holding(
     hands_seen = any(c.visibility >= HAND_VISIBILITY for c in last.contents)
     if unseen >= HOLD_DECAY_S and hands_seen:
         # Belief decays: one missed release must not freeze the person for good.
-        state.let_go[held] = prompt.timestamp
-        state.held = ""
-        evidence["reason"] = f"{held} not seen in a hand for {unseen:.1f} s: no longer held"
-        return Triplet.idle(), DECAY_CONFIDENCE, evidence
+        return _let_go(state, held, prompt.timestamp, evidence, f"not seen in a hand for {unseen:.1f} s")
     evidence["reason"] = f"{held} not seen in a hand; still held (world state)"
     return keep, UNSEEN_HOLD_CONFIDENCE, evidence
 
