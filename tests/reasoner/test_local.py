@@ -99,8 +99,9 @@ KNOWN_WEAK: dict[str, str] = {
     "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
     "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
-    "jacket like object 1 + seen from above": "0.667: the dark red apple put on the plate read as left lying on "
-    "the table (no support named); the other five events as in the unchanged scene",
+    "jacket like object 1 + seen from above": "0.600: the dark red apple's pick-up and placement missed (before "
+    "one shoulder width per window, its place read as emptied under the hand, then the placement on the plate as "
+    "on the table: 0.667); the other four events as in the unchanged scene",
 }
 
 
@@ -136,14 +137,12 @@ PROMPT_VARIANTS = (
 #: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "clothing like object 1": "11 of 22 (unchanged: 16): the clothes read as the dark red apple held from "
-    "the orange's pick-up on, the apple's support (the plate) not read",
-    "turned 30": "12 of 22 (unchanged: 16): a hand resting by the orange read as a grip, the orange's "
-    "placement and pick-up missed, the dark red apple read in the hand before it was taken",
-    "seen from above": "7 of 22 (unchanged: 16): the yellow apple's pick-up missed (0.21 sw carried, its depth "
-    "read 1.20 sw: not lifted), and the orange's grip by the other hand (idle until 725 s)",
-    "jacket like object 1 + seen from above": "6 of 22 (unchanged: 16): the yellow apple put down read as on the "
-    "orange beside the plate, then the orange read in the hand from 710.9 s on, the dark red apple from 724.5 s "
-    "to the last prompt (the jacket's colour behind the hand)",
+    "its pick-up to its placement, the apple's support (the plate) not read",
+    "seen from above": "13 of 22 (unchanged: 16): the orange's grip and hold by the left hand missed "
+    "(717-719 s: its colour read as the dark red apple's in the squeezed tiles)",
+    "jacket like object 1 + seen from above": "8 of 22 (unchanged: 16): the yellow apple put down read as on the "
+    "orange beside the plate, then the orange read in the hand from 710.9 s on, and the dark red apple's "
+    "placement on the plate read as let go at table height",
 }
 
 
@@ -175,8 +174,10 @@ def test_a_camera_looking_down_on_the_table_is_learnt_from_the_prompts(scene_dir
     as seen, hands at the table read as lifted in front of the body and no placement reached
     table height (3 of 22); the person's depth factor, learnt from where the table begins in
     their tiles, brings the depths back (7; 9 when a prompt's first crop kept the view of
-    before it was learnt, two of them right by a hand read as carrying the orange)."""
-    assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 7
+    before it was learnt, two of them right by a hand read as carrying the orange); and one
+    shoulder width for the window's crops, where the pose's width of the squeezed body
+    jitters by 16 % from crop to crop, keeps a still hand still and a lift a lift (13)."""
+    assert variant_prompts(scene_dir, 4, "local", VARIANTS["seen from above"]).correct >= 13
 
 
 @pytest.mark.slow
@@ -199,6 +200,25 @@ def test_a_hold_misread_from_the_clothes_ends_where_the_fruit_lies_still_at_tabl
     assert float(str(first.evidence["reason"]).split(" for ")[1].split(" s")[0]) >= TABLE_REST_S
     after = [r for r in rows if r.t > first.t]
     assert after and all(r.answer is not None and r.answer.is_idle for r in after), [(r.t, r.answer) for r in after]
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("prompt_variants")
+def test_a_hand_on_what_it_let_go_at_table_height_does_not_take_it_again(scene_dir: Path) -> None:
+    """A jacket of the dark red apple's colour, seen from above: the apple, carried to the
+    plate, is let go at rest at table height (no support read). The hand on it, and leaving
+    it with the sleeve's colour behind, took it again at the next prompts ("held" to the last
+    prompt, the held-out recording's symptom); what the person put down last is not gripped,
+    and the place it lies still shows it whatever they wear."""
+    score = variant_prompts(scene_dir, 4, "local", VARIANTS["jacket like object 1 + seen from above"])
+    rows = sorted((r for r in score.rows if r.person.endswith("bf56")), key=lambda r: r.t)
+    rested = [r for r in rows if "at rest at table height" in str(r.evidence.get("reason", ""))]
+    assert rested, [(r.t, r.evidence.get("reason")) for r in rows]
+    after = [r for r in rows if r.t > rested[0].t]
+    assert after and all(r.answer is not None and r.answer.is_idle for r in after), [
+        (r.t, r.answer, r.evidence.get("reason")) for r in after
+    ]
+    assert score.correct >= 8
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:

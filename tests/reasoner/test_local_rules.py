@@ -118,3 +118,46 @@ def test_carry(
     assert triplet.action == action, evidence
     assert triplet.object == ("fruit" if action == "grasp" else "")
     assert 0.0 <= confidence <= (1.0 if action == "grasp" else 0.5)
+
+
+def _still_hand(person_px: float) -> CropMeasurement:
+    """A crop whose pose gives the person ``person_px`` pixels of shoulder width, its right
+    hand at the same place of the crop as given (60, 70 px from the shoulders) in each."""
+    factor = 120.0 / person_px
+    sx, sy = 25.0 * factor, 10.0 * factor
+    hand = (sx + 60.0 * factor, sy + 70.0 * factor)
+    content = HandContent(side="right", grasp=hand, shares={"fruit": 1.0}, visibility=1.0, centroids={"fruit": hand})
+    hands = HandObservation(image_size=(300, 300), scale=120.0, shoulders=(sx, sy), found=True)
+    empty = np.zeros((4, 4, 3), np.uint8)
+    return CropMeasurement(hands, (content,), {}, empty, empty, resample=factor)
+
+
+def test_a_pose_whose_width_jitters_within_its_error_does_not_move_a_still_hand() -> None:
+    from carma.perception.crops_types import distance
+    from carma.reasoner.local_state import steady_unit
+
+    # Widths of a person seen small (a 128 px tile), within the pose's error of each other.
+    window = [_still_hand(v) for v in (49.0, 44.4, 45.9, 42.3)]
+    assert body_scale_change(window) == 1.0
+    own = [a.rel(a.contents[0].grasp) for a in window]
+    assert distance(own[0], own[-1]) > 0.2  # each crop's own width: the still hand "travels"
+    steady = steady_unit(window)
+    rel = [a.rel(a.contents[0].grasp) for a in steady]
+    assert max(distance(rel[0], p) for p in rel) < 1e-9
+    assert rel[0] == pytest.approx((60.0 / 45.15, 70.0 / 45.15))  # in the window's median width
+    for a, before in zip(steady, window, strict=True):
+        assert a.pixel(a.rel(a.contents[0].grasp)) == pytest.approx(before.contents[0].grasp)
+    # A person standing up changes size beyond the pose's error: each crop keeps its own.
+    moving = [_still_hand(v) for v in (110.0, 125.0, 145.0, 165.0)]
+    assert steady_unit(moving) == moving
+
+
+def test_what_a_person_put_down_last_is_their_placement_and_what_they_let_go_at_rest() -> None:
+    from carma.reasoner.local_state import PersonState
+    from carma.types import Triplet
+
+    state = PersonState()
+    assert state.put_down() == set()
+    state.last_place = Triplet("place_down", "apple", on="plate")
+    state.rested = "orange"
+    assert state.put_down() == {"apple", "orange"}

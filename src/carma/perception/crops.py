@@ -368,7 +368,7 @@ class CropMeasurer:
             return None
         cx, cy = analysis.pixel(point)
         h, w = image.shape[:2]
-        r = int(radius * analysis.hands.scale)
+        r = int(radius * analysis.sw)
         x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
         y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
         if x1 - x0 < 8 or y1 - y0 < 8:
@@ -412,15 +412,13 @@ class CropMeasurer:
         loc = a.locations.get(ROBOT_HAND)
         if loc is None or loc.score < ROBOT_SCORE or not a.contents:
             return None
-        return float(
-            min(np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents) / a.hands.scale
-        )
+        return float(min(np.hypot(loc.centre[0] - c.grasp[0], loc.centre[1] - c.grasp[1]) for c in a.contents) / a.sw)
 
     def object_radius(self, obj: str, analysis: CropMeasurement) -> float:
         """The object's expected radius in this crop's pixels (silhouette as a disc)."""
         area = self.expected_area(obj, analysis)
         if not area:
-            return DEFAULT_OBJECT_RADIUS * analysis.hands.scale
+            return DEFAULT_OBJECT_RADIUS * analysis.sw
         return float(np.sqrt(area / np.pi))
 
 

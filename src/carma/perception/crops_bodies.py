@@ -63,7 +63,7 @@ def disc(
     widths about ``point`` (shoulder widths from the shoulders); ``None`` when no pixel of
     it is in the crop."""
     x, y = analysis.pixel(point)
-    r = max(1.0, radius_sw * analysis.hands.scale)
+    r = max(1.0, radius_sw * analysis.sw)
     h, w = analysis.hsv.shape[:2]
     x0, x1, y0, y1 = max(0, int(x - r)), min(w, int(x + r) + 1), max(0, int(y - r)), min(h, int(y + r) + 1)
     if x1 <= x0 or y1 <= y0:
@@ -105,7 +105,7 @@ def colour_at(
 
     # Each centre's share over the disc's pixels that lie in the crop (the box is clipped
     # at the crop's edge), for the centres within ``search_sw`` of ``point``.
-    r = max(1.0, radius_sw * analysis.hands.scale)
+    r = max(1.0, radius_sw * analysis.sw)
     k = int(np.ceil(r))
     yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
     kernel = ((xx**2 + yy**2) <= r * r).astype(np.float32)
@@ -113,7 +113,7 @@ def colour_at(
     area = cv2.filter2D(np.ones_like(colour), -1, kernel, borderType=cv2.BORDER_CONSTANT)
     x, y = analysis.pixel(point)
     by, bx = np.mgrid[rows, cols]
-    centres = (bx - x) ** 2 + (by - y) ** 2 <= (search_sw * analysis.hands.scale) ** 2
+    centres = (bx - x) ** 2 + (by - y) ** 2 <= (search_sw * analysis.sw) ** 2
     centres &= -np.sin(analysis.roll) * (bx - x) + np.cos(analysis.roll) * (by - y) >= 0
     if not centres.any():
         return colour_at(localizer, analysis, obj, point, radius_sw)  # the point off the crop: no search
@@ -185,7 +185,7 @@ class BodyMap:
         kp = analysis.hands.keypoints
         if analysis.image is None or not analysis.hands.found or kp is None:
             return False
-        sw = analysis.hands.scale
+        sw = analysis.sw
         arms = [
             (np.asarray(kp[e, :2], np.float64), np.asarray(kp[w, :2], np.float64))
             for e, w in ((L_ELBOW, L_WRIST), (R_ELBOW, R_WRIST))

@@ -110,7 +110,7 @@ def arms(analysis: CropMeasurement) -> np.ndarray:
     kp = analysis.hands.keypoints
     if kp is None:
         return mask.astype(bool)
-    width = max(2, int(ARM_WIDTH * analysis.hands.scale))
+    width = max(2, int(ARM_WIDTH * analysis.sw))
     for elbow, wrist, index in ((L_ELBOW, L_WRIST, L_INDEX), (R_ELBOW, R_WRIST, R_INDEX)):
         pts = [(int(kp[k, 0]), int(kp[k, 1])) for k in (elbow, wrist, index)]
         cv2.line(mask, pts[0], pts[1], (1,), width)
@@ -145,7 +145,7 @@ def support(
         return "", 0.0, {}
     lab = analysis.lab
     h, w = lab.shape[:2]
-    sw = analysis.hands.scale
+    sw = analysis.sw
     # A ring just outside the object (radius ``radius``): what it stands on or in.
     r_in = max(RING_INNER * radius, 0.05 * sw)
     r_out = max(r_in + 2.0, RING_OUTER * radius)

@@ -103,6 +103,9 @@ class CropMeasurement:
     #: person from where the table begins, see :func:`~carma.perception.crops_view.table_line`):
     #: a camera looking down on the table shows them shorter. :meth:`rel` undoes it.
     depth_factor: float = 1.0
+    #: The shoulder width (pixels of this canonical crop) positions are measured in
+    #: (:meth:`rel`); ``None``: this crop's own pose's. See :meth:`in_unit`.
+    unit: float | None = None
 
     @property
     def person_px(self) -> float | None:
@@ -116,19 +119,29 @@ class CropMeasurement:
             return self
         return replace(self, roll=roll, depth_factor=depth_factor)
 
+    @property
+    def sw(self) -> float:
+        """Pixels of this canonical crop per shoulder width, the unit of :meth:`rel`."""
+        return self.unit or self.hands.scale
+
+    def in_unit(self, person_px: float) -> CropMeasurement:
+        """This measurement with positions measured in a shoulder width of ``person_px``
+        (pixels of the crop as given) instead of its own pose's."""
+        return replace(self, unit=person_px * self.resample)
+
     def rel(self, point: tuple[float, float]) -> tuple[float, float]:
         """``point`` in shoulder widths from the shoulders' mid-point, along the person's
         shoulder line and their "down" (y grows towards the table; see :attr:`roll`), depths
         as a view from the front would show them (:attr:`depth_factor`)."""
         sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
-        x, y = body_frame((point[0] - sx) / self.hands.scale, (point[1] - sy) / self.hands.scale, self.roll)
+        x, y = body_frame((point[0] - sx) / self.sw, (point[1] - sy) / self.sw, self.roll)
         return x, y / self.depth_factor
 
     def pixel(self, point: tuple[float, float]) -> tuple[float, float]:
         """The inverse of :meth:`rel`: a shoulder-relative ``point`` in pixels of this crop."""
         sx, sy = self.hands.shoulders or (self.hands.image_size[0] / 2.0, 0.0)
         x, y = body_frame(point[0], point[1] * self.depth_factor, -self.roll)
-        return sx + x * self.hands.scale, sy + y * self.hands.scale
+        return sx + x * self.sw, sy + y * self.sw
 
 
 def body_frame(dx: float, dy: float, roll: float) -> tuple[float, float]:

@@ -134,6 +134,7 @@ from carma.reasoner.local_state import (
     PersonState,
     consistent_poses,
     record_sightings,
+    steady_unit,
     update_rest,
 )
 from carma.reasoner.prompt import Prompt
@@ -170,7 +171,7 @@ class LocalReasoner(Reasoner):
         # before and after the view was learnt.
         view = self.measurer.current_view(prompt.person_id)
         typical = self.measurer.typical_size(prompt.person_id)
-        analyses = consistent_poses([a.in_view(*view) for a in analyses], typical)
+        analyses = steady_unit(consistent_poses([a.in_view(*view) for a in analyses], typical))
         views = prompt.context.get("views") or ()
         times = [float(getattr(v, "timestamp", prompt.timestamp)) for v in views] if len(views) == len(crops) else []
         history = tuple(prompt.context.get("history") or ())
@@ -186,6 +187,7 @@ class LocalReasoner(Reasoner):
                     state.lifted = False
                 state.held = triplet.object
                 state.last_place = None
+                state.rested = ""
                 state.rest.pop(triplet.object, None)  # it rests there no more
             elif triplet.action in (Action.PLACE_DOWN.value, Action.HANDOVER.value):
                 state.held = ""

@@ -172,7 +172,7 @@ def best_carry(
             if n - 1 not in idx or len(idx) < 2:
                 continue  # must be in the hand now and before
             carried = _carry(analyses, obj, side, track, usable, state)
-            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track):
+            if not isinstance(carried, str) and still_there(measurer, analyses, obj, track, obj in state.put_down()):
                 # What moved is the hand (skin has the colours of fruit): the object still
                 # lies where the carry began.
                 carried = "still shows where the carry began"
@@ -220,11 +220,7 @@ def while_free(
         evidence.update(ev)
         evidence["reason"] = f"{obj} in the {side} hand and carried"
         return Triplet(action=Action.GRASP.value, object=obj), min(0.95, 0.4 + score), evidence
-    grip = (
-        None
-        if moving
-        else gripped(measurer, analyses, free, usable_of, state.last_place.object if state.last_place else "")
-    )
+    grip = None if moving else gripped(measurer, analyses, free, usable_of, state.put_down())
     if grip is not None:
         obj, _share, ev = grip
         evidence.update(ev)

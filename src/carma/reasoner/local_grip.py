@@ -30,15 +30,16 @@ does not), the same hand
   :data:`HIDDEN_RADIUS` of the grasp point: an arm reaching in over the object hides part
   of it as closed fingers do, and a grasp is only the crop owner's.
 
-Not for the object this person put down last (a hand resting on what it just put down is
-letting go of it, not taking it), for an object another person holds, or while the person
-turns or moves in depth (the caller checks that). When the rule does not hold, the caller
+Not for what this person put down last
+(:meth:`~carma.reasoner.local_state.PersonState.put_down`: a hand resting on what it just
+put down is letting go of it, not taking it), for an object another person holds, or while
+the person turns or moves in depth (the caller checks that). When the rule does not hold, the caller
 goes on to its other rules.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 from carma.perception.crops import (
@@ -123,7 +124,7 @@ def gripped(
     analyses: Sequence[CropMeasurement],
     ids: Sequence[str],
     usable: Mapping[str, Sequence[bool]],
-    last_placed: str,
+    put_down: Collection[str],
 ) -> tuple[str, float, dict[str, Any]] | None:
     """The object a hand of this person closed on in the newest crops (see the module
     docstring): (object, mean colour share, evidence), the best by share, or ``None``.
@@ -134,7 +135,7 @@ def gripped(
     best: tuple[str, float, dict[str, Any]] | None = None
     window = range(n - GRIP_CROPS, n)
     for obj in ids:
-        if obj == last_placed or not all(usable[obj][i] for i in window):
+        if obj in put_down or not all(usable[obj][i] for i in window):
             continue
         for side in ("left", "right"):
             seen = [_grip_share(measurer, analyses[i], side, obj) for i in window]
@@ -151,7 +152,11 @@ def gripped(
 
 
 def still_there(
-    measurer: CropMeasurer, analyses: Sequence[CropMeasurement], obj: str, track: list[tuple[int, HandContent]]
+    measurer: CropMeasurer,
+    analyses: Sequence[CropMeasurement],
+    obj: str,
+    track: list[tuple[int, HandContent]],
+    put_down: bool = False,
 ) -> bool:
     """Whether the place where ``obj``'s carry along ``track`` began still shows ``obj`` in
     the newest crop (:data:`STILL_THERE_SHARE` of a disc there in its colour) with every
@@ -162,8 +167,11 @@ def still_there(
     body, clothes of the object's colour would keep the place "full"; and not when the
     person's chest (:data:`CHEST`) shows the object's colour as much and their body
     (person segmentation) covers the place (they wear it: a jacket hanging down to the
-    table fills the place in that colour too; a plate beyond the body's reach does not).
-    The place is searched only beyond the hand, away from the body (see
+    table fills the place in that colour too; a plate beyond the body's reach does not),
+    unless ``put_down``: the person put ``obj`` down last and has not taken it since
+    (:meth:`~carma.reasoner.local_state.PersonState.put_down`), so it lies where it was put,
+    and its colour there is itself (the hand leaving it shows its colour as the sleeve
+    behind does). The place is searched only beyond the hand, away from the body (see
     :func:`~carma.perception.crops_bodies.colour_at`)."""
     first_i, first = track[0]
     start = analyses[first_i].rel(first.centroids.get(obj, first.grasp))
@@ -172,9 +180,8 @@ def still_there(
         return False
     if start[1] < REST_BELOW_SHOULDERS:
         return False  # began in front of the body: the colour there may be the clothes'
-    if (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE and (
-        measurer.covered(last, start, HIDDEN_RADIUS + START_UNCERTAINTY) >= HIDDEN_SHARE
-    ):
+    worn = (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
+    if not put_down and worn and measurer.covered(last, start, HIDDEN_RADIUS + START_UNCERTAINTY) >= HIDDEN_SHARE:
         return False  # they wear the object's colour, and their body is there: colour cannot tell
 
     shows = measurer.colour_at(last, obj, start, HIDDEN_RADIUS, search_sw=START_UNCERTAINTY) or 0.0
@@ -211,7 +218,7 @@ def left_rest(
             if (
                 loc is not None
                 and loc.score >= ELSEWHERE_SCORE
-                and nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale
+                and nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.sw
             ):
                 lying = True  # seen lying elsewhere, away from the hands
         if lying:

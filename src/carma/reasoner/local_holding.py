@@ -199,7 +199,7 @@ def _released(
                 loc = near
     if loc is None or loc.score < RELEASE_SCORE:
         return None
-    far = nearest_hand_px(last, loc.centre) / last.hands.scale
+    far = nearest_hand_px(last, loc.centre) / last.sw
     depth = last.rel(loc.centre)[1]
     evidence.update(
         {
@@ -347,6 +347,7 @@ def while_holding(
             # Put down where no support is read (the table, or one that is not seen): which,
             # is not known, so no placement is claimed; the hold is over.
             rested = prompt.timestamp - since
+            state.rested = held
             return _let_go(
                 state, held, prompt.timestamp, evidence, f"at rest at table height for {rested:.1f} s, no support read"
             )

@@ -8,6 +8,8 @@ that every rule shares.
 * :func:`body_scale_change`: how much the person turned or moved in depth over the window;
   positions relative to the shoulders measure a carry only while that stays within
   :data:`BODY_SCALE_CHANGE`;
+* :func:`steady_unit`: while it stays within the pose's error, one shoulder width (the
+  window's median) measures every crop, so that error is not read as motion;
 * resting places (:func:`update_rest`, :func:`still_at_rest`): where each object lies when
   clearly seen away from every hand.
 
@@ -105,11 +107,19 @@ class PersonState:
     #: (object, since when) the held object has been at rest at table height in the hand with
     #: no support seen under it, prompt after prompt (see ``local_holding.TABLE_REST_S``).
     table_rest: tuple[str, float] | None = None
+    #: The object last let go at rest at table height (no support read, so no placement
+    #: answered), until the next grasp: it lies there as a placed one does.
+    rested: str = ""
     #: [object, target] of the pour being answered (answered once per pouring).
     pouring: list[str] | None = None
     #: What this person's hands held, per crop: [crop time, time of the prompt that measured
     #: it, objects in a hand]; other people's prompts read it (handover).
     sightings: list[tuple[float, float, list[str]]] = field(default_factory=list)
+
+    def put_down(self) -> set[str]:
+        """What this person put down last and has not taken again since: the object of
+        their last placement, and the one they let go at rest at table height."""
+        return {o for o in (self.last_place.object if self.last_place else "", self.rested) if o}
 
 
 def consistent_poses(analyses: list[CropMeasurement], typical: float | None = None) -> list[CropMeasurement]:
@@ -149,6 +159,18 @@ def body_scale_change(analyses: Sequence[CropMeasurement]) -> float:
     lo, hi = min(sizes), max(sizes)
     noise = (1.0 + 2.0 * POSE_PX_ERROR / hi) / max(1e-6, 1.0 - 2.0 * POSE_PX_ERROR / lo)
     return max(1.0, hi / lo / noise)
+
+
+def steady_unit(analyses: list[CropMeasurement]) -> list[CropMeasurement]:
+    """The window's crops with positions in one shoulder width, the median of theirs, when
+    they differ by no more than the pose's error (:func:`body_scale_change`): the person
+    has not moved in depth, and each crop's own width would turn the pose's scale noise
+    into motion (a still hand 1.5 shoulder widths away moves 0.1 per 7 % of width)."""
+    sizes = [v for a in analyses if (v := a.person_px)]
+    if len(sizes) < 2 or body_scale_change(analyses) > 1.0:
+        return analyses
+    median = float(np.median(sizes))
+    return [a.in_unit(median) if a.person_px else a for a in analyses]
 
 
 def nearest_hand_px(a: CropMeasurement, point: tuple[float, float]) -> float:
@@ -203,7 +225,7 @@ def update_rest(state: PersonState, analyses: Sequence[CropMeasurement]) -> None
         for obj, loc in a.locations.items():
             if loc.score < REST_SCORE or a.rel(loc.centre)[1] < REST_BELOW_SHOULDERS:
                 continue  # things rest on the table, below the shoulders
-            if nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.hands.scale:
+            if nearest_hand_px(a, loc.centre) > ELSEWHERE_DISTANCE * a.sw:
                 state.rest[obj] = a.rel(loc.centre)
 
 
@@ -238,4 +260,5 @@ __all__ = [
     "after_release",
     "body_scale_change",
     "consistent_poses",
+    "steady_unit",
 ]
