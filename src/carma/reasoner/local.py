@@ -99,7 +99,10 @@ What it assumes about a scene, and what happens when an assumption fails:
   shoulders, so while the person's size in the crop changes by more than
   :data:`~carma.reasoner.local_state.BODY_SCALE_CHANGE` (beyond the pose's pixel error) within a window (turning,
   standing up, walking away) objects lying still seem to move, and no grasp is judged
-  from that window (the answer stays what it was, or idle with low confidence);
+  from that window (the answer stays what it was, or idle with low confidence); while the
+  change is within that error, every crop of the window is measured in one shoulder width,
+  their median (:func:`~carma.reasoner.local_state.steady_unit`: each crop's own would read
+  the pose's scale noise on a small or squeezed person as motion);
 * a placement's support is read in the newest crop (an older one shows the object on its
   way); a released object not seen clearly anywhere is looked for where it was last held.
 
