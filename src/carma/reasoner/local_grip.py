@@ -33,8 +33,8 @@ does not), the same hand
 Not for what this person put down last
 (:meth:`~carma.reasoner.local_state.PersonState.put_down`: a hand resting on what it just
 put down is letting go of it, not taking it), for an object another person holds, or while
-the person turns or moves in depth (the caller checks that). When the rule does not hold, the caller
-goes on to its other rules.
+the person turns or moves in depth (the caller checks that). When the rule does not hold,
+the caller goes on to its other rules.
 """
 
 from __future__ import annotations
@@ -180,8 +180,10 @@ def still_there(
         return False
     if start[1] < REST_BELOW_SHOULDERS:
         return False  # began in front of the body: the colour there may be the clothes'
-    worn = (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
-    if not put_down and worn and measurer.covered(last, start, HIDDEN_RADIUS + START_UNCERTAINTY) >= HIDDEN_SHARE:
+    if not put_down and (
+        (measurer.colour_at(last, obj, CHEST, HIDDEN_RADIUS) or 0.0) >= STILL_THERE_SHARE
+        and measurer.covered(last, start, HIDDEN_RADIUS + START_UNCERTAINTY) >= HIDDEN_SHARE
+    ):
         return False  # they wear the object's colour, and their body is there: colour cannot tell
 
     shows = measurer.colour_at(last, obj, start, HIDDEN_RADIUS, search_sw=START_UNCERTAINTY) or 0.0
