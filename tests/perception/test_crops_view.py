@@ -19,6 +19,7 @@ from carma.perception.crops_view import (
     TABLE_LINE,
     VIEW_NOISE,
     VIEW_QUORUM,
+    VIEW_RETURN,
     foreshortening,
     person_roll,
     upright_view,
@@ -82,6 +83,28 @@ def test_the_view_is_the_persons_typical_table_line() -> None:
     lines = [0.2, 0.7, 0.7, 0.7, 0.7, 3.0]  # one table missed, one found far away: the median
     assert foreshortening(lines) == pytest.approx(0.7 / TABLE_LINE)
     assert 0.7 / TABLE_LINE < 1.0 / VIEW_NOISE
+
+
+def test_a_view_once_taken_stays_while_the_median_drifts_near_its_bound() -> None:
+    """The camera does not move: a median of 0.75-0.80 (jacket + seen from above) crossing
+    1 / VIEW_NOISE must not flip every depth by the whole correction between prompts."""
+    near = TABLE_LINE * 1.02 / VIEW_NOISE  # just within the nominal view's error
+    assert foreshortening([near] * VIEW_QUORUM) == 1.0  # not taken from the nominal view ...
+    assert foreshortening([near] * VIEW_QUORUM, taken=0.75) == pytest.approx(near / TABLE_LINE)  # ... kept once taken
+    back = TABLE_LINE / VIEW_RETURN**0.5  # back within VIEW_RETURN of the nominal line
+    assert foreshortening([back] * VIEW_QUORUM, taken=0.75) == 1.0
+
+
+def test_the_measurer_keeps_a_persons_view_near_its_bound() -> None:
+    m = CropMeasurer()
+    near = TABLE_LINE * 1.02 / VIEW_NOISE
+    for line in [0.7] * VIEW_QUORUM:
+        assert m._view("p", line) in (1.0, pytest.approx(0.7 / TABLE_LINE))
+    assert m.current_view("p")[1] == pytest.approx(0.7 / TABLE_LINE)
+    for _ in range(3 * VIEW_QUORUM):
+        m._view("p", near)  # the median drifts past the bound
+    assert m.current_view("p")[1] == pytest.approx(near / TABLE_LINE)
+    assert m._view("q", near) == 1.0 and m.current_view("q")[1] == 1.0  # another person: their own
 
 
 @pytest.mark.slow

@@ -140,9 +140,9 @@ KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "its pick-up to its placement, the apple's support (the plate) not read",
     "seen from above": "13 of 22 (unchanged: 16): the orange's grip and hold by the left hand missed "
     "(717-719 s: its colour read as the dark red apple's in the squeezed tiles)",
-    "jacket like object 1 + seen from above": "8 of 22 (unchanged: 16): the yellow apple put down read as on the "
-    "orange beside the plate, then the orange read in the hand from 710.9 s on, and the dark red apple's "
-    "placement on the plate read as let go at table height",
+    "jacket like object 1 + seen from above": "9 of 22 (unchanged: 16): the orange read in the right hand "
+    "from 710.9 s on (a sleeve of the dark red apple's colour beside the yellow apple just let go), then the "
+    "dark red apple's placement on the plate read as let go at table height",
 }
 
 
@@ -218,7 +218,12 @@ def test_a_hand_on_what_it_let_go_at_table_height_does_not_take_it_again(scene_d
     assert after and all(r.answer is not None and r.answer.is_idle for r in after), [
         (r.t, r.answer, r.evidence.get("reason")) for r in after
     ]
-    assert score.correct >= 8
+    # The yellow apple put down on the plate beside the orange: the orange, seen lying across the
+    # table, is not what it stands on (before: "on object_4", the sleeve's colour in the ring).
+    placed = next(r for r in rows if r.answer is not None and r.answer.action == "place_down")
+    assert (placed.answer.object, placed.answer.on) == ("object_2", "object_5"), placed.evidence
+    assert "object_4" in placed.evidence.get("supports_elsewhere", []), placed.evidence
+    assert score.correct >= 9
 
 
 def _prompts(scene_dir: Path, objects: list[tuple[str, np.ndarray]], stop: float | None = None) -> Iterator[Prompt]:

@@ -161,3 +161,32 @@ def test_what_a_person_put_down_last_is_their_placement_and_what_they_let_go_at_
     state.last_place = Triplet("place_down", "apple", on="plate")
     state.rested = "orange"
     assert state.put_down() == {"apple", "orange"}
+
+
+def _located(obj: str, centre: tuple[float, float], score: float):  # type: ignore[no-untyped-def]
+    from carma.perception.localize import ObjectLocation
+
+    box = (centre[0] - 10.0, centre[1] - 10.0, centre[0] + 10.0, centre[1] + 10.0)
+    return ObjectLocation(obj, box, box, centre, score, score, score, 1.0)
+
+
+def test_what_lies_clearly_elsewhere_is_no_support() -> None:
+    from carma.reasoner.local_holding import lying_elsewhere
+    from carma.reasoner.local_state import PersonState
+
+    hands = HandObservation(image_size=(300, 300), scale=120.0, shoulders=(150.0, 60.0), found=True)
+    empty = np.zeros((4, 4, 3), np.uint8)
+    placed = (150.0 + 1.5 * 120.0, 60.0 + 1.5 * 120.0)  # where the orange is put down
+    locations = {
+        "apple": _located("apple", (150.0, 60.0 + 1.2 * 120.0), 0.64),  # lying across the table
+        "bowl": _located("bowl", (placed[0] + 0.2 * 120.0, placed[1]), 0.7),  # right under it
+        "banana": _located("banana", (150.0, 60.0 + 1.3 * 120.0), 0.4),  # not clearly seen
+        "plate": _located("plate", (150.0 - 0.8 * 120.0, 60.0 + 1.3 * 120.0), 0.6),  # away from its rest
+    }
+    a = CropMeasurement(hands, (), locations, empty, empty)
+    ids = ["apple", "bowl", "banana", "plate", "cup"]
+    # The person saw the apple rest where it lies now and the plate elsewhere.
+    state = PersonState(rest={"apple": (0.0, 1.2), "plate": (1.0, 1.3)})
+    assert lying_elsewhere(a, placed, ids, state) == ["apple"]
+    # Nothing known of where things rest: what is clearly seen away from it is elsewhere.
+    assert lying_elsewhere(a, placed, ids, PersonState()) == ["apple", "plate"]

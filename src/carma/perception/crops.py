@@ -132,6 +132,9 @@ class CropMeasurer:
         #: Per person, where the table began below their shoulders in each crop so far
         #: (shoulder widths): the camera's view of the table is the person's typical one.
         self.table_lines: dict[str, list[float]] = {}
+        #: ... and the foreshortening taken from them so far (kept near its bound, see
+        #: :data:`~carma.perception.crops_view.VIEW_RETURN`).
+        self.views: dict[str, float] = {}
         #: Per person, their shoulder width (pixels of the crop as given) in each crop with a
         #: pose so far: one person's size changes slowly, a phantom skeleton's does not.
         self.sizes: dict[str, list[float]] = {}
@@ -174,6 +177,7 @@ class CropMeasurer:
                 self.clothes = {}
                 self.rolls = {}
                 self.table_lines = {}
+                self.views = {}
                 self.sizes = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
@@ -286,8 +290,7 @@ class CropMeasurer:
         (:meth:`CropMeasurement.in_view`)."""
         with self._lock:
             rolls = self.rolls.get(person, [])
-            lines = self.table_lines.get(person, [])
-            return self._typical_roll(rolls), foreshortening(lines)
+            return self._typical_roll(rolls), self.views.get(person, 1.0)
 
     def typical_size(self, person: str) -> float | None:
         """The person's median shoulder width (pixels of the crop as given) over their crops
@@ -303,7 +306,8 @@ class CropMeasurer:
             seen = self.table_lines.setdefault(person, [])
             if line is not None:
                 seen.append(line)
-            return foreshortening(seen)
+            self.views[person] = foreshortening(seen, self.views.get(person, 1.0))
+            return self.views[person]
 
     def _roll(self, person: str, obs: HandObservation) -> float:
         """The person's typical roll (radians) over their crops so far, this one included;

@@ -18,7 +18,9 @@
   shows it closer below the shoulders than :data:`TABLE_LINE` (beyond :data:`VIEW_NOISE`):
   every depth below the shoulders is then stretched back by that factor
   (:attr:`~carma.perception.crops_types.CropMeasurement.depth_factor`), so "lifted", "at
-  table height" and "in front of the body" mean what they mean in a view from the front.
+  table height" and "in front of the body" mean what they mean in a view from the front;
+  a view once taken is kept until the median comes back within :data:`VIEW_RETURN` (the
+  camera does not move; a median drifting about the bound must not flip every depth).
 
 Assumed: the pose model finds the person's shoulders and nose; the table top is the
 brightest neutral surface below them (else no table line: the view is the nominal one).
@@ -80,6 +82,13 @@ TABLE_LINE = 1.0
 #: view: the line moves by 10-20 % with the pose's scale error alone (a person far away,
 #: 128 px tiles, a turned crop), no camera change.
 VIEW_NOISE = 1.3
+#: ... and a view once taken beyond it returns to the nominal one only within this factor:
+#: the camera does not move within a recording, while a person's median line drifts with
+#: the pose's error around its true value; a median near the bound would flip the view
+#: from prompt to prompt, and with it every depth by the whole correction (a resting place
+#: learnt in one view compared with a hand measured in the other). Jacket + seen from
+#: above: medians of 0.75-0.80 flipped the view between 0.75 and 1 five times.
+VIEW_RETURN = 1.1
 #: The foreshortening taken is kept within these bounds: a camera sees a table top from
 #: above or level with it, never from below, so a line deeper than the nominal one is the
 #: pose's scale error (a person seen small has their shoulders measured narrower, every
@@ -283,14 +292,15 @@ def table_line(lab: np.ndarray, content: np.ndarray | None, obs: HandObservation
     return None
 
 
-def foreshortening(lines: list[float]) -> float:
+def foreshortening(lines: list[float], taken: float = 1.0) -> float:
     """A person's view from their crops' table lines: their median over :data:`TABLE_LINE`
     (depths in the image are this factor of the nominal view's), 1 before
-    :data:`VIEW_QUORUM` lines or within :data:`VIEW_NOISE`."""
+    :data:`VIEW_QUORUM` lines or within :data:`VIEW_NOISE`; once a view other than the
+    nominal one is ``taken``, it is left only within :data:`VIEW_RETURN`."""
     if len(lines) < VIEW_QUORUM:
         return 1.0
     factor = float(np.median(lines)) / TABLE_LINE
-    if abs(np.log(factor)) <= np.log(VIEW_NOISE):
+    if abs(np.log(factor)) <= np.log(VIEW_NOISE if taken == 1.0 else VIEW_RETURN):
         return 1.0
     return float(np.clip(factor, *VIEW_LIMITS))
 
@@ -302,6 +312,7 @@ __all__ = [
     "ROLL_SPREAD",
     "TABLE_LINE",
     "VIEW_NOISE",
+    "VIEW_RETURN",
     "canonical_view",
     "content_mask",
     "down_normal",

@@ -25,7 +25,8 @@ physical rules, per person:
   have put it down and taken another: it is the same object, misread);
 * **place_down**: a held object that comes down to table height with a larger known object
   (plate, bowl) around it, or that is seen lying away from the hands near where it was last
-  held; the support is the larger object whose colour surrounds it, else the table;
+  held; the support is the larger object whose colour surrounds it (not one seen lying
+  clearly elsewhere in that crop), else the table;
 * **hold**: a held object stays held (the answer repeats its grasp) while it is seen in a
   hand; belief decays: not seen in any hand for
   :data:`~carma.reasoner.local_holding.HOLD_DECAY_S` while the hands are in view, it is no

@@ -12,7 +12,8 @@
    :data:`POUR_TILT` in the last two crops over another known object; answered once per
    tilting;
 4. **in hand**: above the table it is still held; at table height and at rest with a
-   larger object's colour around it, placed on that object; lifted since it was taken and at
+   larger object's colour around it, placed on that object (never on one seen lying
+   clearly elsewhere, :func:`lying_elsewhere`: one object is in one place); lifted since it was taken and at
    rest there with no such colour over prompts spanning :data:`TABLE_REST_S`, no longer held
    (idle with low confidence: put down on the table or on a support not read);
 5. **not seen**: still held, until it has been out of every visible hand for
@@ -26,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from carma.perception.crops import HAND_VISIBILITY, IN_HAND_SHARE, CropMeasurement, CropMeasurer
-from carma.perception.crops_types import distance
+from carma.perception.crops_types import ELSEWHERE_DISTANCE, distance
 from carma.reasoner.local_free import best_carry
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
@@ -38,6 +39,7 @@ from carma.reasoner.local_state import (
     body_scale_change,
     nearest_hand_px,
     others_seen,
+    still_at_rest,
 )
 from carma.reasoner.prompt import Prompt
 from carma.types import ROBOT_HAND, Action, Triplet
@@ -106,15 +108,43 @@ def place(
     ids: Sequence[str],
     evidence: dict[str, Any],
     why: str,
+    state: PersonState,
 ) -> Decision | None:
-    """``held`` placed on the larger object around ``centre``; ``None`` when none is seen."""
-    support, share, shares = measurer.support(a, centre, held, ids, measurer.object_radius(held, a))
+    """``held`` placed on the larger object around ``centre``; ``None`` when none is seen.
+    An object seen lying elsewhere (:func:`lying_elsewhere`) is not under it."""
+    away = [o for o in lying_elsewhere(a, centre, ids, state) if o != held]
+    if away:
+        evidence["supports_elsewhere"] = away
+    candidates = [o for o in ids if o not in away]
+    support, share, shares = measurer.support(a, centre, held, candidates, measurer.object_radius(held, a))
     evidence["support_shares"] = {k: round(v, 3) for k, v in shares.items()}
     if support:
         evidence["reason"] = f"{held} {why} on {support}"
         confidence = min(PLACE_MAX_CONFIDENCE, PLACE_BASE_CONFIDENCE + share)
         return Triplet(action=Action.PLACE_DOWN.value, object=held, on=support), confidence, evidence
     return None
+
+
+def lying_elsewhere(
+    a: CropMeasurement, centre: tuple[float, float], ids: Sequence[str], state: PersonState
+) -> list[str]:
+    """The objects seen lying clearly away from ``centre`` (pixels) in this crop: localised
+    there (:data:`~carma.reasoner.local_state.REST_SCORE`) farther than
+    :data:`~carma.perception.crops_types.ELSEWHERE_DISTANCE`, and, when this person has seen
+    them rest, still at that resting place. One object is in one place: such an object
+    cannot be what another is put on (a dark apple lying across the table is not the dark
+    bowl's inside)."""
+    out: list[str] = []
+    for o in ids:
+        loc = a.locations.get(o)
+        if loc is None or loc.score < REST_SCORE:
+            continue
+        if distance(a.rel(loc.centre), a.rel(centre)) <= ELSEWHERE_DISTANCE:
+            continue
+        if o in state.rest and still_at_rest(state, a, o) is None:
+            continue  # seen away from where it rested: perhaps another thing of its colour
+        out.append(o)
+    return out
 
 
 def pouring(
@@ -212,7 +242,7 @@ def _released(
     near_last = lp is None or distance(last.rel(loc.centre), lp) <= RELEASE_NEAR_LAST
     evidence["near_last_seen"] = near_last
     if far > RELEASE_DISTANCE and depth >= TABLE_DEPTH and near_last:
-        placed = place(measurer, last, loc.centre, held, ids, evidence, "left lying away from the hand")
+        placed = place(measurer, last, loc.centre, held, ids, evidence, "left lying away from the hand", state)
         if placed is not None:
             return placed
         evidence["reason"] = f"{held} left lying on the table"
@@ -339,7 +369,7 @@ def while_holding(
             # shows it moving shows it on its way (over whatever it passed).
             evidence["reason"] = f"{held} at table height in an earlier crop, moving; not placed yet"
             return keep, LOW_HOLD_CONFIDENCE, evidence
-        placed = place(measurer, a, centre, held, ids, evidence, "down at table height")
+        placed = place(measurer, a, centre, held, ids, evidence, "down at table height", state)
         if placed is not None:
             return placed
         since = table_rest[1] if table_rest is not None and table_rest[0] == held else prompt.timestamp
