@@ -140,9 +140,9 @@ KNOWN_WEAK_PROMPTS: dict[str, str] = {
     "its pick-up to its placement, the apple's support (the plate) not read",
     "seen from above": "13 of 22 (unchanged: 16): the orange's grip and hold by the left hand missed "
     "(717-719 s: its colour read as the dark red apple's in the squeezed tiles)",
-    "jacket like object 1 + seen from above": "9 of 22 (unchanged: 16): the orange read in the right hand "
-    "from 710.9 s on (a sleeve of the dark red apple's colour beside the yellow apple just let go), then the "
-    "dark red apple's placement on the plate read as let go at table height",
+    "jacket like object 1 + seen from above": "9 of 22 (unchanged: 16): the orange's pick-up by the left hand "
+    "missed (717-719 s: held still above the table where its resting place was never seen away from that hand), "
+    "the dark red apple's placement on the plate read as let go at table height",
 }
 
 
@@ -223,6 +223,10 @@ def test_a_hand_on_what_it_let_go_at_table_height_does_not_take_it_again(scene_d
     placed = next(r for r in rows if r.answer is not None and r.answer.action == "place_down")
     assert (placed.answer.object, placed.answer.on) == ("object_2", "object_5"), placed.evidence
     assert "object_4" in placed.evidence.get("supports_elsewhere", []), placed.evidence
+    # ... nor, the hand leaving it with the sleeve's colour, carried: it lies across the table,
+    # matching better there than at the hand (before: "grasp object_4" for the next 3 s).
+    repeats = [r for r in rows if placed.t < r.t < placed.t + 3.5]
+    assert repeats and all(r.answer == placed.answer for r in repeats), [(r.t, r.answer) for r in repeats]
     assert score.correct >= 9
 
 

@@ -170,6 +170,35 @@ def _located(obj: str, centre: tuple[float, float], score: float):  # type: igno
     return ObjectLocation(obj, box, box, centre, score, score, score, 1.0)
 
 
+@pytest.mark.parametrize(
+    ("score", "at_hand", "where", "lies"),
+    [
+        (0.64, 0.47, (1.2, 1.3), True),  # a squeezed view: below ELSEWHERE_SCORE, yet far better there
+        (0.64, 0.60, (1.2, 1.3), False),  # about as good at the hand: which one is not told
+        (0.45, 0.20, (1.2, 1.3), False),  # no clear sighting anywhere
+        (0.80, 0.40, (0.2, 1.35), False),  # localised at the hand itself: that is the held one
+        (0.80, 0.40, (1.2, 0.6), False),  # in front of the body: clothes of its colour, not lying
+    ],
+)
+def test_an_object_that_matches_better_lying_on_the_table_is_not_carried(
+    score: float, at_hand: float, where: tuple[float, float], lies: bool
+) -> None:
+    from carma.reasoner.local_free import lies_on_table
+
+    hand = HandContent(
+        side="right",
+        grasp=(150.0, 60.0 + 1.3 * 120.0),
+        shares={"fruit": 1.0},
+        visibility=1.0,
+        matches={"fruit": at_hand},
+    )
+    hands = HandObservation(image_size=(300, 300), scale=120.0, shoulders=(150.0, 60.0), found=True)
+    empty = np.zeros((4, 4, 3), np.uint8)
+    seen = {"fruit": _located("fruit", (150.0 + where[0] * 120.0, 60.0 + where[1] * 120.0), score)}
+    assert lies_on_table(CropMeasurement(hands, (hand,), seen, empty, empty), "fruit", hand) is lies
+    assert lies_on_table(CropMeasurement(hands, (hand,), {}, empty, empty), "fruit", hand) is False
+
+
 def test_what_lies_clearly_elsewhere_is_no_support() -> None:
     from carma.reasoner.local_holding import lying_elsewhere
     from carma.reasoner.local_state import PersonState

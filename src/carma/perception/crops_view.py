@@ -87,7 +87,7 @@ VIEW_NOISE = 1.3
 #: the pose's error around its true value; a median near the bound would flip the view
 #: from prompt to prompt, and with it every depth by the whole correction (a resting place
 #: learnt in one view compared with a hand measured in the other). Jacket + seen from
-#: above: medians of 0.75-0.80 flipped the view between 0.75 and 1 five times.
+#: above: medians of 0.75-0.80 flipped the view between 0.75 and 1 four times.
 VIEW_RETURN = 1.1
 #: The foreshortening taken is kept within these bounds: a camera sees a table top from
 #: above or level with it, never from below, so a line deeper than the nominal one is the

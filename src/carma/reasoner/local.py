@@ -10,7 +10,8 @@ physical rules, per person:
 * **grasp**: an object that stays in one hand while the hand travels (relative to the
   shoulders; within the window, or from where the object was last seen lying, so a slow
   carry spread over more crops than one window counts) or lifts it off the table, and
-  that is no longer seen lying where it lay; a hand held still above the table (in front
+  that is no longer seen lying where it lay (nor elsewhere on the table, matching better
+  there than at the hand: one object is in one place); a hand held still above the table (in front
   of the body, where the colour may be the clothes') counts only once a hand was seen where
   the object lay; or an object seen lying at its resting place,
   gone from there once a hand reached it and left again, and seen nowhere else; gone means

@@ -8,9 +8,10 @@
    (:data:`~carma.reasoner.local_state.CARRY_DISTANCE`, relative to the shoulders), or from
    where it lay before, or that is lifted off the table (:data:`LIFTED_DEPTH`; held still
    above the table only once a hand was seen where it lay: in front of the body the colour
-   may be the clothes'), and that is not still seen lying where it was, nor still showing
-   where the carry began (:func:`~carma.reasoner.local_grip.still_there`: then the hand
-   moved, not the object);
+   may be the clothes'), and that is not still seen lying where it was, nor seen lying on
+   the table away from the hand matching better there than at it (:func:`lies_on_table`:
+   one object is in one place), nor still showing where the carry began
+   (:func:`~carma.reasoner.local_grip.still_there`: then the hand moved, not the object);
 3. **a grip** (:func:`~carma.reasoner.local_grip.gripped`): a hand closed on an object still
    on the table, for three crops;
 4. **left its resting place** (:func:`~carma.reasoner.local_grip.left_rest`): seen lying
@@ -41,12 +42,13 @@ from carma.perception.crops import (
     CropMeasurer,
     HandContent,
 )
-from carma.perception.crops_types import distance
+from carma.perception.crops_types import ELSEWHERE_DISTANCE, distance
 from carma.reasoner.local_grip import gripped, left_rest, still_there
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
     REACH_DISTANCE,
+    REST_SCORE,
     Decision,
     PersonState,
     after_release,
@@ -61,6 +63,10 @@ from carma.types import ROBOT_HAND, Action, Triplet
 #: An object whose centre is at most this far (shoulder widths) below the shoulder line is
 #: off the table (lifted): the table is about a shoulder width below the shoulders.
 LIFTED_DEPTH = 0.95
+
+#: How much better (appearance score) an object must match lying on the table than at a
+#: hand to be taken as lying there (:func:`lies_on_table`).
+LYING_MARGIN = 0.1
 
 #: Confidences: a grasp inferred from an emptied place (the object never seen in the hand);
 #: a hand closed on an object still on the table (:func:`~carma.reasoner.local_grip.gripped`);
@@ -101,6 +107,22 @@ def resting(analyses: Sequence[CropMeasurement], obj: str, usable: Sequence[bool
     return moved if moved < CARRY_DISTANCE else None
 
 
+def lies_on_table(a: CropMeasurement, obj: str, hand: HandContent) -> bool:
+    """Whether ``obj`` is seen lying on the table away from ``hand`` in crop ``a``: localised
+    clearly (:data:`~carma.reasoner.local_state.REST_SCORE`) at table height (deeper than
+    :data:`LIFTED_DEPTH`: not the clothes in front of the body), farther than
+    :data:`~carma.perception.crops_types.ELSEWHERE_DISTANCE` from the hand, and matching
+    :data:`LYING_MARGIN` better there than its appearance at the hand. One object is in one
+    place: what the hand shows then only has its colour (a sleeve beside a fruit just let
+    go, skin). Scores vary with the camera (a squeezed view lowers every one); one object's
+    two matches in one crop compare alike."""
+    loc = a.locations.get(obj)
+    if loc is None or loc.score < REST_SCORE or loc.score < hand.matches.get(obj, 0.0) + LYING_MARGIN:
+        return False
+    where = a.rel(loc.centre)
+    return where[1] > LIFTED_DEPTH and distance(where, a.rel(hand.grasp)) > ELSEWHERE_DISTANCE
+
+
 def _carry(
     analyses: Sequence[CropMeasurement],
     obj: str,
@@ -138,6 +160,8 @@ def _carry(
         return f"in the {side} hand above the table, not carried, and not reached where it lay: clothing of its colour?"
     if resting(analyses, obj, usable) is not None:
         return "localised where it was: the hand only passes by"
+    if lies_on_table(analyses[-1], obj, last_c):
+        return "seen lying on the table away from the hand, better than at it"
     if still_at_rest(state, analyses[-1], obj) is not None:
         return "still lies where it was last seen lying"
     return share * (1.0 + min(travel, 1.0)), {
