@@ -42,19 +42,19 @@ from carma.perception.crops import (
     CropMeasurer,
     HandContent,
 )
-from carma.perception.crops_types import ELSEWHERE_DISTANCE, distance
+from carma.perception.crops_types import distance
 from carma.reasoner.local_grip import gripped, left_rest, still_there
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
     CARRY_DISTANCE,
     REACH_DISTANCE,
-    REST_SCORE,
     Decision,
     PersonState,
     after_release,
     body_scale_change,
     nearest_reach,
     others_seen,
+    seen_away,
     still_at_rest,
 )
 from carma.reasoner.prompt import Prompt
@@ -116,11 +116,10 @@ def lies_on_table(a: CropMeasurement, obj: str, hand: HandContent) -> bool:
     place: what the hand shows then only has its colour (a sleeve beside a fruit just let
     go, skin). Scores vary with the camera (a squeezed view lowers every one); one object's
     two matches in one crop compare alike."""
-    loc = a.locations.get(obj)
-    if loc is None or loc.score < REST_SCORE or loc.score < hand.matches.get(obj, 0.0) + LYING_MARGIN:
+    where = seen_away(a, obj, hand.grasp)
+    if where is None or where[1] <= LIFTED_DEPTH:
         return False
-    where = a.rel(loc.centre)
-    return where[1] > LIFTED_DEPTH and distance(where, a.rel(hand.grasp)) > ELSEWHERE_DISTANCE
+    return a.locations[obj].score >= hand.matches.get(obj, 0.0) + LYING_MARGIN
 
 
 def _carry(

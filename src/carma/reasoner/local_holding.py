@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from carma.perception.crops import HAND_VISIBILITY, IN_HAND_SHARE, CropMeasurement, CropMeasurer
-from carma.perception.crops_types import ELSEWHERE_DISTANCE, distance
+from carma.perception.crops_types import distance
 from carma.reasoner.local_free import best_carry
 from carma.reasoner.local_state import (
     BODY_SCALE_CHANGE,
@@ -39,6 +39,7 @@ from carma.reasoner.local_state import (
     body_scale_change,
     nearest_hand_px,
     others_seen,
+    seen_away,
     still_at_rest,
 )
 from carma.reasoner.prompt import Prompt
@@ -134,17 +135,12 @@ def lying_elsewhere(
     them rest, still at that resting place. One object is in one place: such an object
     cannot be what another is put on (a dark apple lying across the table is not the dark
     bowl's inside)."""
-    out: list[str] = []
-    for o in ids:
-        loc = a.locations.get(o)
-        if loc is None or loc.score < REST_SCORE:
-            continue
-        if distance(a.rel(loc.centre), a.rel(centre)) <= ELSEWHERE_DISTANCE:
-            continue
-        if o in state.rest and still_at_rest(state, a, o) is None:
-            continue  # seen away from where it rested: perhaps another thing of its colour
-        out.append(o)
-    return out
+    # Seen away from where it rested, it may be another thing of its colour.
+    return [
+        o
+        for o in ids
+        if seen_away(a, o, centre) is not None and not (o in state.rest and still_at_rest(state, a, o) is None)
+    ]
 
 
 def pouring(

@@ -229,6 +229,17 @@ def update_rest(state: PersonState, analyses: Sequence[CropMeasurement]) -> None
                 state.rest[obj] = a.rel(loc.centre)
 
 
+def seen_away(a: CropMeasurement, obj: str, point: tuple[float, float]) -> tuple[float, float] | None:
+    """Where (shoulder-relative) ``obj`` is clearly localised in ``a`` (:data:`REST_SCORE`)
+    farther than :data:`~carma.perception.crops_types.ELSEWHERE_DISTANCE` from ``point``
+    (pixels), else ``None``: one object is in one place, so it is not at ``point``."""
+    loc = a.locations.get(obj)
+    if loc is None or loc.score < REST_SCORE:
+        return None
+    where = a.rel(loc.centre)
+    return where if distance(where, a.rel(point)) > ELSEWHERE_DISTANCE else None
+
+
 def still_at_rest(state: PersonState, a: CropMeasurement, obj: str) -> float | None:
     """Distance (shoulder widths) of ``obj`` from its remembered resting place when it is
     clearly seen there now, else ``None``."""
@@ -260,5 +271,6 @@ __all__ = [
     "after_release",
     "body_scale_change",
     "consistent_poses",
+    "seen_away",
     "steady_unit",
 ]
