@@ -72,3 +72,30 @@ def test_balance_scales_each_channel_by_its_gain_on_any_view() -> None:
         assert not np.allclose(gains, 1.0, atol=0.01)
         expected = np.clip(image.astype(np.float32) * gains, 0, 255).astype(np.uint8)
         assert np.array_equal(balance(image, m), expected)
+
+
+def test_the_gamma_is_read_off_the_room_not_the_persons_clothes() -> None:
+    """A pale shirt filling a quarter of the crop raises its median; read off the room
+    (``levels``), the gamma and so every colour stay as they are with a dark shirt, and a
+    person's typical level (``typical``) replaces one crop's."""
+    dark = np.full((120, 160, 3), 110, np.uint8)  # the wall
+    dark[80:] = (225, 225, 225)  # the table
+    dark[90:105, 90:110] = (40, 200, 220)  # a yellow fruit
+    dark[40:80, :20] = (30, 30, 30)  # a dark chair
+    dark[40:80, 20:140] = (35, 30, 30)  # a dark shirt
+    pale = dark.copy()
+    pale[40:80, 20:140] = (200, 185, 170)  # a pale one
+    room = np.ones(dark.shape[:2], bool)
+    room[40:80, 20:140] = False
+    a = normalise_lighting(dark, levels=room)
+    b = normalise_lighting(pale, levels=room)
+    assert np.array_equal(a[room], b[room])
+    # Read off the whole crop, the pale shirt darkens (and saturates) the room and the fruit.
+    c = normalise_lighting(pale)
+    assert int(c[95, 100].astype(int).sum()) < int(a[95, 100].astype(int).sum()) - 30
+    assert int(c[10, 10, 0]) < int(a[10, 10, 0]) - 30
+    # The level handed on is the one used: a brighter typical level darkens the crop.
+    seen: list[float] = []
+    d = normalise_lighting(dark, levels=room, typical=lambda m: seen.append(m) or 0.6)
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.6
+    assert int(d[10, 10, 0]) < int(a[10, 10, 0]) - 20

@@ -248,3 +248,29 @@ def test_padding_rows_and_columns_are_found_in_any_shape() -> None:
     assert not mask[:5].any() and mask[6:, :50].all() and not mask[:, 51:].any()
     for shape in ((1, 5, 3), (5, 1, 3), (1, 1, 3)):  # nothing to compare: all scene
         assert content_mask(rng.integers(0, 256, shape, dtype=np.uint8)).all()
+
+
+def test_pale_clothes_do_not_set_the_crops_gamma(scene_dir: Path) -> None:
+    """Clothes as pale as the plate fill half the person's crop. The gamma comes from the
+    room behind the person, so the face keeps the saturation it has above dark clothes (read
+    off the whole crop, the pale clothes raised the median, the gamma brought it down and
+    saturated every colour: skin then took the yellow apple's colour in the hand)."""
+    import cv2
+
+    from carma.perception.hands import NOSE
+
+    scene = CarmaScene.open(scene_dir)
+    crop = _crop(scene_dir, 1742756709.35)
+    pale = clothing_like(4)(scene_dir)(crop)
+    m = CropMeasurer()
+    m.set_references([(o.id, o.image) for o in scene.objects])
+
+    def face_saturation(x) -> float:  # type: ignore[no-untyped-def]
+        assert x.hands.found and x.hands.keypoints is not None
+        nx, ny = x.hands.keypoints[NOSE, :2]
+        disc = np.zeros(x.hsv.shape[:2], np.uint8)
+        cv2.circle(disc, (int(nx), int(ny)), int(0.15 * x.sw), (1,), -1)
+        return float(np.median(x.hsv[..., 1][disc > 0]))
+
+    dark_face, pale_face = face_saturation(m.measure(crop, "dark")), face_saturation(m.measure(pale, "pale"))
+    assert abs(pale_face - dark_face) <= 12, (dark_face, pale_face)

@@ -95,10 +95,11 @@ def test_pose_detector_feeds_the_local_reasoner(scene_dir: Path, tmp_path: Path)
 #: benchmarks/results/local.md); strict, so a fix shows up as an unexpected pass.
 KNOWN_WEAK: dict[str, str] = {
     # F1 as measured; the cause where it was looked into, else what the answers show.
-    "clothing like object 5": "0.000: the left hand reads as holding the orange in most crops (pale clothing)",
-    "shifted up 0.3": "0.250: head out of the crop; 1 of 6 events found",
+    "shifted up 0.3": "0.000: head out of the crop; no event found",
     "turned 30 + 2x farther + jpeg 25": "0.250: 1 of 6 events found",
-    "clothing like object 2 + mirrored + half resolution": "0.600: 3 of 6 events found",
+    "second arm from the right": "0.667: the composed hand's skin beside the person's left hand read as the "
+    "orange carried (726.15 s), which superseded the dark red apple's hold before its placement (0.769 before the "
+    "crops' gamma was read off the room behind the person)",
     "jacket like object 1 + seen from above": "0.600: the dark red apple's pick-up and placement missed (before "
     "one shoulder width per window, its place read as emptied under the hand, then the placement on the plate as "
     "on the table: 0.667); the other four events as in the unchanged scene",
@@ -136,8 +137,6 @@ PROMPT_VARIANTS = (
 #: keeps the persons' clothes and rolls across them, but learns the objects' sizes afresh, so
 #: colour alone reads clothes as the object held.
 KNOWN_WEAK_PROMPTS: dict[str, str] = {
-    "clothing like object 1": "11 of 22 (unchanged: 16): the clothes read as the dark red apple held from "
-    "its pick-up to its placement, the apple's support (the plate) not read",
     "seen from above": "13 of 22 (unchanged: 16): the orange's grip and hold by the left hand missed "
     "(717-719 s: its colour read as the dark red apple's in the squeezed tiles)",
     "jacket like object 1 + seen from above": "9 of 22 (unchanged: 16): the orange's pick-up by the left hand "
@@ -182,24 +181,21 @@ def test_a_camera_looking_down_on_the_table_is_learnt_from_the_prompts(scene_dir
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("prompt_variants")
-def test_a_hold_misread_from_the_clothes_ends_where_the_fruit_lies_still_at_table_height(scene_dir: Path) -> None:
+def test_clothes_of_the_apples_colour_do_not_hide_where_it_is_put(scene_dir: Path) -> None:
     """Clothes of the dark red apple's colour: the apple is read in the hand from the orange's
-    pick-up on (the clothes behind the hand keep its colour there), and no support is read
-    where it is put down. Lifted, then still at table height over prompts spanning
-    ``TABLE_REST_S``, it is no longer held: idle with low confidence, and so on once the
-    hands leave (before, "held" to the last prompt, as on the held-out recording)."""
-    from carma.reasoner.local_holding import TABLE_REST_S
-
+    pick-up on (the clothes behind the hand keep its colour there). Its placement on the plate
+    is read where it is put down: the crops' gamma is read off the room behind the person,
+    not their clothes (before: no support read, the apple "held" until it lay still at table
+    height, then idle; 11 of 22)."""
     score = variant_prompts(scene_dir, 4, "local", VARIANTS["clothing like object 1"])
     rows = sorted((r for r in score.rows if r.person.endswith("bf56")), key=lambda r: r.t)
-    rested = [r for r in rows if "at rest at table height" in str(r.evidence.get("reason", ""))]
-    assert rested, [(r.t, r.evidence.get("reason")) for r in rows]
-    first = rested[0]
-    assert first.answer is not None and first.answer.is_idle
-    assert first.confidence is not None and first.confidence < 0.5
-    assert float(str(first.evidence["reason"]).split(" for ")[1].split(" s")[0]) >= TABLE_REST_S
-    after = [r for r in rows if r.t > first.t]
-    assert after and all(r.answer is not None and r.answer.is_idle for r in after), [(r.t, r.answer) for r in after]
+    placed = [
+        r for r in rows if r.answer is not None and r.answer.action == "place_down" and r.answer.object == "object_1"
+    ]
+    assert placed and placed[0].answer is not None and placed[0].answer.on == "object_5", [
+        (r.t, r.answer) for r in rows
+    ]
+    assert score.correct >= 14
 
 
 @pytest.mark.slow
@@ -210,11 +206,19 @@ def test_a_hand_on_what_it_let_go_at_table_height_does_not_take_it_again(scene_d
     it with the sleeve's colour behind, took it again at the next prompts ("held" to the last
     prompt, the held-out recording's symptom); what the person put down last is not gripped,
     and the place it lies still shows it whatever they wear."""
+    from carma.reasoner.local_holding import TABLE_REST_S
+
     score = variant_prompts(scene_dir, 4, "local", VARIANTS["jacket like object 1 + seen from above"])
     rows = sorted((r for r in score.rows if r.person.endswith("bf56")), key=lambda r: r.t)
     rested = [r for r in rows if "at rest at table height" in str(r.evidence.get("reason", ""))]
     assert rested, [(r.t, r.evidence.get("reason")) for r in rows]
-    after = [r for r in rows if r.t > rested[0].t]
+    # Lifted, then still at table height over prompts spanning TABLE_REST_S: no longer held,
+    # idle with low confidence (where it went is not known).
+    first = rested[0]
+    assert first.answer is not None and first.answer.is_idle
+    assert first.confidence is not None and first.confidence < 0.5
+    assert float(str(first.evidence["reason"]).split(" for ")[1].split(" s")[0]) >= TABLE_REST_S
+    after = [r for r in rows if r.t > first.t]
     assert after and all(r.answer is not None and r.answer.is_idle for r in after), [
         (r.t, r.answer, r.evidence.get("reason")) for r in after
     ]

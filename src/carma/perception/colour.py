@@ -8,12 +8,22 @@ pixels nearly as bright as the brightest surface) and divided out per channel (v
 levels are stretched and a gamma brings the median to a fixed level, so brightness offset,
 gain and gamma do not matter either.
 
+The median that sets the gamma can be read off chosen pixels (``levels``): the person
+crops use the room behind the person, above their shoulders, with the person's
+segmentation left out, and per person the median over their crops so far. Read off the
+whole crop, a pale shirt filling half of it raised the median, and the gamma that brought
+it back down saturated every colour (skin then took a yellow apple's colour); read off all
+the room around the person, the table's share of the view (a camera looking down on it)
+set the gamma instead.
+
 Assumption and what happens when it fails: when the brightest pixels are not the table
 (no table in view, a lamp, a white wall), the gains are those of whatever is brightest,
 clamped to :data:`MAX_GAIN`; a crop that is one flat colour is returned unchanged.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -23,7 +33,10 @@ HIGHLIGHT_SHARE = 0.005
 WHITE_LEVEL = 0.85
 #: Gains beyond this factor (or below its inverse) are not trusted.
 MAX_GAIN = 1.6
-#: Median level (0..1) after the stretch: the typical mid-level of a person-at-table crop.
+#: Median level (0..1) after the stretch of the room behind a person, above their shoulders
+#: (of the whole crop when too little of it is in view): the level scene_009's camera gives
+#: (median 0.39 over its prompt tiles), so a camera's crops keep about the tones of the
+#: reference crops cut from its frames, which are only white-balanced.
 MEDIAN_LEVEL = 0.38
 
 
@@ -64,23 +77,34 @@ def balance(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
 
 
 def normalise_lighting(
-    image: np.ndarray, median_level: float | None = MEDIAN_LEVEL, mask: np.ndarray | None = None
+    image: np.ndarray,
+    median_level: float | None = MEDIAN_LEVEL,
+    mask: np.ndarray | None = None,
+    levels: np.ndarray | None = None,
+    typical: Callable[[float], float] | None = None,
 ) -> np.ndarray:
     """White balance, then levels and gamma: the darkest and brightest percent span the
     full range and the median lands on ``median_level`` (``None``: stretch only). With
-    ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding)."""
+    ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding).
+    With ``levels`` (HxW bool, at least a tenth of the image) the median that sets the gamma
+    is that of those pixels (the room and table around the person), passed through
+    ``typical`` when given (the person's median over their crops so far: who stands where
+    hides different parts of the room)."""
     import cv2
 
     image = balance(image, mask)
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if _usable(mask):
-        gray = gray[mask]
+    full = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    gray = full[mask] if _usable(mask) else full
     lo, hi = (float(v) for v in np.percentile(gray, [1, 99]))
     if hi - lo < 20:
         return image
     g = 1.0
     if median_level:
-        med = float(np.median(np.clip((gray.astype(np.float32) - lo) / (hi - lo), 0, 1)))
+        around = _usable(levels)
+        mid = full[levels] if around else gray
+        med = float(np.median(np.clip((mid.astype(np.float32) - lo) / (hi - lo), 0, 1)))
+        if around and typical is not None:
+            med = typical(med)
         g = float(np.clip(np.log(median_level) / np.log(min(max(med, 0.02), 0.98)), 0.4, 2.5))
     x = np.arange(256, dtype=np.float32)
     lut = np.clip(255.0 * np.clip((x - lo) / (hi - lo), 0, 1) ** g, 0, 255).astype(np.uint8)

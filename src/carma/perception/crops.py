@@ -13,9 +13,11 @@ measurement is put together from these pieces, each its own module:
   (:attr:`CropMeasurement.depth_factor`: a camera looking down on it shows it closer below
   the shoulders, and depths are stretched back); a measurement keeps the view of the moment
   it was made, :meth:`CropMeasurer.current_view` gives the one learnt since;
-* **lighting** (:mod:`carma.perception.colour`): white balance from the table, then levels
-  and gamma (statistics from the scene pixels only), for the crop and the reference crops
-  alike;
+* **lighting** (:mod:`carma.perception.colour`): white balance from the table, for the crop
+  and the reference crops alike (statistics from the scene pixels only); then the crop's
+  levels, and a gamma read off the room behind the person above their shoulders (the
+  person segmentation left out; per person, the median over their crops so far), so their
+  clothes do not set it;
 * **object scale** (:mod:`carma.perception.crops_scale`): each object's size relative to
   the person, learnt from confident localisations on the table, per person (the
   ``person`` given to :meth:`CropMeasurer.measure`);
@@ -77,7 +79,7 @@ from carma.perception.crops_view import (
     table_line,
     upright_view,
 )
-from carma.perception.hands import NOSE, HandDetector, HandObservation
+from carma.perception.hands import L_SHOULDER, NOSE, R_SHOULDER, HandDetector, HandObservation
 from carma.perception.imagecache import ImageCache
 from carma.perception.localize import WIDE_SCALES, ObjectLocalizer, ObjectLocation
 from carma.perception.segmentation import PersonSegmenter
@@ -138,6 +140,9 @@ class CropMeasurer:
         #: Per person, their shoulder width (pixels of the crop as given) in each crop with a
         #: pose so far: one person's size changes slowly, a phantom skeleton's does not.
         self.sizes: dict[str, list[float]] = {}
+        #: Per person, the median level of the room and table around them in each crop so
+        #: far: the gamma is the camera's, not that of what one crop's pose hides.
+        self.levels: dict[str, list[float]] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
 
@@ -179,6 +184,7 @@ class CropMeasurer:
                 self.table_lines = {}
                 self.views = {}
                 self.sizes = {}
+                self.levels = {}
             self.ref_colours = reference_colours(self._localizer)
         return self._localizer
 
@@ -232,7 +238,13 @@ class CropMeasurer:
         assert localizer is not None  # measure() checked
         crop, obs, factor = canonical_view(crop, self.hands)
         content = content_mask(crop)
-        crop = normalise_lighting(crop, mask=content)
+        # The room behind the person, above their shoulders, sets the gamma: not their
+        # clothes, nor how much of the view the table fills (see colour.py). The pose
+        # is the crop's own, measured before any lighting change.
+        around = content & ~self.bodies.segmenter.mask(crop)
+        if obs.found and obs.keypoints is not None:
+            around[max(0, int(min(obs.keypoints[L_SHOULDER, 1], obs.keypoints[R_SHOULDER, 1]))) :] = False
+        crop = normalise_lighting(crop, mask=content, levels=around, typical=lambda m: self._typical_level(person, m))
         hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV)
         lab = cv2.cvtColor(crop, cv2.COLOR_BGR2LAB)
         h, w = crop.shape[:2]
@@ -278,6 +290,14 @@ class CropMeasurer:
             with self._lock:
                 self.sizes.setdefault(person, []).append(measured.person_px)
         return measured
+
+    def _typical_level(self, person: str, level: float) -> float:
+        """The median of ``level`` and the person's crops' levels so far (see
+        :func:`~carma.perception.colour.normalise_lighting`)."""
+        with self._lock:
+            seen = self.levels.setdefault(person, [])
+            seen.append(level)
+            return float(np.median(seen))
 
     def current_view(self, person: str) -> tuple[float, float]:
         """The person's roll and foreshortening as learnt from all their crops so far.

@@ -12,7 +12,8 @@ place from a hidden one.
 Assumed: the table is brighter than clothes and skin (:data:`BODY_BELOW_WHITE`). The
 segmentation spills onto the table next to a person, so a dark object lying right there
 may count as covered too (then it is taken as hidden, not emptied: no grasp is inferred).
-The two models run only when asked, once per crop (cached).
+The two models run here only when asked, once per crop (cached); the segmentation of the
+crop as given also sets its lighting (:mod:`carma.perception.crops`).
 """
 
 from __future__ import annotations

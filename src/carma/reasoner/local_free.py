@@ -15,7 +15,8 @@
 3. **a grip** (:func:`~carma.reasoner.local_grip.gripped`): a hand closed on an object still
    on the table, for three crops;
 4. **left its resting place** (:func:`~carma.reasoner.local_grip.left_rest`): seen lying
-   there earlier in the window, gone from there in the last two crops once a hand reached
+   there earlier in the window, uncovered by any body at least once (under a hand it may
+   be the hand), gone from there in the last two crops once a hand reached
    it and left again, seen nowhere else, and the place emptied, not hidden nor still
    showing its colour;
 5. otherwise the last placement still describes the person (repeated, so nothing is written

@@ -198,9 +198,9 @@ def left_rest(
     world: Any,
     actor: str,
 ) -> tuple[str, dict[str, Any]] | None:
-    """An object seen lying at its resting place earlier in the window, gone from there in
-    the last two crops and seen nowhere else, after a hand of this person reached it and
-    left again: taken.
+    """An object seen lying at its resting place earlier in the window (uncovered at least
+    once), gone from there in the last two crops and seen nowhere else, after a hand of this
+    person reached it and left again: taken.
 
     Needs no view of the object in the hand, which a hand covers and a small or distant
     crop blurs; objects lying on a table are easy to see."""
@@ -238,7 +238,10 @@ def left_rest(
         dist, side = min(reach)
         # The hand must have left the place again: a hand still there may only hide it.
         gone = nearest_reach(analyses[-1], rest) > REACH_DISTANCE
-        if dist <= REACH_DISTANCE and gone:
+        # Seen there only under someone's hand, it may have been that hand (skin has a
+        # fruit's colour): it must have been seen lying there uncovered.
+        bare = any(seen[i] and measurer.covered(analyses[i], rest, HIDDEN_RADIUS) < HIDDEN_SHARE for i in range(n - 2))
+        if dist <= REACH_DISTANCE and gone and bare:
             return obj, {
                 "hand": side,
                 "rest_sw": [round(v, 3) for v in rest],
