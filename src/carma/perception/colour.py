@@ -87,7 +87,7 @@ def normalise_lighting(
     full range and the median lands on ``median_level`` (``None``: stretch only). With
     ``mask`` (HxW bool) the statistics come from its pixels only (the scene, not padding).
     With ``levels`` (HxW bool, at least a tenth of the image) the median that sets the gamma
-    is that of those pixels (the room and table around the person), passed through
+    is that of those pixels (the room behind the person, above their shoulders), passed through
     ``typical`` when given (the person's median over their crops so far: who stands where
     hides different parts of the room)."""
     import cv2

@@ -140,8 +140,8 @@ class CropMeasurer:
         #: Per person, their shoulder width (pixels of the crop as given) in each crop with a
         #: pose so far: one person's size changes slowly, a phantom skeleton's does not.
         self.sizes: dict[str, list[float]] = {}
-        #: Per person, the median level of the room and table around them in each crop so
-        #: far: the gamma is the camera's, not that of what one crop's pose hides.
+        #: Per person, the median level of the room behind them (above their shoulders) in
+        #: each crop so far: the gamma is the camera's, not that of what one crop's pose hides.
         self.levels: dict[str, list[float]] = {}
         self._refs_keep_size = True
         self._lock = threading.RLock()
